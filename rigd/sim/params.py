@@ -1,0 +1,67 @@
+"""Camera and rig parameters the simulator renders with, saved beside its output as ground truth.
+
+One pydantic model so every renderer (scene, board, depth camera) and every
+test reads the same truth. Lengths in cm unless the name says otherwise.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from calibration.models import ColourModel, ToFModel
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class CameraParams(_M):
+    """Truth for one rig's colour + ToF pair (what calibration must recover)."""
+
+    f: float = Field(1100.0, gt=0, description="colour focal length, px")
+    tof_f: float = Field(88.0, gt=0, description="ToF focal length f', px")
+    x0: float = Field(2.0, description="X0, cm")
+    y0: float = Field(-3.0, description="Y0, cm")
+    tof_gain: float = Field(1.0, gt=0, description="Z_cm = tof_gain * z'_cm + tof_offset_cm")
+    tof_offset_cm: float = 1.5
+    # PMD-like noise: sigma_m = tof_noise_m * (z / 1 m)^2 * (amp_ref / amplitude)^0.5
+    tof_noise_m: float = Field(0.004, ge=0)
+    tof_amp_ref: float = Field(1000.0, gt=0)
+    tof_min_amplitude: float = Field(60.0, ge=0, description="pixels below are invalid (distance -1? see docs)")
+    colour_noise: float = Field(2.0, ge=0, description="sigma of additive pixel noise, grey levels")
+
+    def colour_model(self) -> ColourModel:
+        return ColourModel(f=self.f)
+
+    def tof_model(self) -> ToFModel:
+        return ToFModel(f=self.tof_f, x0_cm=self.x0, y0_cm=self.y0, gain=self.tof_gain, offset_cm=self.tof_offset_cm)
+
+
+class DepthCamParams(_M):
+    """Seed 003's RGB-D camera: RGB 1280x960, depth 237x235 as 8-bit levels over 600-800 mm."""
+
+    rgb_f: float = Field(1000.0, gt=0)
+    depth_f: float = Field(190.0, gt=0)
+    depth_offset_mm: float = 600.0
+    depth_mm_per_level: float = Field(0.78125, gt=0)
+    x_offset_cm: float = 0.0
+    y_offset_cm: float = 0.0
+
+
+class RigParams(_M):
+    name: str
+    height_cm: float
+    camera: CameraParams = CameraParams()
+
+
+def default_rigs() -> list[RigParams]:
+    """Four rigs stacked to cover ~3 m of plant height."""
+    return [RigParams(name=f"rig{i}", height_cm=h) for i, h in enumerate((35.0, 110.0, 185.0, 260.0))]
+
+
+class TrolleyParams(_M):
+    baseline_cm: float = Field(5.0, gt=0, description="travel between triggers, s")
+    rigs: list[RigParams] = Field(default_factory=default_rigs)
+    depthcam: DepthCamParams = DepthCamParams()
+    flash: bool = True
+    sunlight: float = Field(0.0, ge=0, le=1, description="strength of a sunlight gradient, 0 = none")
