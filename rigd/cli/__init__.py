@@ -48,7 +48,6 @@ def _register_all() -> None:
         daemon_cmd,
         devices_cmd,
         fake_cmd,
-        process_cmd,
         qr_cmd,
         session_cmd,
         sim_cmd,
@@ -63,7 +62,6 @@ def _register_all() -> None:
         qr_cmd,
         calibrate_cmd,
         daemon_cmd,
-        process_cmd,
     ):
         mod.register(app)
 
