@@ -1,0 +1,102 @@
+"""The two decoding engines: zbar (through pyzbar's ctypes wrapper) and OpenCV.
+
+Each engine takes one 8-bit grey image and returns ``(text, corners, quality)``
+tuples with corners as a (4, 2) float array in that image's pixel coordinates.
+"""
+
+from __future__ import annotations
+
+from ctypes import c_void_p, cast, string_at
+
+import cv2
+import numpy as np
+from pyzbar import wrapper as zw
+from pyzbar.pyzbar import _FOURCC, _image, _image_scanner, _symbols_for_image
+
+from rigd.qr.text import bytes_to_text
+
+# zbar >= 0.23.1 config values that pyzbar's enum does not list.
+_CFG_BINARY = 4  # hand back the payload bytes unconverted (we guess the charset ourselves)
+_CFG_TEST_INVERTED = 0x81  # also try light-on-dark symbols
+
+Raw = tuple[str, np.ndarray, int]
+
+
+def zbar_decode(grey: np.ndarray, inverted: bool = False) -> list[Raw]:
+    """All QR symbols zbar finds in ``grey`` (uint8, 2-D, C-contiguous)."""
+    grey = np.ascontiguousarray(grey, dtype=np.uint8)
+    h, w = grey.shape
+    data = grey.tobytes()
+    out: list[Raw] = []
+    with _image_scanner() as scanner:
+        zw.zbar_image_scanner_set_config(scanner, zw.ZBarSymbol.NONE, zw.ZBarConfig.CFG_ENABLE, 0)
+        zw.zbar_image_scanner_set_config(scanner, zw.ZBarSymbol.QRCODE, zw.ZBarConfig.CFG_ENABLE, 1)
+        zw.zbar_image_scanner_set_config(scanner, zw.ZBarSymbol.QRCODE, _CFG_BINARY, 1)
+        if inverted:
+            zw.zbar_image_scanner_set_config(scanner, zw.ZBarSymbol.NONE, _CFG_TEST_INVERTED, 1)
+        with _image() as img:
+            zw.zbar_image_set_format(img, _FOURCC["L800"])
+            zw.zbar_image_set_size(img, w, h)
+            zw.zbar_image_set_data(img, cast(data, c_void_p), len(data), None)
+            if zw.zbar_scan_image(scanner, img) <= 0:
+                return out
+            for sym in _symbols_for_image(img):
+                payload = string_at(zw.zbar_symbol_get_data(sym), zw.zbar_symbol_get_data_length(sym))
+                n = zw.zbar_symbol_get_loc_size(sym)
+                pts = np.array(
+                    [[zw.zbar_symbol_get_loc_x(sym, i), zw.zbar_symbol_get_loc_y(sym, i)] for i in range(n)],
+                    dtype=np.float64,
+                )
+                if len(pts) != 4:
+                    pts = cv2.boxPoints(cv2.minAreaRect(pts.astype(np.float32))).astype(np.float64)
+                out.append((bytes_to_text(payload), pts, int(zw.zbar_symbol_get_quality(sym))))
+    return out
+
+
+_detectors: dict[str, object] = {}
+
+
+def _detector(kind: str):
+    # Detector objects are cheap to keep and costly-ish to build; one per thread is
+    # not needed because each call is self-contained in OpenCV.
+    if kind not in _detectors:
+        _detectors[kind] = cv2.QRCodeDetectorAruco() if kind == "aruco" else cv2.QRCodeDetector()
+    return _detectors[kind]
+
+
+class _quiet_opencv:
+    """OpenCV logs unsupported QR modes as ERROR lines on stderr; an unreadable label is not an error here."""
+
+    def __enter__(self):
+        self.level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+    def __exit__(self, *exc):
+        cv2.utils.logging.setLogLevel(self.level)
+        return False
+
+
+def opencv_decode(grey: np.ndarray, kind: str = "plain") -> list[Raw]:
+    """OpenCV's own detector + decoder (``kind`` = "plain" or "aruco" finder search)."""
+    try:
+        with _quiet_opencv():
+            ok, texts, points, _ = _detector(kind).detectAndDecodeMulti(grey)
+    except cv2.error:
+        return []
+    if not ok or points is None:
+        return []
+    return [(t, np.asarray(p, dtype=np.float64).reshape(4, 2), 1) for t, p in zip(texts, points) if t]
+
+
+def opencv_detect(grey: np.ndarray) -> list[np.ndarray]:
+    """Candidate symbol quads (no decoding), from both OpenCV finder searches."""
+    quads: list[np.ndarray] = []
+    for kind in ("plain", "aruco"):
+        try:
+            with _quiet_opencv():
+                ok, points = _detector(kind).detectMulti(grey)
+        except cv2.error:
+            continue
+        if ok and points is not None:
+            quads.extend(np.asarray(p, dtype=np.float64).reshape(4, 2) for p in points)
+    return quads
