@@ -1,0 +1,136 @@
+"""Byte movers for the O3D201: XML-RPC over HTTP and the TCP image channel, each with timeouts.
+
+Socket-level failures become typed errors here: refused/unreachable ->
+DeviceNotFound or DeviceDisconnected, timeouts -> DeviceTimeout, reset/closed ->
+DeviceDisconnected. Protocol checks stay in ``protocol.py``.
+"""
+
+from __future__ import annotations
+
+import errno
+import http.client
+import socket
+import threading
+import time
+import xmlrpc.client
+
+from drivers.errors import DeviceDisconnected, DeviceError, DeviceNotFound, DeviceTimeout, ProtocolError
+from drivers.o3d201 import protocol as p
+
+
+class _TimeoutTransport(xmlrpc.client.Transport):
+    """An xmlrpc Transport whose HTTP connection has a socket timeout."""
+
+    def __init__(self, timeout_s: float):
+        super().__init__()
+        self.timeout_s = timeout_s
+
+    def make_connection(self, host):
+        conn = super().make_connection(host)
+        conn.timeout = self.timeout_s
+        return conn
+
+
+def _os_error(exc: OSError, what: str, device: str) -> DeviceError:
+    if isinstance(exc, (socket.timeout, TimeoutError)):
+        return DeviceTimeout(f"{what}: no answer (timeout)", device=device)
+    if isinstance(exc, ConnectionRefusedError):
+        return DeviceNotFound(f"{what}: connection refused (is the camera on this address/port?)", device=device)
+    if exc.errno in (errno.EHOSTUNREACH, errno.ENETUNREACH, errno.EHOSTDOWN):
+        return DeviceNotFound(f"{what}: host unreachable ({exc.strerror})", device=device)
+    return DeviceDisconnected(f"{what}: {exc.__class__.__name__}: {exc}", device=device)
+
+
+class XmlRpcLink:
+    """Calls ``http://host:port/RPC2`` methods; every call has ``timeout_s``; one call at a time."""
+
+    def __init__(self, host: str, port: int, timeout_s: float, device: str = ""):
+        self.url = f"http://{host}:{port}/RPC2"
+        self.timeout_s = timeout_s
+        self.device = device
+        self._lock = threading.Lock()
+        self._proxy = xmlrpc.client.ServerProxy(self.url, transport=_TimeoutTransport(timeout_s), allow_none=True)
+
+    def call(self, method: str, *params) -> list:
+        """Call and check the status; returns the reply array (status first)."""
+        with self._lock:
+            try:
+                reply = getattr(self._proxy, method)(*params)
+            except xmlrpc.client.Fault as exc:
+                raise ProtocolError(f"{method}: XML-RPC fault {exc.faultCode}: {exc.faultString}", device=self.device) from exc
+            except xmlrpc.client.ProtocolError as exc:
+                raise ProtocolError(f"{method}: HTTP {exc.errcode} {exc.errmsg}", device=self.device) from exc
+            except (http.client.HTTPException, xmlrpc.client.ResponseError) as exc:
+                raise ProtocolError(f"{method}: bad HTTP/XML reply: {exc}", device=self.device) from exc
+            except OSError as exc:
+                raise _os_error(exc, method, self.device) from exc
+            except Exception as exc:  # expat errors on garbage bodies
+                raise ProtocolError(f"{method}: unparsable reply: {exc}", device=self.device) from exc
+        try:
+            return p.check_reply(method, reply)
+        except DeviceError as exc:
+            exc.device = self.device
+            raise
+
+    def close(self) -> None:
+        try:
+            self._proxy("close")()
+        except Exception:  # noqa: BLE001 - closing is best effort
+            pass
+
+
+class ImageChannel:
+    """The TCP image socket: send request letters, receive parsed image blocks."""
+
+    def __init__(self, host: str, port: int, timeout_s: float, device: str = ""):
+        self.device = device
+        self.host, self.port = host, port
+        try:
+            self._sock = socket.create_connection((host, port), timeout=timeout_s)
+        except OSError as exc:
+            raise _os_error(exc, f"image channel {host}:{port}", device) from exc
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._parser = p.ImageStreamParser()
+        self._ready: list[p.Image] = []
+        self.bytes_received = 0
+
+    def send(self, data: bytes, timeout_s: float) -> None:
+        try:
+            self._sock.settimeout(timeout_s)
+            self._sock.sendall(data)
+        except OSError as exc:
+            raise _os_error(exc, "image channel send", self.device) from exc
+
+    def read_image(self, timeout_s: float) -> tuple[p.Image, int]:
+        """Next complete image and the host monotonic ns its last byte arrived."""
+        deadline = time.monotonic() + timeout_s
+        t_arrival = time.monotonic_ns()
+        while not self._ready:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DeviceTimeout(f"no image within {timeout_s:.3g} s", device=self.device)
+            try:
+                self._sock.settimeout(left)
+                chunk = self._sock.recv(65536)
+            except OSError as exc:
+                raise _os_error(exc, "image channel", self.device) from exc
+            t_arrival = time.monotonic_ns()
+            if not chunk:
+                if self._parser.in_block:
+                    self._parser.close()  # raises ProtocolError: truncated header / data
+                raise DeviceDisconnected("image channel closed by the camera", device=self.device)
+            self.bytes_received += len(chunk)
+            self._ready.extend(self._parser.feed(chunk))
+        return self._ready.pop(0), t_arrival
+
+    def close(self, quit: bool = True) -> None:
+        if quit:
+            try:
+                self._sock.settimeout(0.2)
+                self._sock.sendall(p.QUIT)
+            except OSError:
+                pass
+        try:
+            self._sock.close()
+        except OSError:
+            pass
