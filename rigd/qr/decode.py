@@ -189,6 +189,15 @@ def decode_report(
             if not _decode_candidate(run, grey, colour, quad, ox, oy):
                 if not _covered(run, full_quad):
                     unread.append(full_quad)
+    # Edge-texture candidates catch symbols whose finder patterns the detector missed; they are
+    # not counted as unread labels (leaf texture can look like this too).
+    if detect and run.time_left():
+        for quad in engines.texture_candidates(grey):
+            if _covered(run, quad + [ox, oy]) or any(_inside(quad.mean(axis=0), q - [ox, oy]) for q in unread):
+                continue
+            _decode_candidate(run, grey, colour, quad, ox, oy)
+            if not run.time_left():
+                break
 
     if not run.codes:
         for i, variant in enumerate(full):

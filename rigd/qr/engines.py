@@ -100,3 +100,25 @@ def opencv_detect(grey: np.ndarray) -> list[np.ndarray]:
         if ok and points is not None:
             quads.extend(np.asarray(p, dtype=np.float64).reshape(4, 2) for p in points)
     return quads
+
+
+def texture_candidates(grey: np.ndarray, max_candidates: int = 4) -> list[np.ndarray]:
+    """Axis-aligned quads around compact patches of dense high-contrast edges (where a symbol's
+    modules are), for codes whose finder patterns OpenCV cannot find (glare, blur, tiny size)."""
+    gx = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3)
+    energy = cv2.boxFilter(cv2.convertScaleAbs(gx) // 2 + cv2.convertScaleAbs(gy) // 2, -1, (9, 9))
+    peak = int(energy.max())
+    if peak < 40:
+        return []
+    mask = (energy >= max(40, peak * 0.45)).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((7, 7), np.uint8))
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+    found = []
+    for x, y, w, h, area in stats[1:]:
+        if w < 14 or h < 14 or max(w, h) > 3 * min(w, h) or area < 0.4 * w * h:
+            continue
+        score = float(energy[y : y + h, x : x + w].mean())
+        found.append((score, np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]], dtype=np.float64)))
+    found.sort(key=lambda t: -t[0])
+    return [q for _, q in found[:max_candidates]]

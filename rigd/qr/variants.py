@@ -60,14 +60,24 @@ def deglare(g: Image, _c=None) -> Image | None:
     if not mask.any():
         return None
     mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
-    filled = cv2.inpaint(g, mask, 3, cv2.INPAINT_TELEA)
+    filled = g.copy()
+    # Inpaint each blown-out blob in its own small window: whole-frame inpainting costs ~80 ms.
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+    h, w = g.shape
+    for x, y, bw, bh, _area in stats[1:]:
+        p = max(bw, bh) // 2 + 4
+        x0, y0, x1, y1 = max(0, x - p), max(0, y - p), min(w, x + bw + p), min(h, y + bh + p)
+        filled[y0:y1, x0:x1] = cv2.inpaint(filled[y0:y1, x0:x1], mask[y0:y1, x0:x1], 3, cv2.INPAINT_TELEA)
     return flatten(filled)
 
 
 def flatten(g: Image, _c=None) -> Image:
     """Divide by a large-scale background to remove flash fall-off and broad glare."""
-    sigma = max(g.shape) / 24.0
-    bg = cv2.GaussianBlur(g, (0, 0), sigma).astype(np.float32) + 1.0
+    # The background is smooth: estimate it on a 1/8 image (a full-size blur this wide costs ~100 ms).
+    small = cv2.resize(g, None, fx=0.125, fy=0.125, interpolation=cv2.INTER_AREA)
+    sigma = max(small.shape) / 24.0
+    bg = cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma), (g.shape[1], g.shape[0]),
+                    interpolation=cv2.INTER_LINEAR).astype(np.float32) + 1.0
     out = g.astype(np.float32) / bg
     return cv2.normalize(out, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
 
