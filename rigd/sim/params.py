@@ -65,3 +65,36 @@ class TrolleyParams(_M):
     depthcam: DepthCamParams = DepthCamParams()
     flash: bool = True
     sunlight: float = Field(0.0, ge=0, le=1, description="strength of a sunlight gradient, 0 = none")
+
+
+class SceneParams(_M):
+    """What the scene generator builds (a greenhouse row seen sideways); saved with the truth.
+
+    World frame (cm): X along the trolley's travel, Y pointing *down* (so image
+    rows grow with Y, as in ``calibration.models``; a point at height h above
+    the floor has Y = -h), Z away from the cameras. See docs/simulator.md.
+    """
+
+    n_plants: int = Field(6, ge=0, le=500)
+    first_plant_x_cm: float = 10.0
+    plant_spacing_cm: float = Field(40.0, gt=0)
+    leaves_per_plant: int = Field(60, ge=0, le=400)
+    leaf_area_min_cm2: float = Field(20.0, gt=0)
+    leaf_area_max_cm2: float = Field(200.0, gt=0)
+    leaf_z_min_cm: float = Field(55.0, gt=0)
+    leaf_z_max_cm: float = Field(120.0, gt=0)
+    plant_top_cm: float = Field(290.0, gt=0, description="height of the highest leaf attachment")
+    stem_z_min_cm: float = Field(80.0, gt=0, description="stem (and pot centre) distance from the cameras")
+    stem_z_max_cm: float = Field(92.0, gt=0)
+    pot_width_cm: float = Field(18.0, gt=0, description="square pot; its front face is at stem Z - width/2")
+    pot_bottom_cm: float = 15.0
+    pot_top_cm: float = 45.0
+    label_size_cm: float = Field(8.0, gt=0, description="side of the square QR card incl. quiet zone")
+    label_height_cm: float | None = Field(None, description="label centre height; None = lowest rig's height")
+    pipe_heights_cm: list[float] = Field(default_factory=lambda: [12.0, 24.0])
+    pipe_z_cm: float = 100.0
+    pipe_radius_cm: float = Field(2.5, gt=0)
+    background_z_cm: float = Field(250.0, gt=0)
+    flash_ref_cm: float = Field(80.0, gt=0, description="distance at which a white surface facing the flash is full scale")
+    tof_amp_at_1m: float = Field(2000.0, gt=0, description="ToF amplitude of a white surface facing the camera at 1 m")
+    depth_noise_levels: float = Field(0.5, ge=0, description="sigma of the depth camera's level noise")

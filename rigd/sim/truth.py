@@ -1,0 +1,111 @@
+"""Ground truth of a rendered trigger: depth and leaf-id masks, which QR labels are visible where."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from rigd.sim.mesh import Kind
+
+
+@dataclass
+class LabelSighting:
+    """One plant's QR label as seen in one colour image."""
+
+    plant_index: int
+    plant_id: str
+    bbox: tuple[int, int, int, int]  # x_min, y_min, x_max, y_max of the visible label pixels (inclusive)
+    visible_px: int
+    projected_px: float  # area of the whole card's projection (unoccluded, may lie partly outside)
+    in_frame: bool  # all four corners inside the image
+
+    @property
+    def fraction(self) -> float:
+        return self.visible_px / self.projected_px if self.projected_px > 0 else 0.0
+
+
+@dataclass
+class RigTruth:
+    colour_depth: np.ndarray  # (480, 1280) float32, Z cm of the surface seen (background: its plane)
+    colour_leaf_id: np.ndarray  # (480, 1280) int32, 0 = not a leaf
+    colour_kind: np.ndarray  # (480, 1280) uint8, rigd.sim.mesh.Kind
+    tof_depth: np.ndarray  # (50, 64) float32, Z cm; rows 48-49 = 0
+    tof_leaf_id: np.ndarray  # (50, 64) int32
+    labels: list[LabelSighting]
+
+    def leaf_pixels(self) -> dict[int, int]:
+        ids, n = np.unique(self.colour_leaf_id[self.colour_leaf_id > 0], return_counts=True)
+        return {int(i): int(c) for i, c in zip(ids, n)}
+
+
+@dataclass
+class DepthCamTruth:
+    depth: np.ndarray  # (235, 237) float32, Z cm
+    leaf_id: np.ndarray  # (235, 237) int32
+    labels: list[LabelSighting]  # in the depth camera's RGB image
+
+
+@dataclass
+class TriggerTruth:
+    trigger: int
+    shift_cm: float
+    rigs: dict[str, RigTruth]
+    depthcam: DepthCamTruth | None
+
+    def summary(self) -> dict:
+        """JSON-able per-trigger summary (masks go to the .npz, see :meth:`arrays`)."""
+        out = {"trigger": self.trigger, "shift_cm": self.shift_cm, "rigs": {}}
+        for name, rt in self.rigs.items():
+            out["rigs"][name] = {
+                "labels": [_sighting_dict(s) for s in rt.labels],
+                "leaf_pixels": {str(k): v for k, v in rt.leaf_pixels().items()},
+                "tof_leaf_ids": sorted(int(i) for i in np.unique(rt.tof_leaf_id) if i > 0),
+            }
+        if self.depthcam is not None:
+            out["depthcam"] = {"labels": [_sighting_dict(s) for s in self.depthcam.labels]}
+        return out
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        a = {}
+        for name, rt in self.rigs.items():
+            a[f"{name}_colour_depth"] = rt.colour_depth
+            a[f"{name}_colour_leaf_id"] = rt.colour_leaf_id
+            a[f"{name}_colour_kind"] = rt.colour_kind
+            a[f"{name}_tof_depth"] = rt.tof_depth
+            a[f"{name}_tof_leaf_id"] = rt.tof_leaf_id
+        if self.depthcam is not None:
+            a["depthcam_depth"] = self.depthcam.depth
+            a["depthcam_leaf_id"] = self.depthcam.leaf_id
+        return a
+
+
+def _sighting_dict(s: LabelSighting) -> dict:
+    d = asdict(s)
+    d["bbox"] = list(s.bbox)
+    d["fraction"] = round(s.fraction, 4)
+    return d
+
+
+def _polygon_area(x, y) -> float:
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def label_sightings(scene, cam, kind: np.ndarray, obj: np.ndarray) -> list[LabelSighting]:
+    """Every label with at least one visible pixel in the view ``cam`` rendered as (kind, obj)."""
+    ys, xs = np.nonzero(kind == Kind.LABEL)
+    out = []
+    if len(ys) == 0:
+        return out
+    ids = obj[ys, xs]
+    for oid in np.unique(ids):
+        m = ids == oid
+        plant = scene.plant_by_label_object(int(oid))
+        cx, cy = cam.project(plant.label_corners())
+        inside = bool(np.all((cx >= -0.5) & (cx <= cam.width - 0.5) & (cy >= -0.5) & (cy <= cam.height - 0.5)))
+        out.append(LabelSighting(
+            plant.index, plant.id,
+            (int(xs[m].min()), int(ys[m].min()), int(xs[m].max()), int(ys[m].max())),
+            int(m.sum()), _polygon_area(cx, cy), inside,
+        ))
+    return out
