@@ -125,6 +125,7 @@ class FakeController:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._master = self._slave = -1
+        self._out = bytearray()
         self._t0_ns = 0
         self._reset_state()
 
@@ -144,6 +145,7 @@ class FakeController:
         self._t0_ns = self.clock.monotonic_ns()
         self._reset_state()
         self._out = bytearray()
+        self._send("EVT", P.V_BOOT, "boot", f"fw={self.identity.firmware}")  # as after power-up
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name=self.name, daemon=True)
         self._thread.start()

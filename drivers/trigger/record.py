@@ -149,7 +149,10 @@ class Replay:
                   if isinstance(self.msgs[i], P.Command) and self.msgs[i].verb == cmd.verb
                   and self.msgs[i].args == cmd.args), None)
         if j is None:
-            fake._reply_err(cmd.seq, P.E_UNKNOWN, "not in fixture")
+            if cmd.verb == "PING":  # a heartbeat is answered live: it only reads the clock
+                fake._ok(cmd, fake.now_us())
+            else:
+                fake._reply_err(cmd.seq, P.E_UNKNOWN, "not in fixture")
             return
         self.cursor = j + 1
         rec_cmd = self.msgs[j]

@@ -9,6 +9,7 @@ caller drains; the stream carries on after either.
 from __future__ import annotations
 
 import errno
+import os
 import threading
 import time
 from collections import deque
@@ -85,7 +86,8 @@ class SerialTransport:
             code = getattr(exc, "errno", None)
             if code in (errno.EAGAIN, errno.EBUSY):
                 raise DeviceError(f"{self.port} is in use by another program ({exc})", device=self.name) from exc
-            raise DeviceNotFound(f"cannot open {self.port}: {exc}", device=self.name) from exc
+            why = os.strerror(code) if code else str(exc)
+            raise DeviceNotFound(f"cannot open {self.port}: {why}", device=self.name) from exc
         except (OSError, ValueError) as exc:
             raise DeviceNotFound(f"cannot open {self.port}: {exc}", device=self.name) from exc
         try:
