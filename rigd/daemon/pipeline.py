@@ -1,0 +1,448 @@
+"""The capture pipeline: fan one trigger out to every camera, gather frames, hand them to the writer.
+
+Threads (none of them is the timing thread, which only calls :meth:`Pipeline.dispatch`):
+
+- one :class:`DeviceWorker` per camera: waits its stagger offset, ``trigger()`` +
+  ``grab()`` (ToF) or ``grab()`` (colour, depth camera), posts the result;
+- a reconnect thread per camera that dropped out (bounded backoff, in the
+  background; meanwhile its frames are recorded ``missing``);
+- the :class:`Assembler`: collects results per trigger; a frame that arrives
+  within ``frame_deadline_s`` of the trigger is ``ok``, within a further
+  ``late_grace_s`` it is kept as ``late``, after that ``missing`` (and the
+  straggler is discarded with an event). It submits ``(TriggerRecord, frames)``
+  to ``SessionWriter.submit()``, which never blocks;
+- the :class:`QRWorker`: rig0's colour frame (lower band, where the pots are)
+  through a bounded queue to ``rigd.qr`` + ``PlantTracker``; when it falls
+  behind, frames are skipped and counted.
+
+Every wait has a finite timeout.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.backoff import Backoff
+from drivers.clock import REAL_CLOCK, Clock
+from drivers.errors import DeviceError, ProtocolError
+from rigd.daemon.rigs import DeviceSpec, bring_up, safe_close
+from rigd.daemon.scheduler import Fired
+from rigd.daemon.stats import IntervalStats
+
+log = logging.getLogger("rigd.pipeline")
+
+EventSink = Callable[[str, str, str], None]  # (level, source, message)
+
+_STATUS_RANK = {"ok": 0, "late": 1, "corrupt": 2, "missing": 3}
+
+
+@dataclass
+class Job:
+    index: int
+    fired_ns: int
+    soft_ns: int
+    hard_ns: int
+
+
+@dataclass
+class Result:
+    role: str
+    index: int
+    status: str  # ok | corrupt | missing (late is decided by the assembler)
+    frame: Any = None
+    t_ns: int = 0
+    error: str = ""
+
+
+class DeviceWorker:
+    """One camera: a job queue, a grab thread, a background reconnect."""
+
+    def __init__(self, spec: DeviceSpec, device: Any, post: Callable[[Result], None], event: EventSink,
+                 clock: Clock = REAL_CLOCK, reconnect_max_s: float = 10.0, queue_size: int = 4):
+        self.spec, self.device, self.post, self.event, self.clock = spec, device, post, event, clock
+        self.role = spec.role
+        self.reconnect_max_s = reconnect_max_s
+        self._q: queue.Queue[Job | None] = queue.Queue(maxsize=queue_size)
+        self._stop = threading.Event()
+        self._up = threading.Event()
+        self._reconnecting = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self.frames = IntervalStats()
+        self.counts = {"ok": 0, "missing": 0, "corrupt": 0, "busy": 0, "errors": 0, "reconnects": 0}
+        self.last_error = ""
+        self.state = "closed"  # closed | up | reconnecting
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def mark_up(self) -> None:
+        self._up.set()
+        self.state = "up"
+
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"rigd-{self.role}", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        try:
+            self._q.put_nowait(None)
+        except queue.Full:
+            pass
+        if self._thread:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    @property
+    def up(self) -> bool:
+        return self._up.is_set()
+
+    # -- work --------------------------------------------------------------------------------
+    def submit(self, job: Job) -> None:
+        """Non-blocking: a camera still busy with older triggers gets this one recorded missing."""
+        if not self.up:
+            self.post(Result(self.role, job.index, "missing", error=f"{self.state}: {self.last_error}"))
+            return
+        try:
+            self._q.put_nowait(job)
+        except queue.Full:
+            self.counts["busy"] += 1
+            self.post(Result(self.role, job.index, "missing", error="still busy with earlier triggers"))
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                job = self._q.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if job is None:
+                break
+            self.post(self._capture(job))
+
+    def _capture(self, job: Job) -> Result:
+        if not self.up:
+            return Result(self.role, job.index, "missing", error=f"{self.state}: {self.last_error}")
+        now = self.clock.monotonic_ns()
+        if now >= job.hard_ns:
+            self.counts["busy"] += 1
+            return Result(self.role, job.index, "missing", error="dequeued after its deadline")
+        try:
+            if self.spec.kind == "tof":
+                if self.spec.offset_us:
+                    self.clock.sleep_until(job.fired_ns + self.spec.offset_us * 1000, self._stop)
+                self.device.trigger()
+            timeout = max(0.05, (job.hard_ns - self.clock.monotonic_ns()) / 1e9)
+            frame = self.device.grab(timeout_s=timeout)
+        except DeviceError as exc:
+            return self._failed(job, exc)
+        t = getattr(frame, "t_host_ns", 0) or self.clock.monotonic_ns()
+        self.counts["ok"] += 1
+        self.frames.mark(t)
+        return Result(self.role, job.index, "ok", frame, t)
+
+    def _failed(self, job: Job, exc: DeviceError) -> Result:
+        self.counts["errors"] += 1
+        self.last_error = str(exc)
+        status = "corrupt" if isinstance(exc, ProtocolError) else "missing"
+        self.event("error", self.role, f"trigger {job.index}: {type(exc).__name__}: {exc}; reconnecting")
+        self._up.clear()
+        self.state = "reconnecting"
+        threading.Thread(target=self._reconnect, name=f"rigd-{self.role}-reconnect", daemon=True).start()
+        return Result(self.role, job.index, status, error=str(exc))
+
+    def _reconnect(self) -> None:
+        if not self._reconnecting.acquire(blocking=False):
+            return
+        try:
+            backoff = Backoff(initial_s=0.05, max_s=self.reconnect_max_s)
+            attempt = 0
+            while not self._stop.is_set():
+                attempt += 1
+                safe_close(self.device)
+                try:
+                    bring_up(self.spec, self.device)
+                except DeviceError as exc:
+                    self.last_error = str(exc)
+                    if self._stop.wait(backoff.next_delay()):
+                        return
+                    continue
+                self.counts["reconnects"] += 1
+                self.event("info", self.role, f"reconnected after {attempt} attempt(s)")
+                self.mark_up()
+                return
+        finally:
+            self._reconnecting.release()
+
+    def health(self) -> dict[str, Any]:
+        return {"state": self.state, "last_error": self.last_error, "hz": self.frames.rate.hz(), **self.counts}
+
+
+@dataclass
+class _Pending:
+    index: int
+    fired: Fired
+    soft_ns: int
+    hard_ns: int
+    expect: set[str]
+    results: dict[str, Result] = field(default_factory=dict)
+
+
+class Assembler:
+    """Collects per-device results per trigger; finalises triggers in index order."""
+
+    def __init__(self, finalise: Callable[[_Pending], None], event: EventSink, clock: Clock = REAL_CLOCK):
+        self.finalise, self.event, self.clock = finalise, event, clock
+        self._pending: dict[int, _Pending] = {}
+        self._order: list[int] = []
+        self._done_upto = -1
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.discarded = 0
+
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="rigd-assembler", daemon=True)
+        self._thread.start()
+
+    def add(self, p: _Pending) -> None:
+        with self._cond:
+            self._pending[p.index] = p
+            self._order.append(p.index)
+            self._cond.notify_all()
+
+    def post(self, r: Result) -> None:
+        with self._cond:
+            p = self._pending.get(r.index)
+            if p is None:
+                self.discarded += 1
+                late = True
+            else:
+                if r.status == "ok" and r.t_ns > p.soft_ns:
+                    r.status = "late"
+                p.results[r.role] = r
+                late = False
+                self._cond.notify_all()
+        if late:
+            self.event("warning", r.role, f"frame of trigger {r.index} arrived after its deadline; discarded")
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._order)
+
+    def drain(self, timeout_s: float) -> bool:
+        """Wait until everything added so far is finalised."""
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            while self._order:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(min(left, 0.05))
+            return True
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread:
+            self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            ready: list[_Pending] = []
+            with self._cond:
+                while self._order:
+                    p = self._pending[self._order[0]]
+                    now = self.clock.monotonic_ns()
+                    if p.expect <= p.results.keys() or now >= p.hard_ns:
+                        self._order.pop(0)
+                        del self._pending[p.index]
+                        ready.append(p)
+                    else:
+                        break
+                if not ready:
+                    if self._stop.is_set() and not self._order:
+                        return
+                    self._cond.wait(0.01 if self._order else 0.2)
+                    continue
+            for p in ready:
+                try:
+                    self.finalise(p)
+                except Exception:  # noqa: BLE001 - one bad trigger must not stop the scan
+                    log.exception("finalising trigger %d failed", p.index)
+                    self.event("error", "pipeline", f"trigger {p.index}: could not be assembled (bug; see log)")
+            with self._cond:
+                self._cond.notify_all()
+
+
+class QRWorker:
+    """Decodes pot labels off the timing path. Bounded queue: when behind, frames are skipped and counted."""
+
+    def __init__(self, process: Callable[[int, Any], None], queue_size: int = 2):
+        self.process = process
+        self._q: queue.Queue[tuple[int, Any] | None] = queue.Queue(maxsize=queue_size)
+        self._thread: threading.Thread | None = None
+        self.skipped = 0
+        self.done = 0
+        self.errors = 0
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="rigd-qr", daemon=True)
+        self._thread.start()
+
+    def offer(self, index: int, image: Any) -> bool:
+        try:
+            self._q.put_nowait((index, image))
+            return True
+        except queue.Full:
+            self.skipped += 1
+            return False
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        # Let queued frames finish (bounded by the queue size), then end.
+        try:
+            self._q.put(None, timeout=timeout_s)
+        except queue.Full:
+            pass
+        if self._thread:
+            self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            try:
+                item = self._q.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if item is None:
+                return
+            try:
+                self.process(*item)
+                self.done += 1
+            except Exception:  # noqa: BLE001
+                self.errors += 1
+                log.exception("QR decode of trigger %d failed", item[0])
+
+
+class Pipeline:
+    """Workers + assembler + record building for one set of devices (lives as long as the daemon)."""
+
+    def __init__(self, cameras: dict[str, tuple[DeviceSpec, Any]], rigs: list[Any], *, frame_deadline_s: float,
+                 late_grace_s: float | None = None, reconnect_max_s: float = 10.0, ticks_per_mm: float = 1.0,
+                 event: EventSink, submit: Callable[..., bool], qr: QRWorker | None = None,
+                 qr_rig: str | None = None, clock: Clock = REAL_CLOCK):
+        self.clock = clock
+        self.rigs = rigs  # RigConfig list (name, flash.channel)
+        self.soft_ns = int(frame_deadline_s * 1e9)
+        self.hard_ns = self.soft_ns + int((frame_deadline_s if late_grace_s is None else late_grace_s) * 1e9)
+        self.ticks_per_mm = ticks_per_mm
+        self.event, self.submit, self.qr, self.qr_rig = event, submit, qr, qr_rig
+        self.assembler = Assembler(self._finalise, event, clock)
+        self.workers = {role: DeviceWorker(spec, dev, self.assembler.post, event, clock, reconnect_max_s)
+                        for role, (spec, dev) in cameras.items()}
+        self.frame_counts = {role: {"ok": 0, "late": 0, "missing": 0, "corrupt": 0} for role in self.workers}
+        self.skew = IntervalStats()  # only .series used: skew per trigger in µs
+        self.submitted = 0
+        self.refused = 0  # submit() returned False (writer queue full)
+        self._last_problem: dict[str, str] = {}
+        self._suppressed: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def start(self) -> None:
+        self.assembler.start()
+        for w in self.workers.values():
+            w.start()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self.assembler.drain(timeout_s)
+        for w in self.workers.values():
+            w.stop(timeout_s)
+        self.assembler.stop(timeout_s)
+
+    def dispatch(self, index: int, fired: Fired) -> None:
+        """Called from the timing thread: never blocks."""
+        t = fired.t_monotonic_ns
+        self.assembler.add(_Pending(index, fired, t + self.soft_ns, t + self.hard_ns, set(self.workers)))
+        job = Job(index, t, t + self.soft_ns, t + self.hard_ns)
+        for w in self.workers.values():
+            w.submit(job)
+
+    def drain(self, timeout_s: float) -> bool:
+        return self.assembler.drain(timeout_s)
+
+    # -- assembling --------------------------------------------------------------------------
+    def _note(self, r: Result | None, role: str, index: int) -> str:
+        status = r.status if r else "missing"
+        self.frame_counts[role][status] += 1
+        if status == "ok":
+            if role in self._last_problem:
+                n = self._suppressed.pop(role, 0)
+                self.event("info", role, f"frames ok again from trigger {index}"
+                           + (f" ({n} more problem frames not logged one by one)" if n else ""))
+                del self._last_problem[role]
+            return status
+        why = (r.error if r and r.error else "") or ("arrived after the frame deadline" if status == "late"
+                                                      else "no frame within the deadline")
+        key = f"{status}:{why}"
+        if self._last_problem.get(role) == key:
+            self._suppressed[role] = self._suppressed.get(role, 0) + 1
+        else:
+            self._last_problem[role] = key
+            self.event("warning", role, f"trigger {index}: frame {status}: {why}")
+        return status
+
+    def _finalise(self, p: _Pending) -> None:
+        from rigd.session import DepthRecord, RigFrame, TriggerRecord
+
+        ev = p.fired.event
+        flashes = tuple(ev.flashes or ())
+        times = [r.t_ns for r in p.results.values() if r.status in ("ok", "late") and r.t_ns]
+        skew_us = (max(times) - min(times)) / 1e3 if len(times) > 1 else 0.0
+        self.skew.series.add(skew_us)
+        frames: dict[str, Any] = {}
+        for rig in self.rigs:
+            c_role, t_role = f"{rig.name}.colour", f"{rig.name}.tof"
+            c, t = p.results.get(c_role), p.results.get(t_role)
+            statuses = [self._note(c, c_role, p.index) if c_role in self.workers else "ok",
+                        self._note(t, t_role, p.index) if t_role in self.workers else "ok"]
+            status = max(statuses, key=_STATUS_RANK.__getitem__)
+            ch = rig.flash.channel
+            fired = bool(flashes[ch]) if ch < len(flashes) else False
+            rf = RigFrame(status=status, flash_fired=fired)
+            if c is not None and c.frame is not None:
+                rf.colour = c.frame.image
+            if t is not None and t.frame is not None:
+                rf.tof_distance, rf.tof_amplitude, rf.tof_header = t.frame.distance, t.frame.amplitude, t.frame.header
+            rf.t_ns = max([x.t_ns for x in (c, t) if x is not None and x.frame is not None], default=0)
+            frames[rig.name] = rf
+            if not fired and flashes:
+                self.event("warning", rig.name, f"trigger {p.index}: flash channel {ch} did not confirm")
+        depth = None
+        if "depthcam" in self.workers:
+            d = p.results.get("depthcam")
+            st = self._note(d, "depthcam", p.index)
+            depth = DepthRecord(status=st)
+            if d is not None and d.frame is not None:
+                f = d.frame
+                depth = DepthRecord(status=st, rgb=f.rgb, depth_mm=f.depth_mm, levels=f.levels,
+                                    frame_id=f.frame_id, t_device_us=f.t_device_us, t_ns=d.t_ns)
+        rec = TriggerRecord(index=p.index, t_monotonic_ns=p.fired.t_monotonic_ns, t_utc_ns=p.fired.t_utc_ns,
+                            controller_t_us=ev.t_us, position_mm=ev.ticks / self.ticks_per_mm, ticks=ev.ticks,
+                            skew_us=skew_us, late_ms=p.fired.late_ns / 1e6)
+        ok = self.submit(rec, frames, depth=depth)
+        with self._lock:
+            self.submitted += 1
+            if not ok:
+                self.refused += 1
+        if self.qr is not None and self.qr_rig:
+            c = p.results.get(f"{self.qr_rig}.colour")
+            if c is not None and c.frame is not None:
+                self.qr.offer(p.index, c.frame.image)
+
+    def health(self) -> dict[str, Any]:
+        return {role: {**w.health(), "frames": dict(self.frame_counts[role])} for role, w in self.workers.items()}
