@@ -171,6 +171,7 @@ class FakeDepthCamBackend(usb.backend.IBackend):
         self._message_starts: deque[bool] = deque()  # parallel: does this transfer start a message
         self._corrupt_next = False
         self._stall_until: float | None = None
+        self._slow_ready_at: float | None = None
         self._t0 = time.monotonic()
         self.index = 0  # next trigger/frame index
         self.pairs_served = 0
@@ -364,10 +365,15 @@ class FakeDepthCamBackend(usb.backend.IBackend):
                 raise pipe_error()
             while not self._queue:
                 self._wait_for_pair(deadline)
+            if self._message_starts[0] and self.faults.slow_s:
+                if self._slow_ready_at is None:
+                    self._slow_ready_at = time.monotonic() + self.faults.slow_s
+                self._wait_until(min(self._slow_ready_at, deadline), dev_handle)
+                if time.monotonic() < self._slow_ready_at:
+                    raise timeout_error()  # the message stays queued for the next read
+                self._slow_ready_at = None
             chunk = self._queue.popleft()
-            starts = self._message_starts.popleft()
-            if starts and self.faults.slow_s:
-                self._wait_until(time.monotonic() + self.faults.slow_s, dev_handle)
+            self._message_starts.popleft()
             if len(chunk) > len(buff):
                 self._queue.appendleft(chunk[len(buff):])
                 self._message_starts.appendleft(False)
