@@ -41,6 +41,7 @@ class Faults:
     corrupt: bool = False  # frames of the wrong shape
     slow_s: float = 0.0  # latency added to every grab()
     wrong_resolution: bool = False  # refuses to set the asked size (stays at 640x480)
+    wrong_pixel_format: bool = False  # refuses to change its FourCC (stays at the factory's ``fourcc``)
 
 
 def pattern_frame(index: int, rig: int = 0, shape: tuple[int, int, int] = SHAPE) -> np.ndarray:
@@ -87,6 +88,8 @@ class FakeColourCapture:
         if not self._open:
             return False
         if prop in (PROP_FRAME_WIDTH, PROP_FRAME_HEIGHT) and self.faults.wrong_resolution:
+            return False
+        if prop == PROP_FOURCC and self.faults.wrong_pixel_format:
             return False
         if prop not in self.props:
             return False
