@@ -132,10 +132,10 @@ class DeviceWorker:
             self.counts["busy"] += 1
             return Result(self.role, job.index, "missing", error="dequeued after its deadline")
         try:
-            if self.spec.kind == "tof":
-                if self.spec.offset_us:
-                    self.clock.sleep_until(job.fired_ns + self.spec.offset_us * 1000, self._stop)
-                self.device.trigger()
+            if self.spec.offset_us:  # ToF exposure stagger (see rigs.py)
+                self.clock.sleep_until(job.fired_ns + self.spec.offset_us * 1000, self._stop)
+            # Software trigger: ToF = MDAXMLTriggerImage, colour = latch the next frame, depth camera = soft trigger.
+            self.device.trigger()
             timeout = max(0.05, (job.hard_ns - self.clock.monotonic_ns()) / 1e9)
             frame = self.device.grab(timeout_s=timeout)
         except DeviceError as exc:

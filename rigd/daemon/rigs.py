@@ -49,33 +49,37 @@ def device_specs(cfg: TrolleyConfig) -> list[DeviceSpec]:
                           median_filter=t.median_filter, mean_filter=t.mean_filter),
             offset_us=tof_offset_us(t)))
     if cfg.depthcam is not None:
-        specs.append(DeviceSpec("depthcam", "depthcam", config=cfg.depthcam))
+        specs.append(DeviceSpec("depthcam", "depthcam", config=cfg.depthcam, settings={"trigger_mode": "software"}))
     return specs
 
 
-def default_factory(spec: DeviceSpec, timeout_s: float | None = None) -> Any:
-    """The real driver for ``spec`` (imports the driver package only when needed)."""
+def default_factory(spec: DeviceSpec, timeout_s: float | None = None, **extra: Any) -> Any:
+    """The real driver for ``spec`` (imports the driver package only when needed).
+
+    ``extra`` goes to the driver's constructor: ``capture_factory=`` for a colour camera,
+    ``backend=`` for the depth camera — how the demo and tests put fakes behind real drivers.
+    """
     c = spec.config
     if spec.kind == "controller":
         from drivers.trigger import TriggerController
 
-        return TriggerController(c.port, baud=c.baud, timeout_s=timeout_s or c.timeout_s, name=spec.role)
+        return TriggerController(c.port, baud=c.baud, timeout_s=timeout_s or c.timeout_s, name=spec.role, **extra)
     if spec.kind == "tof":
         from drivers.o3d201 import O3D201Camera
 
         return O3D201Camera(c.host, xmlrpc_port=c.xmlrpc_port, data_port=c.data_port,
-                            timeout_s=timeout_s or c.timeout_s, name=spec.role)
+                            timeout_s=timeout_s or c.timeout_s, name=spec.role, **extra)
     if spec.kind == "colour":
         from drivers.colour import ColourCamera
 
         return ColourCamera(c.device, width=c.width, height=c.height, pixel_format=c.pixel_format,
-                            exposure_us=c.exposure_us, timeout_s=timeout_s or 1.0, name=spec.role)
+                            exposure_us=c.exposure_us, timeout_s=timeout_s or 1.0, name=spec.role, **extra)
     if spec.kind == "depthcam":
         from drivers.depthcam import DepthCamera
 
         return DepthCamera(vid=c.vid, pid=c.pid, serial=c.serial, depth_offset_mm=c.depth_offset_mm,
                            depth_mm_per_level=c.depth_mm_per_level, timeout_s=timeout_s or c.timeout_s,
-                           name=spec.role)
+                           name=spec.role, **extra)
     raise ValueError(f"unknown device kind {spec.kind!r}")
 
 

@@ -148,6 +148,7 @@ class DistanceSource:
         self._last_ns = 0
 
     def begin(self) -> None:
+        self.controller.disarm()  # MODE is refused while armed (e.g. left armed by a crashed daemon)
         self.controller.set_distance_mode(self.interval_ticks)
         self.controller.arm()
         self._last_ns = self.clock.monotonic_ns()

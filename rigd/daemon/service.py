@@ -42,11 +42,11 @@ log = logging.getLogger("rigd.daemon")
 ROW_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
 
-def disk_free_mb(path: Path) -> float:
+def disk_free_bytes(path: Path) -> int:
     p = Path(path)
     while not p.exists() and p != p.parent:
         p = p.parent
-    return shutil.disk_usage(p).free / 2**20
+    return shutil.disk_usage(p).free
 
 
 class Daemon:
@@ -54,7 +54,7 @@ class Daemon:
                  devices: Mapping[str, Any] | None = None, clock: Clock = REAL_CLOCK,
                  session_dir: str | os.PathLike[str] | None = None,
                  writer_factory: Callable[..., Any] | None = None, writer_kwargs: Mapping[str, Any] | None = None,
-                 free_space_mb: Callable[[Path], float] | None = None,
+                 free_bytes: Callable[[Path], int] | None = None,
                  socket_path: str | os.PathLike[str] | None | bool = None, peer_policy: PeerPolicy | None = None,
                  notifier: Notifier | None = None, utc_ns: Callable[[], int] = time.time_ns,
                  late_grace_s: float | None = None, controller_failures_to_fault: int = 3,
@@ -64,9 +64,9 @@ class Daemon:
         self.session_dir = Path(session_dir) if session_dir is not None else Path(cfg.storage.directory)
         self._writer_factory = writer_factory
         self._writer_kwargs = dict(writer_kwargs or {})
-        self.free_space_mb = free_space_mb or disk_free_mb
-        if free_space_mb is not None:
-            self._writer_kwargs.setdefault("free_space_mb", free_space_mb)
+        self.free_bytes = free_bytes or disk_free_bytes
+        if free_bytes is not None:
+            self._writer_kwargs.setdefault("free_bytes", free_bytes)
         self.notifier = notifier or Notifier(address="")
         self.late_grace_s = late_grace_s
         self.failures_to_fault = controller_failures_to_fault
@@ -284,7 +284,7 @@ class Daemon:
                                "pid": os.getpid(), "uptime_s": round(time.monotonic() - self.started_mono, 1),
                                "devices": {r: {"up": r in self._up} for r in self.devices}}
         try:
-            out["disk_free_mb"] = round(self.free_space_mb(self.session_dir), 1)
+            out["disk_free_mb"] = round(self.free_bytes(self.session_dir) / 1e6, 1)
         except OSError as exc:
             out["disk_free_mb"] = None
             out["disk_error"] = str(exc)
@@ -363,7 +363,8 @@ class _Scan:
     # -- setup -------------------------------------------------------------------------------
     def prepare(self) -> None:
         d, cfg = self.d, self.d.cfg
-        free = d.free_space_mb(d.session_dir)
+        d.session_dir.mkdir(parents=True, exist_ok=True)
+        free = d.free_bytes(d.session_dir) / 1e6
         if free < cfg.storage.min_free_mb:
             raise CommandError(P.BAD_ARGS, f"only {free:.0f} MB free in {d.session_dir} "
                                            f"(storage.min_free_mb = {cfg.storage.min_free_mb}); free some space")
@@ -601,8 +602,9 @@ def _safe_identity(dev: Any) -> dict[str, Any]:
 
 
 def _writer_stopped(writer: Any) -> str:
+    """Why the writer stopped on its own (disk low, write error); "" while it runs or after a normal close."""
     why = getattr(writer, "stopped_reason", None)
-    if why:
+    if why and why != "closed":
         return str(why)
     return ""
 
