@@ -234,3 +234,25 @@ def write_label_pairs(directory, cam: CameraParams | None = None, board: BoardGe
         cv2.imwrite(str(name) + ".mask.png", mask, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         out.append(name)
     return out
+
+
+class SimBoardSource:
+    """A ``BoardCaptureSource`` rendering the board (the technician 'places' it with +-1 cm slop)."""
+
+    def __init__(self, params=None, board: BoardGeometry | None = None, seed: int = 0):
+        from rigd.sim.params import TrolleyParams
+
+        self.params = params or TrolleyParams()
+        self.board = board or BoardGeometry()
+        self.rng = np.random.default_rng(seed)
+        self._centres: dict = {}
+
+    def capture(self, rig: str, z_cm: float, shot: int):
+        cams = {r.name: r.camera for r in self.params.rigs}
+        if rig not in cams:
+            raise KeyError(rig)
+        key = (rig, z_cm)
+        if shot == 0 or key not in self._centres:
+            self._centres[key] = board_centre(self.params.baseline_cm, self.rng)
+        s = render_shot(cams[rig], self.board, z_cm, shot, self.params.baseline_cm, self._centres[key], self.rng)
+        return s.colour, s.tof_distance, s.tof_amplitude
