@@ -29,7 +29,7 @@ def texture_tile(seed: int) -> np.ndarray:
 
     rng = rng_for(seed, 99)
     tile = np.zeros((TILE, TILE), np.float32)
-    for sigma, weight in ((1.5, 0.5), (6.0, 0.8), (20.0, 0.7)):
+    for sigma, weight in ((2.5, 0.6), (8.0, 0.8), (24.0, 0.7)):
         n = rng.standard_normal((TILE, TILE)).astype(np.float32)
         pad = int(4 * sigma) + 1  # wrap-pad so the tile stays periodic
         n = cv2.GaussianBlur(np.pad(n, pad, mode="wrap"), (0, 0), sigma)[pad:-pad, pad:-pad]
@@ -55,13 +55,34 @@ def bank_noise(bank: np.ndarray, rng: np.random.Generator, shape) -> np.ndarray:
 
 
 def sample_tile(tile: np.ndarray, X, Y, off_x, off_y) -> np.ndarray:
-    """Nearest-texel lookup of world points (cm) with per-point integer texel offsets."""
-    ix = np.floor(X * TEXELS_PER_CM).astype(np.int32)
+    """Bilinear lookup of world points (cm) with per-point integer texel offsets.
+
+    Bilinear (not nearest) so a sub-pixel shift of the camera changes the
+    pixel values smoothly, as a real pixel's area integration does; nearest
+    sampling made stereo shifts lock to whole pixels.
+    """
+    fx = X * np.float32(TEXELS_PER_CM)
+    fy = Y * np.float32(TEXELS_PER_CM)
+    x0 = np.floor(fx)
+    y0 = np.floor(fy)
+    wx = fx - x0
+    wy = fy - y0
+    ix = x0.astype(np.int32)
     ix += off_x
     ix &= TILE - 1  # TILE is a power of two: & is a cheap, always-positive modulo
-    iy = np.floor(Y * TEXELS_PER_CM).astype(np.int32)
+    ix1 = ix + 1
+    ix1 &= TILE - 1
+    iy = y0.astype(np.int32)
     iy += off_y
     iy &= TILE - 1
+    iy1 = iy + 1
+    iy1 &= TILE - 1
     iy *= TILE
-    iy += ix
-    return tile.ravel()[iy]
+    iy1 *= TILE
+    flat = tile.ravel()
+    top = np.take(flat, iy + ix)
+    top += wx * (np.take(flat, iy + ix1) - top)
+    bot = np.take(flat, iy1 + ix)
+    bot += wx * (np.take(flat, iy1 + ix1) - bot)
+    top += wy * (bot - top)
+    return top
