@@ -8,7 +8,7 @@ import pytest
 from drivers import tagging
 from drivers.colour import ColourCamera
 from drivers.colour.fake import FakeCaptureFactory, FakeColourCapture, Faults, pattern_frame
-from drivers.errors import DeviceNotFound
+from drivers.errors import DeviceDisconnected, DeviceNotFound
 
 
 def test_capture_interface_serves_bgr_with_tag():
@@ -48,3 +48,13 @@ def test_real_v4l2_path_reports_not_found():
     # No /dev/video* on these machines: real OpenCV V4L2 must fail cleanly, not hang.
     with pytest.raises(DeviceNotFound, match="V4L2"):
         ColourCamera("/dev/video97").open()
+
+
+def test_capture_backend_exception_becomes_a_device_error():
+    class Exploding(FakeColourCapture):
+        def grab(self):
+            raise RuntimeError("VIDIOC_DQBUF: No such device")
+
+    with ColourCamera(0, capture_factory=lambda dev, api: Exploding()) as cam:
+        with pytest.raises(DeviceDisconnected, match="VIDIOC_DQBUF"):
+            cam.grab()

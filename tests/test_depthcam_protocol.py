@@ -165,3 +165,17 @@ def test_split_transfers_and_descriptors():
     s = P.string_descriptor("FM810")
     assert s[0] == len(s) == 12 and s[1] == 3 and s[2:].decode("utf-16-le") == "FM810"
     assert P.langid_descriptor() == bytes([4, 3, 0x09, 0x04])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=120))
+def test_fuzz_single_message_parsers(data):
+    for blob in (data, P.FRAME_MAGIC + data, P.INFO_MAGIC + data):
+        for parse in (P.parse_header, P.decode_frame, P.Info.unpack):
+            try:
+                parse(blob)
+            except ProtocolError as exc:
+                assert exc.offset is not None and 0 <= exc.offset <= len(blob)
+        a = P.FrameAssembler()
+        a.feed(blob)
+        _drain(a)

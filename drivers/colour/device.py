@@ -147,7 +147,10 @@ class ColourCamera:
         with self._lock:
             if self._cap is not None:
                 return self
-            cap = self._new_capture()
+            try:
+                cap = self._new_capture()
+            except Exception as exc:  # noqa: BLE001 - cv2.error for an unusable device argument
+                raise DeviceNotFound(f"cannot open {self._target!r}: {exc}", device=self.name) from exc
             if not cap.isOpened():
                 try:
                     cap.release()
@@ -237,8 +240,10 @@ class ColourCamera:
         if not job.done.wait(timeout):
             self._stuck = job
             raise DeviceTimeout(f"{what}: no frame within {timeout:.3g} s", device=self.name)
-        if job.error is not None:
+        if isinstance(job.error, DeviceError):
             raise job.error
+        if job.error is not None:  # cv2.error and the like from inside the capture backend
+            raise DeviceDisconnected(f"{what}: capture failed ({job.error})", device=self.name) from job.error
         return job.result
 
     def _latch(self) -> tuple[bool, int]:
@@ -247,6 +252,8 @@ class ColourCamera:
 
     def trigger(self) -> None:
         """Software trigger: latch the next frame now (``VideoCapture.grab()`` on the worker).
+
+        One latch at a time: a second ``trigger()`` before ``grab()`` is ignored.
 
         With the camera's external trigger line wired to the flash controller
         there is nothing to call: the camera exposes on the edge and

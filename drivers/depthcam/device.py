@@ -137,6 +137,8 @@ class DepthCamera:
         except usb.core.NoBackendError:
             raise DeviceNotFound("no USB backend: install libusb-1.0 (apt-get install libusb-1.0-0)",
                                  device=self.name) from None
+        except usb.core.USBError as exc:
+            raise self._translate(exc, "find") from None
         if dev is None:
             extra = f"; {problems[0]}" if problems else ""
             raise DeviceNotFound(

@@ -101,7 +101,7 @@ def register_probe(probe_app: typer.Typer) -> None:
                 frame = cam.grab(timeout)
         except DeviceError as exc:
             hint = _CHECK.get(type(exc).__name__, "check the cable and VID:PID")
-            typer.echo(f"rigd: depthcam {v:04x}:{p:04x}: {exc}{'; ' + hint if hint else ''}", err=True)
+            typer.echo(f"rigd: {exc}{'; ' + hint if hint else ''}", err=True)
             raise typer.Exit(1) from None
         doc = {"identity": {**ident.as_dict(), "fake": fake}, "frame": _summary(frame)}
         if as_json:
