@@ -129,6 +129,7 @@ class ColourCamera:
         self._armed = False
         self.seq = 0
         self.backend_name = ""
+        self.exposure_readback_us: float | None = None  # None for image sequences
         self.stale_frames = 0  # frames that arrived after their grab() had timed out (discarded)
 
     # --- open / configure ------------------------------------------------------------------------
@@ -197,13 +198,15 @@ class ColourCamera:
         self._cap.set(PROP_EXPOSURE, max(1, round(self.exposure_us / V4L2_EXPOSURE_UNIT_US)))
         if self.gain is not None:
             self._cap.set(PROP_GAIN, self.gain)
+        # Read back now, not in identity(): get() while the worker is blocked in grab() is not safe on V4L2.
+        self.exposure_readback_us = float(self._cap.get(PROP_EXPOSURE)) * V4L2_EXPOSURE_UNIT_US
 
     def identity(self) -> Identity:
-        cap = self._require()
+        self._require()
         return Identity(kind=self.kind, model=f"OpenCV {self.backend_name}", serial=str(self.device),
                         extra={"width": self.width, "height": self.height, "pixel_format": self.pixel_format,
                                "exposure_us": self.exposure_us,
-                               "exposure_readback": float(cap.get(PROP_EXPOSURE)) * V4L2_EXPOSURE_UNIT_US,
+                               "exposure_readback": self.exposure_readback_us,
                                "image_sequence": self.is_image_sequence})
 
     def configure(self, *, exposure_us: int | None = None, gain: float | None = None,
