@@ -46,6 +46,7 @@ def _register_all() -> None:
         calibrate_cmd,
         config_cmd,
         daemon_cmd,
+        demo_cmd,
         devices_cmd,
         fake_cmd,
         qr_cmd,
@@ -62,6 +63,7 @@ def _register_all() -> None:
         qr_cmd,
         calibrate_cmd,
         daemon_cmd,
+        demo_cmd,
     ):
         mod.register(app)
 

@@ -1,0 +1,38 @@
+"""`rigd demo`: a complete simulated scan on the built-in fake trolley."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def demo(
+    out: Path = typer.Option(None, "--out", "-o", help="Where the session, socket and preview go "
+                                                        "(default: a new temporary directory)."),
+    triggers: int = typer.Option(20, "--triggers", "-n", min=2, max=2000, help="Triggers to scan (5 cm apart)."),
+    seed: int = typer.Option(1, "--seed", help="Simulator seed: the same seed gives the same row."),
+    speed: float = typer.Option(250.0, "--speed-mm-s", min=10.0, max=5000.0, help="Simulated trolley speed."),
+    depthcam: bool = typer.Option(True, "--depthcam/--no-depthcam", help="Include the USB RGB-D camera."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Start the fake trolley, scan a simulated row through the real daemon and drivers, print what it captured.
+
+    All devices are fakes on real endpoints (loopback TCP, a pseudo-terminal, a pyusb
+    backend) fed by the simulator. Exit 0 when every frame arrived and the plants
+    decoded match the simulator's truth, 1 otherwise.
+    """
+    from rigd.demo.run import run_demo
+
+    s = run_demo(out, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam)
+    typer.echo(json.dumps(s.as_dict(), indent=2) if json_out else s.text())
+    bad = s.problems or any(c["ok"] != s.triggers for c in s.rigs.values())
+    bad = bad or sorted(s.plant_ids) != sorted(s.plants_truth)
+    if bad:
+        typer.echo("rigd demo: the scan did not match the simulator's truth (see above)", err=True)
+        raise typer.Exit(1)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("demo")(demo)

@@ -1,0 +1,193 @@
+"""`rigd demo`: a complete simulated scan through the real daemon, drivers and session writer.
+
+1. render a greenhouse row with the simulator (progress bar on stderr);
+2. start the fake trolley (controller on a pty, O3D201s on loopback TCP, colour
+   cameras behind the OpenCV capture interface, depth camera as a pyusb backend);
+3. start the daemon with its control socket, start a scan over the socket, let
+   the controller fire every 5 cm until the row is scanned, stop over the socket;
+4. read the session back and compare what it holds with the simulator's truth.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rigd.errors import UserError
+
+
+@dataclass
+class DemoSummary:
+    session: Path
+    triggers: int
+    rigs: dict[str, dict[str, int]]
+    depthcam: dict[str, int] | None
+    plants: list[dict[str, Any]]
+    plants_truth: list[str]
+    events: dict[str, int]
+    positions_mm: list[float]
+    scan_s: float
+    render_s: float
+    preview: Path | None = None
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def plant_ids(self) -> list[str]:
+        return [p["plant_id"] for p in self.plants]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"session": str(self.session), "triggers": self.triggers, "rigs": self.rigs,
+                "depthcam": self.depthcam, "plants": self.plants, "plants_truth": self.plants_truth,
+                "events": self.events, "scan_s": round(self.scan_s, 2), "render_s": round(self.render_s, 2),
+                "preview": str(self.preview) if self.preview else None, "problems": self.problems}
+
+    def text(self) -> str:
+        lines = [f"session   {self.session}",
+                 f"triggers  {self.triggers} in {self.scan_s:.1f} s "
+                 f"({self.triggers / self.scan_s if self.scan_s else 0:.1f} Hz), "
+                 f"positions {self.positions_mm[0]:.0f} … {self.positions_mm[-1]:.0f} mm"
+                 if self.positions_mm else f"triggers  {self.triggers}"]
+        for name, c in self.rigs.items():
+            lines.append(f"{name:9} frames ok {c['ok']:3d}  late {c['late']:2d}  missing {c['missing']:2d}  "
+                         f"corrupt {c['corrupt']:2d}")
+        if self.depthcam is not None:
+            c = self.depthcam
+            lines.append(f"depthcam  frames ok {c['ok']:3d}  missing {c['missing']:2d}")
+        lines.append(f"plants    {len(self.plants)} decoded, {len(self.plants_truth)} labels in view (truth)")
+        truth = set(self.plants_truth)
+        for p in self.plants:
+            mark = "ok" if p["plant_id"] in truth else ("unknown" if p["plant_id"].startswith("unknown")
+                                                          else "NOT IN TRUTH")
+            lines.append(f"  {p['plant_id']:18} triggers {p['first_trigger']:3d}–{p['last_trigger']:3d}  "
+                         f"decodes {p['decode_count']:3d}  [{mark}]")
+        missed = [t for t in self.plants_truth if t not in self.plant_ids]
+        if missed:
+            lines.append(f"  missed: {', '.join(missed)}")
+        lines.append("events    " + ", ".join(f"{k} {v}" for k, v in sorted(self.events.items())))
+        if self.preview:
+            lines.append(f"preview   {self.preview}")
+        for p in self.problems:
+            lines.append(f"PROBLEM   {p}")
+        return "\n".join(lines)
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    # disable=None: a bar on a terminal, nothing when stderr is a pipe or a log.
+    return tqdm(total=total, desc=desc, unit="trigger", file=sys.stderr, leave=False, disable=None)
+
+
+def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, speed_mm_s: float = 250.0,
+             depthcam: bool = True, row: str = "DEMO-R1", preview: bool = True,
+             timeout_s: float | None = None, quiet: bool = False) -> DemoSummary:
+    from rigd.daemon.client import Client
+    from rigd.daemon.service import Daemon
+    from rigd.demo.bank import FrameBank
+    from rigd.demo.trolley import FakeTrolley
+
+    if triggers < 2:
+        raise UserError(f"--triggers must be at least 2 (got {triggers})")
+    out = Path(out) if out else Path(tempfile.mkdtemp(prefix="rigd-demo-"))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create the output directory {out}: {exc.strerror}") from None
+
+    t0 = time.monotonic()
+    # A couple of spare renders: the scan may take a trigger or two more while it is being stopped.
+    n_render = triggers + 2
+    bar = None if quiet else _progress(n_render, "rendering the row")
+    bank = FrameBank(seed, n_render, depthcam=depthcam, progress=(lambda i: bar.update(1)) if bar else None)
+    if bar:
+        bar.close()
+    render_s = time.monotonic() - t0
+
+    trolley = FakeTrolley(bank, out, speed_mm_s=speed_mm_s, depthcam=depthcam).start()
+    daemon = Daemon(trolley.cfg, device_factory=trolley.factory, session_dir=out / "sessions",
+                    socket_path=out / "rigd.sock")
+    problems: list[str] = []
+    try:
+        daemon.start()
+        client = Client(out / "rigd.sock", timeout_s=60.0)
+        t_scan = time.monotonic()
+        started = client.call("scan.start", row=row, operator="demo", note=f"simulated row, seed {seed}")
+        limit = timeout_s or max(60.0, triggers * 2.0)
+        bar = None if quiet else _progress(triggers, "scanning")
+        done = 0
+        end = time.monotonic() + limit
+        while True:
+            st = client.call("status")
+            n = int(st.get("triggers") or 0)
+            if bar:
+                bar.update(max(0, min(n, triggers) - done))
+            done = max(done, min(n, triggers))
+            if n >= triggers or st.get("state") not in ("scanning", "starting", "paused"):
+                break
+            if time.monotonic() > end:
+                problems.append(f"only {n} of {triggers} triggers within {limit:.0f} s")
+                break
+            time.sleep(0.05)  # polling interval of the status display, not synchronisation
+        if bar:
+            bar.close()
+        stopped = client.call("scan.stop") if st.get("state") in ("scanning", "paused") else {}
+        scan_s = time.monotonic() - t_scan
+        if st.get("state") == "fault":
+            problems.append(f"daemon fault: {st.get('reason')}")
+    finally:
+        daemon.stop()
+        trolley.stop()
+    session = Path((stopped or {}).get("session") or started.get("session", ""))
+    if not session.exists():
+        # the writer renames <id>.h5.partial to <id>.h5 at close
+        finals = sorted((out / "sessions").glob("*.h5"))
+        if finals:
+            session = finals[-1]
+    summary = summarise(session, bank, scan_s=scan_s, render_s=render_s, problems=problems)
+    if preview:
+        try:
+            from rigd.session.preview import write_preview
+
+            p = out / "preview.png"
+            write_preview(session, p)
+            summary.preview = p
+        except ImportError:
+            pass
+    return summary
+
+
+def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, problems: list[str]) -> DemoSummary:
+    from rigd.session import open_session
+    from rigd.session.layout import STATUS_NAMES
+
+    with open_session(session) as r:
+        n = r.n_triggers
+        rigs = {name: _count(r.rig(name).status, STATUS_NAMES) for name in bank.rig_names}
+        depth = _count(r.depthcam.status, STATUS_NAMES) if r.depthcam is not None else None
+        plants = [{"plant_id": _text(p["plant_id"]), "rig": _text(p["rig"]),
+                   "first_trigger": int(p["first_trigger"]), "last_trigger": int(p["last_trigger"]),
+                   "decode_count": int(p["decode_count"])} for p in r.plants]
+        plants.sort(key=lambda p: p["first_trigger"])
+        events: dict[str, int] = {}
+        for e in r.event_list():
+            events[e["level"]] = events.get(e["level"], 0) + 1
+        positions = [float(x) for x in r.triggers["position_mm"]]
+    return DemoSummary(session=session, triggers=n, rigs=rigs, depthcam=depth, plants=plants,
+                       plants_truth=bank.plants_seen(n), events=events, positions_mm=positions,
+                       scan_s=scan_s, render_s=render_s, problems=problems)
+
+
+def _text(v: Any) -> str:
+    return v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v)
+
+
+def _count(status, names: dict[int, str]) -> dict[str, int]:
+    c = {"ok": 0, "late": 0, "missing": 0, "corrupt": 0}
+    for code in status:
+        key = names.get(int(code), f"code{int(code)}")
+        c[key] = c.get(key, 0) + 1
+    return c
