@@ -84,6 +84,12 @@ class TriggerController:
         assert isinstance(res, P.Ack)
         return res
 
+    def command(self, verb: str, *args: object, timeout_s: float | None = None) -> P.Ack:
+        """Send any protocol command and return its ``OK`` (diagnostics; prefer the named methods)."""
+        if verb == "FIRE":
+            raise ValueError("use fire() for FIRE")
+        return self._request(verb, *args, timeout_s=timeout_s)
+
     def _identify(self) -> Identity:
         reply = P.parse_identity(self._request("ID?"))
         self._flash_count = reply.flashes

@@ -12,11 +12,14 @@ may be changed while it runs.
 from __future__ import annotations
 
 import bisect
+import fcntl
 import math
 import os
 import pty
 import random
 import select
+import struct
+import termios
 import threading
 import time
 import tty
@@ -177,6 +180,21 @@ class FakeController:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    def _drain_then_close(self) -> None:
+        # Let the lines already sent reach the reader first (bounded), then pull the cable:
+        # closing the master discards whatever still sits in the pty.
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end and not self._stop.is_set():
+            self._flush()
+            try:
+                pending = struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0]
+            except OSError:
+                break
+            if not self._out and pending == 0:
+                break
+            self._stop.wait(0.002)
+        self._close_fds()
+
     def _close_fds(self) -> None:
         with self._lock:
             for fd in (self._master, self._slave):
@@ -314,7 +332,7 @@ class FakeController:
         self.sent_events.append(ev)
         f = self.faults
         if f.drop_after_events is not None and self.events_sent >= f.drop_after_events:
-            self._close_fds()  # cable pulled: the driver's read() fails
+            self._drain_then_close()  # cable pulled: the driver's read() fails
         return seq
 
     # --- commands --------------------------------------------------------------------------------
@@ -327,7 +345,7 @@ class FakeController:
             head = line.split(b" ", 1)[0]
             seq = int(head) if head.isdigit() and int(head) < P.SEQ_MOD else None
             text = str(exc).split(" (")[0]
-            code = P.E_CHECKSUM if "checksum" in text else (P.E_UNKNOWN if "unknown command" in text else P.E_SYNTAX)
+            code = P.E_CHECKSUM if "checksum mismatch" in text else (P.E_UNKNOWN if "unknown command" in text else P.E_SYNTAX)
             self._reply_err(seq, code, P.ERROR_NAMES[code])
             return
         if self.faults.slow_s:

@@ -165,6 +165,7 @@ class Replay:
             fake._reply_err(cmd.seq, reply.code, reply.text)
             return
         assert isinstance(reply, P.Ack)
+        now = fake.now_us()  # before the reply: once it is out, the host may move the clock on
         fake._ok(cmd, *reply.args)
         if cmd.verb == "FIRE" and reply.args:
             t = self._trig_index(k, int(reply.args[0]))
@@ -172,9 +173,10 @@ class Replay:
                 self._emit(fake, t)
         elif cmd.verb == "ARM":
             t_ref = self.recs[k].t_ns
-            now = fake.now_us()
-            end = next((i for i in range(k + 1, len(self.msgs)) if isinstance(self.msgs[i], P.Command)
-                        and self.msgs[i].verb in ("DISARM", "RESET")), len(self.msgs))
+            # Armed lines run until the reply to the next DISARM/RESET (a TRIG may cross the command).
+            stop = next((i for i in range(k + 1, len(self.msgs)) if isinstance(self.msgs[i], P.Command)
+                         and self.msgs[i].verb in ("DISARM", "RESET")), None)
+            end = len(self.msgs) if stop is None else (self._reply_index(stop, self.msgs[stop].seq) or len(self.msgs))
             fake._scheduled = [(now + (self.recs[i].t_ns - t_ref) // 1000, i) for i in range(k + 1, end)
                                if isinstance(self.msgs[i], (P.TrigEvent, P.DeviceEvent)) and i not in self.claimed]
         elif cmd.verb in ("DISARM", "RESET"):

@@ -161,13 +161,13 @@ class SerialTransport:
             raise DeviceDisconnected("port not open", device=self.name)
         try:
             with self._write_lock:
+                if self.tap and data.strip():  # before the write, so a log never shows a reply first
+                    self.tap("h2d", data.rstrip(b"\n"), time.monotonic_ns())
                 ser.write(data)
         except serial.SerialTimeoutException as exc:
             raise DeviceTimeout(f"write to {self.port} timed out", device=self.name) from exc
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             raise DeviceDisconnected(f"write to {self.port} failed: {exc}", device=self.name) from exc
-        if self.tap and data.strip():
-            self.tap("h2d", data.rstrip(b"\n"), time.monotonic_ns())
 
     # --- events ----------------------------------------------------------------------------------
     def next_event(self, timeout_s: float) -> Received | None:
