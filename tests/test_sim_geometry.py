@@ -6,7 +6,7 @@ import pytest
 from calibration.models import ColourModel, ToFModel
 from rigd.sim.mesh import Kind, triangle_areas
 from rigd.sim.params import CameraParams, RigParams, TrolleyParams
-from rigd.sim.render import render_colour, render_rig, render_tof
+from rigd.sim.render import colour_camera, render_colour, render_rig, render_tof, surface
 from rigd.sim.scene import Scene
 
 # non-default truth so a renderer that ignores a parameter fails
@@ -41,7 +41,7 @@ def test_colour_marker_lands_where_eqs_1_2_say():
         for X, Y, Z in _marker_points(5, rng, h, shift, 640, 240, CAM.f):
             scene = Scene.empty(TROLLEY)
             scene.add_marker((X, Y, Z), size_cm=0.8)
-            _, sf = render_colour(scene, rig, trig, noise=False)
+            sf = surface(scene, colour_camera(scene, rig, trig))  # geometry only, no shading
             cx, cy = _centroid(sf.kind == Kind.MARKER)
             ex, ey = model.project(X, Y + h, Z, shift_cm=shift)  # camera-local Y = Y - (-h)
             errs.append((cx - ex, cy - ey))
