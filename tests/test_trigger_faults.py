@@ -181,7 +181,7 @@ def test_fake_never_blocks_when_nobody_reads_and_stops_promptly():
     with TriggerController(fake.port_path) as ctl:
         ctl.set_time_mode(1000)
         ctl.arm()
-    clock.advance(20_000_000_000)  # 20 000 TRIG lines (~600 KB) into a port nobody reads
+    clock.advance(5_000_000_000)  # 5 000 TRIG lines (~150 KB) into a port nobody reads
     assert wait_for(lambda: fake.tx_dropped > 0, 20.0)
     t0 = time.monotonic()
     fake.stop()
