@@ -90,6 +90,10 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
     from rigd.demo.bank import FrameBank
     from rigd.demo.trolley import FakeTrolley
 
+    import logging
+
+    # Per-frame events are counted in the summary and kept in the session, not echoed as they happen.
+    logging.getLogger("rigd").setLevel(logging.ERROR)
     if triggers < 2:
         raise UserError(f"--triggers must be at least 2 (got {triggers})")
     out = Path(out) if out else Path(tempfile.mkdtemp(prefix="rigd-demo-"))

@@ -31,6 +31,8 @@ class FakeTrolley:
     interval_mm: float = 50.0
     depthcam: bool = True
     queue_size: int = 64
+    # None = distance mode every interval_mm; or e.g. {"mode": "time", "interval_s": 0.1}
+    trigger: dict[str, Any] | None = None
     controller: FakeController | None = None
     tofs: list[FakeO3D201] = field(default_factory=list)
     colours: list[FakeCaptureFactory] = field(default_factory=list)
@@ -62,7 +64,8 @@ class FakeTrolley:
             "trolley": "spy-see (simulated)",
             "rigs": rigs,
             "controller": {"port": controller_port, "timeout_s": 1.0},
-            "trigger": {"mode": "distance", "interval_mm": self.interval_mm, "ticks_per_mm": TICKS_PER_MM},
+            "trigger": self.trigger or {"mode": "distance", "interval_mm": self.interval_mm,
+                                        "ticks_per_mm": TICKS_PER_MM},
             "storage": {"directory": str(self.workdir / "sessions"), "min_free_mb": 64,
                         "queue_size": self.queue_size},
             "control": {"socket": str(self.workdir / "rigd.sock"), "group": None},

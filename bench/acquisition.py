@@ -1,0 +1,112 @@
+#!/usr/bin/env python3
+"""Acquisition benchmark on the built-in fake trolley (real daemon, real drivers, real writer).
+
+Phase 1, "as fast as it will go": time mode with a 1 ms interval, so the trigger loop
+fires as soon as the previous trigger is handed on; the sustained rate is triggers /
+span of their monotonic times. A run counts only if the writer dropped nothing and
+every frame of every rig arrived: otherwise it is repeated at 85 % of the rate at
+which frames did arrive, until a run is clean (the rate reported is that run's).
+
+Phase 2: time mode at 10 Hz; trigger lateness against the absolute monotonic grid,
+p50 / p99 / max in ms, from the session's /triggers table.
+
+Last line: rate_hz=<x> drops=<n> p99_ms=<y>
+
+Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rigd.daemon.client import Client  # noqa: E402
+from rigd.daemon.service import Daemon  # noqa: E402
+from rigd.demo.bank import FrameBank  # noqa: E402
+from rigd.demo.trolley import FakeTrolley  # noqa: E402
+from rigd.session import open_session  # noqa: E402
+
+
+def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue_size: int = 256) -> dict:
+    workdir.mkdir(parents=True, exist_ok=True)
+    trolley = FakeTrolley(bank, workdir, depthcam=True, queue_size=queue_size,
+                          trigger={"mode": "time", "interval_s": interval_s}).start()
+    daemon = Daemon(trolley.cfg, device_factory=trolley.factory, session_dir=workdir / "sessions",
+                    socket_path=workdir / "rigd.sock", qr=True)
+    try:
+        daemon.start()
+        c = Client(workdir / "rigd.sock", timeout_s=60)
+        c.call("scan.start", row="BENCH", operator="bench")
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            time.sleep(0.25)  # the benchmark's own clock, not synchronisation
+            st = c.call("status")
+            if st["state"] not in ("scanning", "starting"):
+                break
+        st = c.call("status")
+        res = c.call("scan.stop")
+        wall = time.monotonic() - t0
+    finally:
+        daemon.stop()
+        trolley.stop()
+    session = Path(res.get("session") or sorted((workdir / "sessions").glob("*.h5"))[-1])
+    with open_session(session) as r:
+        n = r.n_triggers
+        trig = r.triggers
+        t = trig["t_monotonic_ns"].astype(np.int64)
+        late = trig["late_ms"].astype(float) if "late_ms" in trig.dtype.names else np.zeros(n)
+        missing = {name: int(np.count_nonzero(r.rig(name).status != 0)) for name in r.rigs}
+    span = (t[-1] - t[0]) / 1e9 if n > 1 else wall
+    return {"triggers": n, "rate_hz": (n - 1) / span if n > 1 else 0.0, "drops": int(st.get("dropped") or 0),
+            "late_ms": late, "missing": missing, "session": session, "wall_s": wall}
+
+
+def main() -> int:
+    import logging
+
+    logging.getLogger("rigd").setLevel(logging.ERROR)  # per-frame events go to the session, not the screen
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--hz", type=float, default=10.0)
+    ap.add_argument("--out", type=Path, default=None, help="work directory (default: temporary, removed)")
+    args = ap.parse_args()
+    work = args.out or Path(tempfile.mkdtemp(prefix="rigd-bench-acq-"))
+    try:
+        print("rendering 8 simulated triggers for the fakes to serve …", file=sys.stderr)
+        bank = FrameBank(1, 8, depthcam=True)
+        interval = 0.001
+        for attempt in range(8):
+            r = run(bank, work / f"fast{attempt}", interval, args.seconds)
+            print(f"fast run {attempt}: interval {interval * 1e3:.1f} ms -> {r['rate_hz']:.2f} Hz sustained over "
+                  f"{r['triggers']} triggers, drops {r['drops']}, frames not ok {r['missing']}")
+            shutil.rmtree(work / f"fast{attempt}", ignore_errors=True)
+            worst = max(r["missing"].values()) if r["missing"] else 0
+            if r["drops"] == 0 and worst == 0:
+                break
+            complete = r["rate_hz"] * (1 - worst / max(1, r["triggers"]))
+            interval = 1.0 / (0.85 * max(complete, 0.5))
+        fast = r
+        t = run(bank, work / "timed", 1.0 / args.hz, args.seconds)
+        lat = t["late_ms"]
+        p50, p99, mx = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99)), float(lat.max())) \
+            if lat.size else (float("nan"),) * 3
+        print(f"time mode {args.hz:g} Hz: {t['triggers']} triggers at {t['rate_hz']:.3f} Hz, drops {t['drops']}, "
+              f"lateness p50 {p50:.2f} ms  p99 {p99:.2f} ms  max {mx:.2f} ms, frames not ok {t['missing']}")
+        print(f"rate_hz={fast['rate_hz']:.2f} drops={fast['drops']} p99_ms={p99:.2f}")
+    finally:
+        if args.out is None:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
