@@ -73,3 +73,46 @@ def test_sim_source_keeps_the_board_still_between_shots():
     d = 5.0 * 1100.0 / 70.0
     # every shot-1 tile sits d to the left of a shot-0 tile
     assert b1 and all(min(abs(x0 - x1 - d) + abs(y0 - y1) for y0, x0 in b0) < 0.3 for y1, x1 in b1)
+
+
+def test_live_source_over_the_driver_fakes(tmp_path):
+    """LiveBoardSource drives the real drivers; the fakes serve the simulated board on their wire protocols."""
+    from calibration.workflow import LiveBoardSource
+    from drivers.colour import ColourCamera
+    from drivers.colour.fake import FakeCaptureFactory
+    from drivers.o3d201 import O3D201Camera
+    from drivers.o3d201.fake import FakeO3D201
+
+    sim = SimBoardSource(seed=4)
+    scene = {}
+    fake_tof = FakeO3D201(source=lambda i: (scene["shot"][1], scene["shot"][2])).start()
+    colour = ColourCamera(0, capture_factory=FakeCaptureFactory(source=lambda i: scene["shot"][0]), name="c")
+    tof = O3D201Camera("127.0.0.1", xmlrpc_port=fake_tof.xmlrpc_port, data_port=fake_tof.data_port, name="t")
+    try:
+        colour.open()
+        tof.open()
+        tof.configure(trigger_mode="software")
+        colour.arm()
+        tof.arm()
+        live = LiveBoardSource({"rig0": (colour, tof)})
+
+        class BoardInFrontOfFakes:
+            def capture(self, rig, z_cm, shot):
+                scene["shot"] = sim.capture(rig, z_cm, shot)  # what the cameras would see now
+                got = live.capture(rig, z_cm, shot)
+                assert np.array_equal(got[1][:48], scene["shot"][1][:48])  # ToF distances intact on the wire
+                return got
+
+        w = CaptureWriter(tmp_path / "L", BoardGeometry(), 5.0, "live", [50.0, 75.0, 100.0])
+        run_capture(BoardInFrontOfFakes(), ["rig0"], [50.0, 75.0, 100.0], w, load_classifier(),
+                    ask=lambda q: "", say=lambda m: None, auto=True)
+    finally:
+        tof.close()
+        colour.close()
+        fake_tof.stop()
+    p = run_cli("calibrate", "solve", str(tmp_path / "L"), "-o", str(tmp_path / "c.json"), "--json")
+    assert p.returncode == 0, p.stderr
+    import json
+
+    r = json.loads(p.stdout)["rigs"]["rig0"]
+    assert abs(r["f"] / 1100.0 - 1) < 0.005 and abs(r["x0_cm"] - 2.0) < 0.5
