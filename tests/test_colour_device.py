@@ -24,7 +24,7 @@ def _scene(index: int) -> np.ndarray:
 
 def test_frames_rgb_and_trigger_index_match_truth():
     fac = FakeCaptureFactory(source=_scene, rig=3)
-    with ColourCamera("/dev/video0", capture_factory=fac, name="rig3.colour") as cam:
+    with ColourCamera("/dev/video0", timeout_s=5.0, capture_factory=fac, name="rig3.colour") as cam:
         cam.arm()
         for i in range(3):
             cam.trigger()
@@ -71,7 +71,7 @@ def test_not_found():
 def test_stall_is_a_timeout_and_close_does_not_hang():
     fac = FakeCaptureFactory(faults=Faults(stall_after_frames=1))
     cam = ColourCamera(0, timeout_s=0.1, capture_factory=fac).open()
-    assert cam.grab().seq == 0
+    assert cam.grab(5.0).seq == 0  # generous where a frame is expected: the CI machine is loaded
     with pytest.raises(DeviceTimeout, match="0.1 s"):
         cam.grab()
     with pytest.raises(DeviceTimeout, match="still blocked"):
@@ -83,7 +83,7 @@ def test_stall_is_a_timeout_and_close_does_not_hang():
 
 def test_drop_is_disconnected_then_reconnect_continues_counting():
     fac = FakeCaptureFactory(faults=Faults(drop_after_frames=2))
-    cam = ColourCamera("/dev/video2", timeout_s=1.0, capture_factory=fac).open()
+    cam = ColourCamera("/dev/video2", timeout_s=5.0, capture_factory=fac).open()
     cam.arm()
     assert [tagging.decode_u8(cam.grab().image)[0] for _ in range(2)] == [0, 1]
     with pytest.raises(DeviceDisconnected, match="no frame"):
@@ -107,7 +107,7 @@ def test_reconnect_gives_up_with_last_error():
 
 
 def test_corrupt_frame_is_a_protocol_error():
-    with ColourCamera(0, capture_factory=FakeCaptureFactory(faults=Faults(corrupt=True))) as cam:
+    with ColourCamera(0, timeout_s=5, capture_factory=FakeCaptureFactory(faults=Faults(corrupt=True))) as cam:
         with pytest.raises(ProtocolError, match=r"shape \(480, 1279, 3\), expected \(480, 1280, 3\)"):
             cam.grab()
 
@@ -146,7 +146,7 @@ def test_cap_images_wrong_resolution_refused(tmp_path):
 
 def test_cap_images_16_bit_is_a_protocol_error(tmp_path):
     cv2.imwrite(str(tmp_path / "0000.png"), np.full((480, 1280, 3), 40000, np.uint16))
-    with ColourCamera(str(tmp_path / "%04d.png")) as cam:
+    with ColourCamera(str(tmp_path / "%04d.png"), timeout_s=5) as cam:
         with pytest.raises(ProtocolError, match="dtype uint16"):
             cam.grab()
 

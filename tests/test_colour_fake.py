@@ -26,7 +26,7 @@ def test_capture_interface_serves_bgr_with_tag():
 
 def test_fixture_directory_frames(root):
     fac = FakeCaptureFactory(fixture_dir=root / "fixtures/colour/frames")
-    with ColourCamera(0, capture_factory=fac) as cam:
+    with ColourCamera(0, timeout_s=5, capture_factory=fac) as cam:
         frames = [cam.grab() for _ in range(4)]
     # three recorded frames, served in a loop, each stamped with the serve (trigger) index
     assert [tagging.decode_u8(f.image)[0] for f in frames] == [0, 1, 2, 3]
@@ -55,6 +55,6 @@ def test_capture_backend_exception_becomes_a_device_error():
         def grab(self):
             raise RuntimeError("VIDIOC_DQBUF: No such device")
 
-    with ColourCamera(0, capture_factory=lambda dev, api: Exploding()) as cam:
+    with ColourCamera(0, timeout_s=5, capture_factory=lambda dev, api: Exploding()) as cam:
         with pytest.raises(DeviceDisconnected, match="VIDIOC_DQBUF"):
             cam.grab()

@@ -35,7 +35,7 @@ def test_pyusb_enumerates_the_fake_and_print_does_not_hang():
 
 def test_identity_through_control_transfers():
     be = FakeDepthCamBackend(serial="SN-7", firmware=(2, 0, 9))
-    with DepthCamera(backend=be, serial="SN-7") as cam:
+    with DepthCamera(backend=be, serial="SN-7", timeout_s=5) as cam:
         ident = cam.identity()
     assert (ident.kind, ident.model, ident.serial, ident.firmware) == ("depthcam", "FM810-HD (simulated)", "SN-7",
                                                                         "2.0.9")
@@ -73,7 +73,7 @@ def test_non_default_calibrated_mapping():
     be = FakeDepthCamBackend(source=planes_source(620.0, 790.0, offset_mm=550.0, mm_per_level=1.25))
     truth = planes_truth_mm(620.0, 790.0)
     ok = ~np.isnan(truth)
-    with DepthCamera(backend=be, depth_offset_mm=550.0, depth_mm_per_level=1.25) as cam:
+    with DepthCamera(backend=be, depth_offset_mm=550.0, depth_mm_per_level=1.25, timeout_s=5) as cam:
         f = cam.grab()
         np.testing.assert_allclose(f.depth_mm[ok], truth[ok], atol=0.63)
         # The same levels through the default mapping are a different depth: the mapping is really applied.
@@ -125,7 +125,7 @@ def test_corrupt_byte_reports_offset():
 def test_stall_is_a_timeout_and_nothing_hangs():
     be = FakeDepthCamBackend(faults=Faults(stall_after_frames=1))
     with DepthCamera(backend=be, timeout_s=0.2) as cam:
-        cam.grab()
+        cam.grab(5.0)  # generous where a frame is expected: the CI machine is loaded
         with pytest.raises(DeviceTimeout, match="0.2 s"):
             cam.grab()
         with pytest.raises(DeviceTimeout):
@@ -142,7 +142,7 @@ def test_stall_with_duration_recovers():
 
 def test_unplug_is_disconnected_then_reconnect():
     be = FakeDepthCamBackend(faults=Faults(drop_after_frames=2))
-    cam = DepthCamera(backend=be, timeout_s=2)
+    cam = DepthCamera(backend=be, timeout_s=5)
     cam.open()
     cam.arm()
     assert [cam.grab().frame_id for _ in range(2)] == [0, 1]

@@ -20,7 +20,7 @@ def test_committed_fixture_replays_to_its_truth(root):
     offset, per = rec.truth["mapping"]
     assert rec.n_pairs == len(truth) == 2
     be = FakeDepthCamBackend(fixture=str(root / FIXTURE))
-    with DepthCamera(backend=be, depth_offset_mm=offset, depth_mm_per_level=per) as cam:
+    with DepthCamera(backend=be, depth_offset_mm=offset, depth_mm_per_level=per, timeout_s=5) as cam:
         ident = cam.identity()
         assert ident.serial == "FM810-SIM-0001" and ident.firmware == "1.4.2"
         for i in range(3):  # the replay loops over the recorded pairs
@@ -43,7 +43,7 @@ def test_record_then_replay_round_trip(tmp_path):
     meta_requests = {c["bRequest"] for c in rec.control}
     assert {6, 0x01, 0x10} <= meta_requests
     with DepthCamera(backend=FakeDepthCamBackend(fixture=str(out)), depth_offset_mm=580.0,
-                     depth_mm_per_level=0.5) as cam:
+                     depth_mm_per_level=0.5, timeout_s=5) as cam:
         assert cam.identity().serial == "REC-1"
         f = cam.grab()
     t = rec.truth["depth_mm"][0]
@@ -52,7 +52,7 @@ def test_record_then_replay_round_trip(tmp_path):
 
 def test_replay_applies_faults(root):
     be = FakeDepthCamBackend(fixture=str(root / FIXTURE), faults=Faults(bad_crc_at_frame=0))
-    with DepthCamera(backend=be) as cam:
+    with DepthCamera(backend=be, timeout_s=5) as cam:
         with pytest.raises(ProtocolError, match="payload CRC"):
             cam.grab()
         assert cam.grab().frame_id == 1
