@@ -284,8 +284,10 @@ class Assembler:
 class QRWorker:
     """Decodes pot labels off the timing path. Bounded queue: when behind, frames are skipped and counted."""
 
-    def __init__(self, process: Callable[[int, Any], None], queue_size: int = 2):
+    def __init__(self, process: Callable[[int, Any], None], queue_size: int = 2,
+                 on_skip: Callable[[int], None] | None = None):
         self.process = process
+        self.on_skip = on_skip or (lambda index: None)
         self._q: queue.Queue[tuple[int, Any] | None] = queue.Queue(maxsize=queue_size)
         self._thread: threading.Thread | None = None
         self.skipped = 0
@@ -297,12 +299,15 @@ class QRWorker:
         self._thread.start()
 
     def offer(self, index: int, image: Any) -> bool:
-        try:
-            self._q.put_nowait((index, image))
-            return True
-        except queue.Full:
-            self.skipped += 1
-            return False
+        """Queue a frame for decoding; None (no frame) or a full queue -> ``on_skip(index)`` at once."""
+        if image is not None:
+            try:
+                self._q.put_nowait((index, image))
+                return True
+            except queue.Full:
+                self.skipped += 1
+        self.on_skip(index)
+        return False
 
     def stop(self, timeout_s: float = 5.0) -> None:
         # Let queued frames finish (bounded by the queue size), then end.
@@ -441,8 +446,7 @@ class Pipeline:
                 self.refused += 1
         if self.qr is not None and self.qr_rig:
             c = p.results.get(f"{self.qr_rig}.colour")
-            if c is not None and c.frame is not None:
-                self.qr.offer(p.index, c.frame.image)
+            self.qr.offer(p.index, c.frame.image if c is not None and c.frame is not None else None)
 
     def health(self) -> dict[str, Any]:
         return {role: {**w.health(), "frames": dict(self.frame_counts[role])} for role, w in self.workers.items()}

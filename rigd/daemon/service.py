@@ -391,8 +391,10 @@ class _Scan:
         self.writer = self._make_writer(ident)
         self.path = Path(getattr(self.writer, "path", "") or d.session_dir)
         if d.qr_enabled and cfg.rigs:
-            self.qr = QRWorker(self._qr_process)
-            self.tracker = _make_tracker(cfg)
+            from rigd.plants import PlantTracker
+
+            self.tracker = PlantTracker()
+            self.qr = QRWorker(self._qr_process, on_skip=self._qr_skip)
         cameras = {r: v for r, v in d.devices.items() if r != "controller"}
         self.pipeline = Pipeline(cameras, cfg.rigs, frame_deadline_s=cfg.capture.frame_deadline_s,
                                  late_grace_s=d.late_grace_s, reconnect_max_s=cfg.capture.reconnect_max_s,
@@ -428,20 +430,31 @@ class _Scan:
 
     # -- QR ------------------------------------------------------------------------------------
     def _qr_process(self, index: int, image: Any) -> None:
-        from rigd.qr import decode, pot_band
+        from rigd.plants import SeenCode, TriggerLabels
+        from rigd.qr import decode_report, pot_band
 
-        codes = decode(image, roi=pot_band(image.shape))
-        if self.tracker is None:
-            return
-        rows, events = _tracker_update(self.tracker, index, codes)
-        for row in rows:
-            self.plants[str(row.get("plant_id"))] = row
-            try:
-                self.writer.set_plant(**row)
-            except Exception as exc:  # noqa: BLE001
-                self.d.event("error", "plants", f"could not record plant {row.get('plant_id')}: {exc}")
+        rep = decode_report(image, roi=pot_band(image.shape))
+        rig = self.d.cfg.rigs[0].name
+        labels = TriggerLabels(index, tuple(SeenCode(c.text, rig, c.quality) for c in rep.codes),
+                               rep.detected_but_unread)
+        self._plants_apply(self.tracker.observe(labels))
+
+    def _qr_skip(self, index: int) -> None:
+        # Every trigger must reach the tracker (it applies them in order): no frame / no time = no label seen.
+        from rigd.plants import TriggerLabels
+
+        self._plants_apply(self.tracker.observe(TriggerLabels(index)))
+
+    def _plants_apply(self, events: list) -> None:
         for ev in events:
             self.d.event(*ev)
+        for slot, row in self.tracker.take_changed():
+            self.plants[row.plant_id] = {"slot": slot, **row.__dict__}
+            try:
+                self.writer.set_plant(slot, row.plant_id, row.rig, row.first_trigger, row.last_trigger,
+                                      row.decode_count, row.quality)
+            except Exception as exc:  # noqa: BLE001 - e.g. more plants than the file has slots
+                self.d.event("error", "plants", f"could not record plant {row.plant_id}: {exc}")
 
     # -- running -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -469,8 +482,11 @@ class _Scan:
             self.source.begin()
             while not self._stop.is_set():
                 self.heartbeat = time.monotonic()
+                # Clear before reading the flags: a pause/resume/stop after this line sets it again.
+                self._wake.clear()
+                if self._stop.is_set():
+                    break
                 if self._paused != paused_here:
-                    self._wake.clear()
                     (self.source.pause if self._paused else self.source.resume)()
                     paused_here = self._paused
                 if paused_here:
@@ -540,6 +556,7 @@ class _Scan:
         self.pipeline.stop(timeout_s=self.pipeline.hard_ns / 1e9 + 2.0)
         if self.qr:
             self.qr.stop()
+            self._plants_apply(self.tracker.flush())
         stats: dict[str, Any] = {}
         path = self.path
         try:
@@ -607,16 +624,3 @@ def _writer_stopped(writer: Any) -> str:
     if why and why != "closed":
         return str(why)
     return ""
-
-
-def _make_tracker(cfg: TrolleyConfig) -> Any:
-    try:
-        from rigd.plants import PlantTracker
-    except ImportError:
-        return None
-    return PlantTracker()
-
-
-def _tracker_update(tracker: Any, index: int, codes: list) -> tuple[list[dict], list[tuple[str, str, str]]]:
-    """Adapter to rigd.plants.PlantTracker (filled in when it lands)."""
-    return [], []

@@ -1,0 +1,209 @@
+"""End to end: the daemon over its control socket, real drivers over real transports to the fakes.
+
+Every wait is on the daemon's status or the file, with a timeout; nothing sleeps to synchronise.
+"""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from daemon_trolley import TICKS_PER_MM, build, wait_until
+from drivers import tagging
+from rigd.daemon.client import Client, ClientError
+from rigd.daemon.service import Daemon
+from rigd.session import open_session
+
+RIGS = ["rig0", "rig1", "rig2", "rig3"]
+
+
+@pytest.fixture
+def make(tmp_path):
+    made = []
+
+    def _make(daemon_kw=None, **trolley_kw):
+        tr = build(tmp_path, **trolley_kw)
+        d = Daemon(tr.cfg, device_factory=tr.factory, **(daemon_kw or {}))
+        made.append((tr, d))
+        d.start()
+        return tr, d, Client(tr.cfg.control.socket, timeout_s=30)
+
+    yield _make
+    for tr, d in made:
+        d.stop(timeout_s=20)
+        tr.stop()
+
+
+def _status(c):
+    return c.call("status")
+
+
+def test_scan_records_every_trigger_on_every_rig(make):
+    tr, d, c = make(depthcam=True, interval_s=0.1, frame_deadline_s=1.5)
+    started = c.call("scan.start", row="R12", operator="ana", note="e2e")
+    assert started["row"] == "R12" and started["session"].endswith(".h5.partial")
+    wait_until(lambda: _status(c)["triggers"] >= 8, 30, "8 triggers")
+    done = c.call("scan.stop")
+    n = done["triggers"]
+    assert n >= 8 and done["written"] == n and done["dropped"] == 0
+    assert _status(c)["state"] == "idle"
+
+    with open_session(done["session"]) as s:
+        assert s.info.row_id == "R12" and s.info.operator == "ana" and s.info.trigger_mode == "time"
+        assert s.n_triggers == n
+        trig = s.triggers
+        assert list(trig["index"]) == list(range(n))
+        assert np.all(np.diff(trig["t_monotonic_ns"]) > 0) and np.all(np.diff(trig["t_utc_ns"]) > 0)
+        # Time mode at 0.1 s: host trigger times sit on the grid (within scheduling noise).
+        assert abs(np.median(np.diff(trig["t_monotonic_ns"])) / 1e6 - 100) < 15
+        # Positions against the fake controller's encoder truth, trigger by trigger.
+        truth = tr.controller.sent_events
+        assert len(truth) == n
+        for row, ev in zip(trig, truth):
+            assert row["controller_t_us"] == ev.t_us and row["ticks"] == ev.ticks
+            assert row["ticks"] == tr.controller.ticks_at_us(ev.t_us)
+            assert row["position_mm"] == pytest.approx(ev.ticks / TICKS_PER_MM)
+        assert trig["position_mm"][-1] > trig["position_mm"][0]  # the trolley moved (500 mm/s)
+        for r, name in enumerate(RIGS):
+            rig = s.rig(name)
+            assert set(rig.status_names) <= {"ok", "late"}
+            assert np.all(rig.flash_fired)
+            for i in range(n):
+                # The trigger index each fake stamped into its frame is the trigger it was filed under.
+                assert tagging.decode_u8(rig.colour(i)) == (i, r), (name, i)
+                assert tagging.decode_tof(rig.tof_amplitude(i)) == (i, r), (name, i)
+        assert set(s.depthcam.status) <= {0, 1}  # ok / late
+        assert len(s.depthcam.frame_id) == n
+
+
+def test_distance_mode_positions_follow_encoder(make):
+    tr, d, c = make(mode="distance", interval_mm=25.0, speed_mm_s=500.0, frame_deadline_s=1.5)
+    c.call("scan.start", row="R3")
+    wait_until(lambda: _status(c)["triggers"] >= 6, 30, "6 distance triggers")
+    done = c.call("scan.stop")
+    with open_session(done["session"]) as s:
+        trig = s.triggers
+        assert s.info.trigger_mode == "distance" and len(trig) == done["triggers"] >= 6
+        # The controller fired every 25 mm x 4 ticks/mm = 100 ticks: exact encoder spacing.
+        assert set(np.diff(trig["ticks"])) == {100}
+        assert np.allclose(np.diff(trig["position_mm"]), 25.0)
+        sent = tr.controller.sent_events[: len(trig)]
+        assert [e.ticks for e in sent] == list(trig["ticks"])
+        for r, name in enumerate(RIGS):
+            for i in range(len(trig)):
+                assert tagging.decode_tof(s.rig(name).tof_amplitude(i)) == (i, r)
+
+
+def test_tof_camera_drops_out_and_comes_back(make):
+    tr, d, c = make(interval_s=0.1, frame_deadline_s=0.8)
+    c.call("scan.start", row="R5")
+    wait_until(lambda: _status(c)["triggers"] >= 3, 30, "3 triggers")
+    tr.tofs[2].stop()  # camera off the network: connection reset, port closed
+    wait_until(lambda: _status(c)["devices"]["rig2.tof"]["frames"]["missing"] >= 2, 30, "rig2.tof missing frames")
+    st = _status(c)
+    assert st["state"] == "scanning"
+    assert st["devices"]["rig2.tof"]["state"] == "reconnecting"
+    tr.tofs[2].start()  # back on the same ports
+    wait_until(lambda: _status(c)["devices"]["rig2.tof"]["reconnects"] >= 1, 30, "rig2.tof reconnect")
+    ok_then = _status(c)["devices"]["rig2.tof"]["frames"]["ok"]
+    wait_until(lambda: _status(c)["devices"]["rig2.tof"]["frames"]["ok"] >= ok_then + 2, 30, "rig2.tof ok again")
+    done = c.call("scan.stop")
+    with open_session(done["session"]) as s:
+        st2 = s.rig("rig2").status_names
+        first_missing = st2.index("missing")
+        assert "ok" in st2[:first_missing] and "ok" in st2[first_missing:]  # ok, then missing, then ok again
+        assert set(s.rig("rig0").status_names) <= {"ok", "late"}  # the scan went on for everyone else
+        assert list(s.triggers["index"]) == list(range(done["triggers"]))
+        msgs = [e["message"] for e in s.event_list() if e["source"] == "rig2.tof"]
+        assert any("missing" in m or "Disconnected" in m or "reconnecting" in m for m in msgs)
+        assert any(m.startswith("reconnected") for m in msgs)
+
+
+def test_controller_stall_faults_without_hanging(make):
+    tr, d, c = make(interval_s=0.05, frame_deadline_s=0.5)
+    tr.controller.faults.stall_after_events = 4  # then it stops answering (until the knob is cleared)
+    c.call("scan.start", row="R7")
+    wait_until(lambda: _status(c)["state"] == "fault", 30, "fault state")
+    st = _status(c)
+    assert "controller not answering" in st["reason"]
+    assert st["last_scan"]["triggers"] == 4 and st["last_scan"]["session"].endswith(".h5")
+    with open_session(st["last_scan"]["session"]) as s:
+        assert s.n_triggers == 4
+        assert any(e["source"] == "controller" and e["level"] == "error" for e in s.event_list())
+    # From fault, scan start re-checks the devices: still stalled -> refused, still fault.
+    with pytest.raises(ClientError, match="controller"):
+        c.call("scan.start", row="R7b")
+    assert _status(c)["state"] == "fault"
+    tr.controller.faults.stall_after_events = None
+    c.call("scan.start", row="R7c")
+    wait_until(lambda: _status(c)["triggers"] >= 2, 30, "triggers after recovery")
+    assert c.call("scan.stop")["triggers"] >= 2
+
+
+def test_slow_writer_overflows_queue_but_trigger_loop_keeps_schedule(make):
+    slow = threading.Event()
+
+    def before_write(trig):
+        if slow.is_set():
+            time.sleep(0.25)  # fault injection: a disk that takes 250 ms per trigger
+
+    tr, d, c = make(daemon_kw={"writer_kwargs": {"before_write": before_write}}, interval_s=0.05,
+                    frame_deadline_s=0.5, queue_size=2)
+    slow.set()
+    c.call("scan.start", row="R9")
+    wait_until(lambda: _status(c)["dropped"] >= 5, 30, "writer drops")
+    st = _status(c)
+    t0, n0 = time.monotonic(), st["triggers"]
+    wait_until(lambda: _status(c)["triggers"] >= n0 + 10, 30, "10 more triggers")
+    elapsed = time.monotonic() - t0
+    jit = c.call("jitter")
+    slow.clear()
+    done = c.call("scan.stop")
+    # The trigger loop did not slow down with the writer: ~20 Hz while the writer managed ~4 Hz.
+    assert elapsed < 10 * 0.05 * 3
+    assert jit["trigger_interval_ms"]["p50"] == pytest.approx(50, abs=10)
+    with open_session(done["session"]) as s:
+        trig = s.triggers
+        assert len(trig) == done["triggers"]  # dropped triggers keep their record row (dropped = 1)
+        assert int(trig["dropped"].sum()) == done["dropped"] >= 5
+        assert s.status["dropped"] == done["dropped"]
+        assert any("dropped" in e["message"] for e in s.event_list())
+
+
+def test_disk_full_stops_scan_with_closed_valid_file(make):
+    full = threading.Event()
+    tr, d, c = make(daemon_kw={"free_bytes": lambda p: 0 if full.is_set() else 10**12,
+                               "writer_kwargs": {"disk_check_every": 1}},
+                    interval_s=0.05, frame_deadline_s=0.5)
+    c.call("scan.start", row="R10")
+    wait_until(lambda: _status(c)["writer"]["committed"] >= 3, 30, "3 triggers in the file")
+    full.set()
+    wait_until(lambda: _status(c)["state"] in ("fault", "idle"), 30, "scan stopped on a full disk")
+    st = _status(c)
+    assert "disk" in st["reason"] and st["last_scan"]["session"].endswith(".h5")
+    with open_session(st["last_scan"]["session"]) as s:
+        assert s.info.stopped_reason == "disk-low" and s.info.stopped_utc
+        assert s.n_triggers >= 3
+        assert any("disk low" in e["message"] for e in s.event_list())
+    with pytest.raises(ClientError, match="MB free"):
+        c.call("scan.start", row="R11")  # refused while the disk is still full
+
+
+def test_second_start_refused_and_bad_row(make):
+    tr, d, c = make(interval_s=0.1)
+    c.call("scan.start", row="R1")
+    with pytest.raises(ClientError) as e:
+        c.call("scan.start", row="R2")
+    assert "already running (row R1)" in str(e.value) and e.value.code == "illegal_state"
+    with pytest.raises(ClientError, match="not paused"):
+        c.call("scan.resume")
+    assert c.call("scan.pause")["state"] == "paused"
+    n = _status(c)["triggers"]
+    assert c.call("scan.resume")["state"] == "scanning"
+    wait_until(lambda: _status(c)["triggers"] > n, 30, "triggers after resume")
+    c.call("scan.stop")
+    with pytest.raises(ClientError, match="no scan is running"):
+        c.call("scan.stop")
+    with pytest.raises(ClientError, match="row must be"):
+        c.call("scan.start", row="R 1; rm -rf")
