@@ -1,0 +1,201 @@
+"""The daemon as a process: sd_notify over a real datagram socket, signals, SIGKILL, CLI exit codes."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daemon_trolley import wait_until
+from drivers import tagging
+from rigd.daemon.client import Client, ClientError
+from rigd.session import open_session
+
+ROOT = Path(__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+
+
+def _toml(tmp: Path, **over) -> Path:
+    sock = over.get("socket", tmp / "rigd.sock")
+    rigs = "\n".join(textwrap.dedent(f"""
+        [[rigs]]
+        height_cm = {35 + 75 * i}
+        tof = {{ host = "127.0.0.1", modulation_frequency = {[0, 1, 2, 0][i]}, exposure_slot = {[0, 0, 0, 1][i]} }}
+        flash = {{ channel = {i} }}
+        """) for i in range(4))
+    p = tmp / "rigd.toml"
+    p.write_text(textwrap.dedent(f"""
+        [trigger]
+        mode = "time"
+        interval_s = 0.1
+        [storage]
+        directory = "{tmp / 'sessions'}"
+        min_free_mb = 1
+        [control]
+        socket = "{sock}"
+        group = "rigd-no-such-group"
+        """) + rigs)
+    return p
+
+
+def _env(**kw):
+    e = dict(os.environ)
+    e["PYTHONPATH"] = os.pathsep.join([str(TESTS), str(ROOT), e.get("PYTHONPATH", "")])
+    e.update(kw)
+    return e
+
+
+def test_sd_notify_ready_status_watchdog_then_sigterm_stopping(tmp_path):
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(str(tmp_path / "notify"))
+    ns.settimeout(20)
+    cfg = _toml(tmp_path)
+    p = subprocess.Popen([sys.executable, "-m", "rigd", "daemon", "--config", str(cfg)], cwd=ROOT,
+                         env=_env(NOTIFY_SOCKET=str(tmp_path / "notify"), WATCHDOG_USEC="200000"),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        got = []
+
+        def recv_until(pred):
+            while True:
+                msg = ns.recv(4096).decode()
+                got.append(msg)
+                if pred(msg):
+                    return msg
+
+        ready = recv_until(lambda m: "READY=1" in m)
+        assert "STATUS=idle" in ready
+        recv_until(lambda m: m == "WATCHDOG=1")  # pinged at half of WATCHDOG_USEC
+        recv_until(lambda m: m.startswith("STATUS="))
+        # The control socket is up with the configured mode; the missing group is reported, not fatal.
+        st = Client(tmp_path / "rigd.sock", timeout_s=10).call("status")
+        assert st["state"] == "idle" and st["pid"] == p.pid
+        assert any("rigd-no-such-group" in e["message"] for e in st["events"])
+        assert (os.stat(tmp_path / "rigd.sock").st_mode & 0o777) == 0o660
+        p.send_signal(signal.SIGTERM)
+        recv_until(lambda m: "STOPPING=1" in m)
+        out, err = p.communicate(timeout=20)
+        assert p.returncode == 0, err
+        assert not (tmp_path / "rigd.sock").exists()  # removed on the way out
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=10)
+        ns.close()
+
+
+def test_invalid_config_clear_message_exit_2(tmp_path, cli):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[trigger]\nmode = "time"\ninterval_s = -1\n[[rigs]]\nheight_cm = 35\ntof = { host = "abc" }\n')
+    r = cli("daemon", "--config", str(bad))
+    assert r.returncode == 2
+    assert "rigs[0].tof.host: 'abc' is not an IP address" in r.stderr
+    assert "trigger.interval_s" in r.stderr and "Traceback" not in r.stderr
+    r = cli("status", "--config", str(bad))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_client_errors_one_line_exit_1(tmp_path, cli):
+    r = cli("status", "--socket", str(tmp_path / "none.sock"))
+    assert r.returncode == 1
+    assert r.stderr.strip() == f"rigd: error: is rigd daemon running? socket {tmp_path / 'none.sock'} not found"
+    r = cli("scan", "start", "--socket", str(tmp_path / "none.sock"))  # --row missing: bad args
+    assert r.returncode == 2
+
+
+DAEMON_SCRIPT = """
+import sys, signal
+from pathlib import Path
+import daemon_trolley as T
+from rigd.daemon.service import Daemon
+tmp = Path(sys.argv[1])
+tr = T.build(tmp, interval_s=0.1, frame_deadline_s=1.5)
+d = Daemon(tr.cfg, device_factory=tr.factory)
+signal.signal(signal.SIGTERM, lambda *a: d.request_stop())
+sys.exit(d.run())
+"""
+
+
+def _spawn_trolley_daemon(tmp: Path):
+    script = tmp / "daemon_proc.py"
+    script.write_text(DAEMON_SCRIPT)
+    p = subprocess.Popen([sys.executable, str(script), str(tmp)], cwd=ROOT, env=_env(),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    c = Client(tmp / "rigd.sock", timeout_s=30)
+
+    def up():
+        if p.poll() is not None:
+            raise AssertionError(f"daemon died: {p.communicate()[1][-2000:]}")
+        try:
+            return c.call("ping")
+        except ClientError:
+            return None
+
+    wait_until(up, 30, "daemon socket")
+    return p, c
+
+
+def test_cli_against_running_daemon_and_second_start_refused(tmp_path, cli):
+    p, c = _spawn_trolley_daemon(tmp_path)
+    sock = str(tmp_path / "rigd.sock")
+    try:
+        r = cli("scan", "start", "--row", "R12", "--operator", "ana", "--socket", sock)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.startswith("scanning row R12 (time mode) -> ")
+        r2 = cli("scan", "start", "--row", "R13", "--socket", sock)
+        assert r2.returncode == 1
+        assert r2.stderr.strip() == ("rigd: error: a scan is already running (row R12); "
+                                     "run `rigd scan stop` first")
+        wait_until(lambda: c.call("status")["triggers"] >= 3, 30, "3 triggers")
+        r = cli("status", "--json", "--socket", sock)
+        st = json.loads(r.stdout)
+        assert r.returncode == 0 and st["state"] == "scanning" and st["row"] == "R12"
+        r = cli("status", "--socket", sock)
+        assert "state: scanning" in r.stdout and "rig3.tof" in r.stdout
+        r = cli("status", "--watch", "--json", "--count", "2", "--interval", "0.1", "--socket", sock)
+        lines = [json.loads(x) for x in r.stdout.splitlines()]
+        assert r.returncode == 0 and len(lines) == 2 and lines[1]["triggers"] >= lines[0]["triggers"]
+        r = cli("hz", "--json", "--socket", sock)
+        hz = json.loads(r.stdout)
+        assert set(hz["devices"]) == {f"rig{i}.{k}" for i in range(4) for k in ("colour", "tof")}
+        r = cli("jitter", "--socket", sock)
+        assert r.returncode == 0 and "trigger lateness" in r.stdout
+        r = cli("scan", "stop", "--socket", sock)
+        assert r.returncode == 0 and " triggers, 0 dropped" in r.stdout
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=10)
+
+
+def test_sigkill_leaves_readable_session(tmp_path):
+    p, c = _spawn_trolley_daemon(tmp_path)
+    try:
+        path = c.call("scan.start", row="R20")["session"]
+        wait_until(lambda: c.call("status")["writer"]["committed"] >= 5, 30, "5 committed triggers")
+        committed = c.call("status")["writer"]["committed"]
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert path.endswith(".partial") and Path(path).exists()
+    with open_session(path) as s:
+        n = s.n_triggers
+        assert n >= committed  # every trigger the writer had flushed is there
+        assert list(s.triggers["index"]) == list(range(n))
+        assert np.all(s.triggers["t_monotonic_ns"] > 0)
+        for r in range(4):
+            rig = s.rig(f"rig{r}")
+            for i in range(n):
+                assert tagging.decode_u8(rig.colour(i)) == (i, r)
+                assert tagging.decode_tof(rig.tof_amplitude(i)) == (i, r)
