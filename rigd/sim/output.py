@@ -9,6 +9,7 @@ Layout (see docs/simulator.md)::
     OUT/tNNNN/rigR_tof.png             false colour distance | amplitude, x8, for people
     OUT/tNNNN/depthcam_rgb.png         RGB, 1280 x 960
     OUT/tNNNN/depthcam_levels.png      8-bit depth levels (lossless; 0 = out of range)
+    OUT/tNNNN/overview.png             all rigs at a glance (colour | ToF), visible labels boxed
     OUT/tNNNN/truth.npz                depth and leaf-id masks (see TriggerTruth.arrays)
 
 Every file is byte-for-byte reproducible (no time stamps, fixed zip dates).
@@ -51,6 +52,29 @@ def tof_false_colour(distance: np.ndarray, amplitude: np.ndarray, scale: int = 8
     return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
+def overview(r, rig_names: list[str]) -> np.ndarray:
+    """BGR contact sheet of one trigger for people: per rig (highest on top) colour | ToF distance.
+
+    Yellow boxes: the QR labels the truth says are visible.
+    """
+    import cv2
+
+    rows = []
+    for name in reversed(rig_names):
+        im = r.rigs[name]
+        col = np.ascontiguousarray(im.colour[:, :, ::-1])
+        for s in r.truth.rigs[name].labels:
+            x0, y0, x1, y1 = s.bbox
+            cv2.rectangle(col, (x0 - 4, y0 - 4), (x1 + 4, y1 + 4), (0, 220, 255), 3)
+            cv2.putText(col, s.plant_id, (x0, max(y0 - 12, 20)), cv2.FONT_HERSHEY_SIMPLEX, 1.0, (0, 220, 255), 2)
+        col = cv2.resize(col, (640, 240), interpolation=cv2.INTER_AREA)
+        tof = tof_false_colour(im.tof_distance[:48], im.tof_amplitude[:48], scale=5)[:, :320]
+        cv2.putText(col, f"{name} t{r.index}", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
+        cv2.putText(tof, "ToF distance", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
+        rows.append(np.hstack([col, tof]))
+    return np.vstack(rows)
+
+
 def _png(path: Path, img: np.ndarray) -> None:
     import cv2
 
@@ -72,6 +96,7 @@ def write_trigger(out: Path, r, rig_names: list[str]) -> dict[str, str]:
     if r.depth_rgb is not None:
         _png(d / "depthcam_rgb.png", r.depth_rgb[:, :, ::-1])
         _png(d / "depthcam_levels.png", r.depth_levels)
+    _png(d / "overview.png", overview(r, rig_names))
     save_npz(d / "truth.npz", r.truth.arrays())
     for p in sorted(d.iterdir()):
         files[p.name] = str(p.relative_to(out))
