@@ -5,6 +5,8 @@ import time
 
 import pytest
 import serial
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from drivers.backoff import Backoff
 from drivers.clock import VirtualClock
@@ -212,3 +214,29 @@ def test_controller_answers_garbled_host_lines_per_spec():
             assert (r.cmd_seq, r.code) == (None, P.E_TOOLONG)
             r = ask(P.frame(45, "PING"))
             assert isinstance(r, P.Ack) and r.cmd_seq == 45
+
+
+def test_device_events_reach_the_fault_log_and_boot_resets_gap_tracking(rig):
+    _, fake, ctl = rig
+    fake.emit_event(P.V_ENCODER, "encoder", "phase", "error")
+    ctl.ping()
+    (evt,) = ctl.take_faults()
+    assert isinstance(evt, P.DeviceEvent) and evt.name == "encoder" and evt.text == "encoder phase error"
+    assert ctl.fire().seq == 0
+    fake.trig_seq = 0  # the controller rebooted: its trigger counter starts again
+    fake.emit_event(P.V_BOOT, "boot", "fw=1.0.0-fake")
+    assert ctl.fire().seq == 0
+    assert ctl.counters["trig_gaps"] == 0 and ctl.counters["device_events"] == 2
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(junk=st.binary(min_size=1, max_size=300))
+def test_fuzz_fake_controller_survives_any_host_bytes(rig, junk):
+    """Whatever bytes the host sends, the controller keeps answering proper commands."""
+    _, fake, ctl = rig
+    before = ctl.counters["rejected_host_lines"]
+    # One line not starting with a digit, so no reply to it can carry a live command's seq.
+    ctl._transport()._write(b"#" + junk.replace(b"\n", b" ") + b"\n")
+    assert ctl.ping() >= 0
+    assert fake.running
+    assert ctl.counters["rejected_host_lines"] == before + 1  # answered "ERR - …", before the PING's OK

@@ -166,8 +166,8 @@ class TriggerController:
         rec = self._transport().next_event(timeout_s)
         return None if rec is None else self._event(rec)
 
-    def take_faults(self) -> list[P.DeviceEvent | ProtocolError]:
-        """Drain what went wrong on the line since the last call: EVT lines and garbled lines."""
+    def take_faults(self) -> list[P.DeviceEvent | P.Err | ProtocolError]:
+        """Drain what went wrong on the line since the last call: EVT lines, garbled lines, ``ERR -``."""
         return self._transport().take_faults()
 
     @property

@@ -125,6 +125,7 @@ class FakeController:
         self.received: list[bytes] = []
         self.tx_dropped = 0  # lines lost because the host did not read (TX buffer full)
         self._lock = threading.Lock()
+        self._send_lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._master = self._slave = -1
@@ -183,14 +184,19 @@ class FakeController:
     def _drain_then_close(self) -> None:
         # Let the lines already sent reach the reader first (bounded), then pull the cable:
         # closing the master discards whatever still sits in the pty.
-        end = time.monotonic() + 1.0
+        # The kernel moves written bytes to the slave's queue asynchronously, so FIONREAD is
+        # only trusted a little while after the last write.
+        t_write = time.monotonic()
+        end = t_write + 1.0
         while time.monotonic() < end and not self._stop.is_set():
-            self._flush()
+            if self._out:
+                self._flush()
+                t_write = time.monotonic()
             try:
                 pending = struct.unpack("i", fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"))[0]
             except OSError:
                 break
-            if not self._out and pending == 0:
+            if not self._out and pending == 0 and time.monotonic() - t_write > 0.02:
                 break
             self._stop.wait(0.002)
         self._close_fds()
@@ -230,6 +236,10 @@ class FakeController:
     @property
     def events_sent(self) -> int:
         return len(self.sent_events)
+
+    def emit_event(self, code: int, *text: str) -> None:
+        """Send an unsolicited ``EVT <code> <text>`` line now (e.g. ``P.V_ENCODER``, ``P.V_BOOT``)."""
+        self._send("EVT", code, *text)
 
     def inject(self, raw: bytes) -> None:
         """Send raw bytes as they are (tests: a hand-made bad line)."""
@@ -424,9 +434,10 @@ class FakeController:
 
     # --- output ----------------------------------------------------------------------------------
     def _send(self, verb: str, *args: object) -> None:
-        line = P.frame(self._lseq, verb, *args)
-        self._lseq = (self._lseq + 1) % P.SEQ_MOD
-        self._send_line(line)
+        with self._send_lock:  # the serving thread and emit_event() may both send
+            line = P.frame(self._lseq, verb, *args)
+            self._lseq = (self._lseq + 1) % P.SEQ_MOD
+            self._send_line(line)
 
     def _send_line(self, line: bytes) -> None:
         f = self.faults

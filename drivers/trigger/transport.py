@@ -36,6 +36,7 @@ class Counters:
     stray_replies: int = 0  # replies for no waiting command (e.g. after a timeout)
     device_events: int = 0  # EVT lines received
     timeouts: int = 0
+    rejected_host_lines: int = 0  # "ERR -" replies: a host line arrived garbled beyond its seq
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -64,7 +65,7 @@ class SerialTransport:
         self.counters = Counters()
         self._events: deque[Received] = deque()
         self._events_max = event_queue_size
-        self._faults: deque[P.DeviceEvent | ProtocolError] = deque(maxlen=fault_log_size)
+        self._faults: deque[P.DeviceEvent | P.Err | ProtocolError] = deque(maxlen=fault_log_size)
         self._cond = threading.Condition()
         self._pending: dict[int, _Pending] = {}
         self._claims: dict[int, _Pending] = {}  # trig_seq -> FIRE waiting for its TRIG line
@@ -182,7 +183,7 @@ class SerialTransport:
                 self._cond.wait(left)
             return self._events.popleft()
 
-    def take_faults(self) -> list[P.DeviceEvent | ProtocolError]:
+    def take_faults(self) -> list[P.DeviceEvent | P.Err | ProtocolError]:
         with self._cond:
             out = list(self._faults)
             self._faults.clear()
@@ -228,9 +229,13 @@ class SerialTransport:
                 self.counters.line_gaps += gap
             self._last_lseq = msg.lseq
             if isinstance(msg, (P.Ack, P.Err)):
-                pend = self._pending.get(msg.cmd_seq) if msg.cmd_seq is not None else None
-                if pend is None and msg.cmd_seq is None and self._pending:
-                    pend = self._pending[min(self._pending)]  # "ERR -": the controller could not read the seq
+                if msg.cmd_seq is None:
+                    # "ERR -": a host line the controller could not even read the seq of. Which
+                    # command it was is unknowable; that command, if any, will time out.
+                    self.counters.rejected_host_lines += 1
+                    self._faults.append(msg)
+                    return
+                pend = self._pending.get(msg.cmd_seq)
                 if pend is None or pend.done.is_set():
                     self.counters.stray_replies += 1
                     return
