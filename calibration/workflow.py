@@ -32,13 +32,31 @@ class LiveBoardSource:
     flash (hardware trigger); without one each camera gets a software ``trigger()``.
     """
 
-    def __init__(self, rigs: dict, controller=None, timeout_s: float = 2.0):
+    def __init__(self, rigs: dict, controller=None, timeout_s: float = 2.0, baseline_cm: float = 5.0,
+                 ticks_per_mm: float | None = None):
         self.rigs = rigs
         self.controller = controller
         self.timeout_s = timeout_s
+        self.baseline_cm = baseline_cm
+        self.ticks_per_mm = ticks_per_mm
+        self.travel_problem: str | None = None  # set after shot 1 when the encoder disagrees with s
+        self._ticks0 = 0
+
+    def _check_travel(self, shot: int) -> None:
+        if self.controller is None or not self.ticks_per_mm:
+            return
+        ticks = self.controller.position()
+        if shot == 0:
+            self._ticks0, self.travel_problem = ticks, None
+            return
+        moved_cm = (ticks - self._ticks0) / self.ticks_per_mm / 10.0
+        if abs(moved_cm - self.baseline_cm) > 0.1 * self.baseline_cm:
+            self.travel_problem = (f"the trolley moved {moved_cm:.1f} cm between the shots, "
+                                   f"expected {self.baseline_cm:g} cm")
 
     def capture(self, rig: str, z_cm: float, shot: int) -> Shot:
         colour_dev, tof_dev = self.rigs[rig]
+        self._check_travel(shot)
         if self.controller is not None:
             self.controller.fire()
         else:
@@ -78,7 +96,8 @@ def run_capture(source: BoardCaptureSource, rigs: list[str], zs: list[float], wr
                 shot0 = source.capture(rig, z, 0)
                 ask(f"[{rig}] now move the trolley {s:g} cm forward (board stays still); Enter when done: ")
                 shot1 = source.capture(rig, z, 1)
-                problem = check_position(rig, z, [shot0, shot1], writer, clf)
+                problem = getattr(source, "travel_problem", None) or check_position(rig, z, [shot0, shot1],
+                                                                                    writer, clf)
                 if problem is None:
                     say(f"[{rig}] Z={z:g} cm: squares found in both shots")
                     answer = "" if auto else ask("keep this position? [Y/r(edo)] ").strip().lower()

@@ -186,7 +186,8 @@ def _live_source(config, stack):
         for i, r in enumerate(cfg.rigs):
             name = r.name or f"rig{i}"
             col = ColourCamera(r.colour.device, width=r.colour.width, height=r.colour.height,
-                               pixel_format=r.colour.pixel_format, exposure_us=r.colour.exposure_us, name=f"{name}.colour")
+                               pixel_format=r.colour.pixel_format, exposure_us=r.colour.exposure_us,
+                               name=f"{name}.colour")
             tof = O3D201Camera(r.tof.host, xmlrpc_port=r.tof.xmlrpc_port, data_port=r.tof.data_port,
                                timeout_s=r.tof.timeout_s, name=f"{name}.tof")
             for dev in (col, tof):
@@ -202,7 +203,9 @@ def _live_source(config, stack):
         raise CalibrationUserError(f"live capture: {exc}", hint="use --sim to try the workflow without hardware")
     # the two shots are one trigger interval apart in distance mode; 5 cm (the paper's s) otherwise
     baseline_cm = getattr(cfg.trigger, "interval_mm", 50.0) / 10.0
-    return LiveBoardSource(rigs, ctl), names, baseline_cm
+    source = LiveBoardSource(rigs, ctl, baseline_cm=baseline_cm,
+                             ticks_per_mm=getattr(cfg.trigger, "ticks_per_mm", None))
+    return source, names, baseline_cm
 
 
 def register(app: typer.Typer) -> None:
