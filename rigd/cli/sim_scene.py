@@ -77,8 +77,8 @@ def register(sim_app: typer.Typer) -> None:
     ) -> None:
         """Render K triggers of a seeded greenhouse row: colour/ToF per rig, depth camera, truth.json.
 
-        Files: tNNNN/rigR_colour.png, rigR_tof_distance.npy / rigR_tof_amplitude.npy (float32, m;
-        -1 = invalid), rigR_tof.png (false colour), depthcam_rgb.png, depthcam_levels.png, truth.npz;
+        Per trigger OUT/tNNNN/ holds rigR_colour.png, rigR_tof_distance.npy and rigR_tof_amplitude.npy (float32, metres, -1 = invalid pixel), rigR_tof.png (false colour), depthcam_rgb.png, depthcam_levels.png (0 = out of range), overview.png and truth.npz (depth and leaf-id masks).
+
         OUT/truth.json holds every parameter, the plants, leaves and per-trigger truth. See docs/simulator.md.
         """
         import sys

@@ -16,7 +16,7 @@ STREAM_COLOUR, STREAM_TOF, STREAM_DEPTH_RGB, STREAM_DEPTH = 1, 2, 3, 4
 
 
 def rng_for(seed: int, *keys: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed) & 0xFFFFFFFF, *(int(k) for k in keys)])
+    return np.random.default_rng([int(seed), *(int(k) for k in keys)])
 
 
 def texture_tile(seed: int) -> np.ndarray:
