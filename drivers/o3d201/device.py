@@ -149,6 +149,21 @@ class O3D201Camera:
         """The index (0..3) this camera runs on; rigs side by side need different ones."""
         return int(self.settings["modulation_frequency"])
 
+    def read_settings(self) -> dict[str, object]:
+        """Read the camera's current settings into ``self.settings`` (so a later configure() keeps them)."""
+        rpc = self._need_rpc()
+        fe = p.FrontendData.from_reply(rpc.call("MDAXMLGetFrontendData"))
+        got = rpc.call("MDAXMLGetTrigger")
+        mode = p.parse_int_reply("MDAXMLGetTrigger", got, len(got) - 1)
+        self.settings.update(
+            modulation_frequency=fe.modulation_frequency, sampling_mode=fe.sampling_mode,
+            integration_time_us=fe.integration_time_us, integration_time2_us=fe.integration_time2_us,
+            inter_frame_mute_ms=fe.inter_frame_mute_ms,
+            trigger_mode=p.TRIGGER_MODE_NAMES.get(mode, self.settings["trigger_mode"]),
+            median_filter=bool(p.parse_int_reply("MDAXMLGetMedianFilterStatus", rpc.call("MDAXMLGetMedianFilterStatus"))),
+            mean_filter=bool(p.parse_int_reply("MDAXMLGetMeanFilterStatus", rpc.call("MDAXMLGetMeanFilterStatus"))))
+        return dict(self.settings)
+
     def configure(self, **settings) -> None:
         unknown = sorted(set(settings) - set(_SETTINGS))
         if unknown:

@@ -167,11 +167,16 @@ class FakeO3D201:
         self.stop()
 
     def serve_forever(self) -> None:
-        """Block until KeyboardInterrupt (the CLI's foreground mode)."""
+        """Block until KeyboardInterrupt or SIGTERM (the CLI's foreground mode)."""
+        import signal
+
         if self._rpc is None:
             self.start()
+        stop = self._stop
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, lambda *_: stop.set())
         try:
-            while not self._stop.wait(0.5):
+            while not stop.wait(0.2):
                 pass
         except KeyboardInterrupt:
             pass

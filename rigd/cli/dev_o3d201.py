@@ -1,13 +1,108 @@
-"""`rigd devices probe o3d201` and `rigd fake o3d201` (filled in by the driver's issue)."""
+"""`rigd devices probe o3d201` and `rigd fake o3d201`."""
 
 from __future__ import annotations
 
+import json
+import sys
+from pathlib import Path
+
 import typer
+
+from rigd.errors import UserError
+
+_CHECK = {
+    "DeviceNotFound": "check the camera's IP address and port, and that it is powered",
+    "DeviceTimeout": "check the Ethernet cable/switch and that nothing else holds the camera (one client at a time)",
+    "DeviceDisconnected": "check the Ethernet cable and the camera's power; the link dropped",
+    "DeviceRefused": "the camera refused a command: check it is not busy with another client or in a menu",
+    "ProtocolError": "the camera sent bytes this driver does not understand: check --data-port points at the "
+                     "image server (default 50002), not another service",
+}
+
+
+def _summary(distance) -> dict:
+    import numpy as np
+
+    from drivers.o3d201.protocol import VALID_ROWS
+
+    d = distance[:VALID_ROWS]
+    valid = d[np.isfinite(d) & (d > 0)]
+    out: dict = {"shape": list(distance.shape), "valid_rows": VALID_ROWS, "valid_pixels": int(valid.size)}
+    if valid.size:
+        out.update(min_m=float(valid.min()), median_m=float(np.median(valid)), max_m=float(valid.max()))
+    else:
+        out.update(min_m=None, median_m=None, max_m=None)
+    return out
 
 
 def register_probe(probe_app: typer.Typer) -> None:
     """Add `probe o3d201` to `rigd devices probe`."""
 
+    @probe_app.command("o3d201")
+    def probe_o3d201(
+        host: str = typer.Option(..., "--host", help="camera IP address"),
+        xmlrpc_port: int = typer.Option(8080, "--xmlrpc-port", min=1, max=65535, help="XML-RPC port"),
+        data_port: int = typer.Option(0, "--data-port", min=0, max=65535,
+                                      help="image port; 0 = ask the camera (MDAXMLGetTCPPortCP)"),
+        timeout: float = typer.Option(2.0, "--timeout", min=0.01, max=60, help="seconds per call/frame"),
+        as_json: bool = typer.Option(False, "--json", help="print a JSON document on stdout"),
+    ) -> None:
+        """Connect to an O3D201, print its identity and a summary of one software-triggered frame."""
+        from drivers.errors import DeviceError
+        from drivers.o3d201 import O3D201Camera
+
+        cam = O3D201Camera(host, xmlrpc_port, data_port or None, timeout_s=timeout, name=f"o3d201@{host}",
+                           heartbeat_s=0, reconnect_attempts=1)
+        try:
+            with cam:
+                ident = cam.identity()
+                cam.read_settings()  # keep the camera's frequency/exposure; only switch to software trigger
+                cam.configure(trigger_mode="software")
+                cam.arm()
+                cam.trigger()
+                frame = cam.grab(timeout)
+        except DeviceError as exc:
+            hint = _CHECK.get(type(exc).__name__, "check the address, ports and cable")
+            typer.echo(f"rigd: o3d201 at {host}:{xmlrpc_port}: {exc}; {hint}", err=True)
+            raise typer.Exit(1) from None
+        doc = {"identity": {"device_type": ident.model, "firmware": ident.firmware, "host": host},
+               "frame": {**_summary(frame.distance), "t_device_us": frame.t_device_us}}
+        if as_json:
+            typer.echo(json.dumps(doc))
+            return
+        f = doc["frame"]
+        typer.echo(f"{ident.model} firmware {ident.firmware} at {host}")
+        rng = (f"{f['min_m']:.3f} / {f['median_m']:.3f} / {f['max_m']:.3f} m" if f["valid_pixels"] else "no valid pixels")
+        typer.echo(f"frame {f['shape'][0]}x{f['shape'][1]}: {f['valid_pixels']} valid pixels in rows 0..47, "
+                   f"min/median/max {rng}")
+
 
 def register_fake(fake_app: typer.Typer) -> None:
     """Add `o3d201` to `rigd fake`."""
+
+    @fake_app.command("o3d201")
+    def fake_o3d201(
+        host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
+        xmlrpc_port: int = typer.Option(0, "--xmlrpc-port", min=0, max=65535, help="0 = any free port"),
+        data_port: int = typer.Option(0, "--data-port", min=0, max=65535, help="0 = any free port"),
+        fixture: Path = typer.Option(None, "--fixture", help="recorded fixture directory to replay "
+                                     "(default: synthetic plane + box scene)"),
+    ) -> None:
+        """Serve a fake O3D201 (XML-RPC + image server) until Ctrl-C."""
+        from drivers.o3d201.fake import FakeO3D201
+
+        if fixture is not None and not (fixture / "images.bin").is_file():
+            raise UserError(f"--fixture {fixture}: not an O3D201 fixture directory (no images.bin)",
+                            hint="see fixtures/o3d201/README.md")
+        try:
+            fake = FakeO3D201(fixture=fixture, host=host, xmlrpc_port=xmlrpc_port, data_port=data_port).start()
+        except OSError as exc:
+            raise UserError(f"cannot listen on {host}: {exc.strerror or exc}",
+                            hint="pick other ports or stop whatever holds them") from None
+        except Exception as exc:  # bad fixture bytes (ProtocolError) and the like
+            raise UserError(f"--fixture {fixture}: {exc}") from None
+        typer.echo(json.dumps({"host": host, "xmlrpc_port": fake.xmlrpc_port, "data_port": fake.data_port}))
+        sys.stdout.flush()
+        typer.echo(f"fake O3D201 on {host}: xmlrpc {fake.xmlrpc_port}, data {fake.data_port}; Ctrl-C stops",
+                   err=True)
+        fake.serve_forever()

@@ -1,0 +1,279 @@
+"""Record mode: a tap between a driver and a camera (real or fake) that writes a fixture, and the fixture reader.
+
+Fixture = a directory:
+
+- ``meta.json``      format tag, firmware/device type, frame count, what was recorded and how
+- ``session.jsonl``  one line per XML-RPC exchange: ``{"seq", "t_s", "method", "params", "reply"}``
+                     (or ``"error"`` instead of ``"reply"``)
+- ``images.bin``     every byte the camera sent on the image channel, in order (blocks of 13176 bytes)
+- ``requests.bin``   every byte the client sent on the image channel (request letters, ``q``)
+- ``truth.json``     optional: the scene the frames were rendered from (synthetic fixtures)
+
+Regenerate the checked-in fixtures: ``python -m drivers.o3d201.record --synthetic fixtures/o3d201/<name>``
+(see ``fixtures/o3d201/README.md``); record a real camera: ``--host 192.168.0.69``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import socket
+import sys
+import threading
+import time
+import xmlrpc.client
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drivers.o3d201 import protocol as p
+from drivers.o3d201.fake import _Handler, _RPCServer
+from drivers.o3d201.transport import _TimeoutTransport
+
+FORMAT = "o3d201-fixture/1"
+
+
+# ------------------------------------------------------------------ reading
+
+
+@dataclass
+class Fixture:
+    path: Path
+    firmware: str = ""
+    device_type: str = ""
+    frames: list[tuple[np.ndarray, np.ndarray, p.Header, p.Header]] = field(default_factory=list)
+    calls: list[dict] = field(default_factory=list)
+    truth: dict | None = None
+    meta: dict = field(default_factory=dict)
+
+    def source(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frames replayed in a loop: trigger ``index`` gets recorded frame ``index % n``."""
+        dist, amp, _, _ = self.frames[index % len(self.frames)]
+        return dist, amp
+
+
+def load_fixture(path: str | Path) -> Fixture:
+    """Read a fixture directory; ProtocolError (with the byte offset in images.bin) if its bytes are bad."""
+    d = Path(path)
+    if not (d / "images.bin").is_file():
+        raise FileNotFoundError(f"{d}: not an O3D201 fixture (no images.bin)")
+    meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").is_file() else {}
+    calls = []
+    if (d / "session.jsonl").is_file():
+        calls = [json.loads(line) for line in (d / "session.jsonl").read_text().splitlines() if line.strip()]
+    fx = Fixture(path=d, meta=meta, calls=calls)
+    for c in calls:
+        if c.get("method") == "MDAXMLConnectCP" and isinstance(c.get("reply"), list) and len(c["reply"]) >= 3:
+            fx.firmware, fx.device_type = str(c["reply"][1]), str(c["reply"][2])
+    parser = p.ImageStreamParser()
+    images = parser.feed((d / "images.bin").read_bytes())
+    parser.close()
+    pending: p.Image | None = None
+    for img in images:
+        if img.image_type == p.DISTANCE:
+            pending = img
+        elif img.image_type == p.AMPLITUDE and pending is not None:
+            fx.frames.append((pending.data, img.data, pending.header, img.header))
+            pending = None
+    if not fx.frames:
+        raise p.ProtocolError(f"{d}/images.bin holds no distance+amplitude pair", offset=0)
+    if (d / "truth.json").is_file():
+        fx.truth = json.loads((d / "truth.json").read_text())
+    return fx
+
+
+# ------------------------------------------------------------------ recording
+
+
+class RecordingProxy:
+    """Listens on loopback like a camera, forwards to the target camera, writes everything to ``out_dir``."""
+
+    def __init__(self, target_host: str, target_xmlrpc_port: int, target_data_port: int, out_dir: str | Path,
+                 host: str = "127.0.0.1", timeout_s: float = 5.0):
+        self.target = (target_host, target_xmlrpc_port, target_data_port)
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.host, self.timeout_s = host, timeout_s
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._t0 = time.monotonic()
+        self._log = open(self.out / "session.jsonl", "w")  # noqa: SIM115 - closed in stop()
+        self._images = open(self.out / "images.bin", "wb")  # noqa: SIM115
+        self._requests = open(self.out / "requests.bin", "wb")  # noqa: SIM115
+        self._threads: list[threading.Thread] = []
+        self._stop = threading.Event()
+        self.xmlrpc_port = self.data_port = 0
+
+    def start(self) -> RecordingProxy:
+        self._rpc = _RPCServer((self.host, 0), requestHandler=_Handler, allow_none=True, logRequests=False)
+        self._rpc.register_instance(self)
+        self.xmlrpc_port = self._rpc.server_address[1]
+        self._listener = socket.create_server((self.host, 0))
+        self._listener.settimeout(0.05)
+        self.data_port = self._listener.getsockname()[1]
+        for target in (lambda: self._rpc.serve_forever(poll_interval=0.05), self._accept_loop):
+            t = threading.Thread(target=target, daemon=True, name="o3d201-record")
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def _dispatch(self, method: str, params: tuple):
+        host, port, data_port = self.target
+        proxy = xmlrpc.client.ServerProxy(f"http://{host}:{port}/RPC2", allow_none=True,
+                                          transport=_TimeoutTransport(self.timeout_s))
+        entry: dict = {"seq": self._seq, "t_s": round(time.monotonic() - self._t0, 6), "method": method,
+                       "params": list(params)}
+        self._seq += 1
+        try:
+            reply = getattr(proxy, method)(*params)
+        except Exception as exc:  # noqa: BLE001 - logged, then passed on to the client as a fault
+            entry["error"] = f"{exc.__class__.__name__}: {exc}"
+            self._write_log(entry)
+            raise
+        entry["reply"] = reply
+        self._write_log(entry)
+        # The client must reach the camera's image server through this tap.
+        if method in ("MDAXMLSetWorkingMode", "MDAXMLGetTCPPortCP") and isinstance(reply, list) \
+                and len(reply) > 1 and reply[1] == data_port:
+            reply = [reply[0], self.data_port, *reply[2:]]
+        return reply
+
+    def _write_log(self, entry: dict) -> None:
+        with self._lock:
+            self._log.write(json.dumps(entry) + "\n")
+            self._log.flush()
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                client, _ = self._listener.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            try:
+                upstream = socket.create_connection(self.target[::2], timeout=self.timeout_s)
+            except OSError:
+                client.close()
+                continue
+            for src, dst, sink in ((upstream, client, self._images), (client, upstream, self._requests)):
+                t = threading.Thread(target=self._pump, args=(src, dst, sink), daemon=True, name="o3d201-pump")
+                t.start()
+                self._threads.append(t)
+
+    def _pump(self, src: socket.socket, dst: socket.socket, sink) -> None:
+        src.settimeout(0.05)
+        try:
+            while not self._stop.is_set():
+                try:
+                    data = src.recv(65536)
+                except socket.timeout:
+                    continue
+                if not data:
+                    break
+                with self._lock:
+                    sink.write(data)
+                dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (src, dst):
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._rpc.shutdown()
+        self._rpc.server_close()
+        self._listener.close()
+        for t in self._threads:
+            t.join(timeout=2)
+        with self._lock:
+            for f in (self._log, self._images, self._requests):
+                f.close()
+
+
+def record_session(host: str, xmlrpc_port: int, data_port: int, out_dir: Path, frames: int,
+                   settings: dict, meta: dict, timeout_s: float = 5.0) -> Path:
+    """Drive a camera through a RecordingProxy: connect, configure, ``frames`` x (trigger, grab), close."""
+    from drivers.o3d201.device import O3D201Camera
+
+    tap = RecordingProxy(host, xmlrpc_port, data_port, out_dir, timeout_s=timeout_s).start()
+    try:
+        cam = O3D201Camera("127.0.0.1", tap.xmlrpc_port, tap.data_port, timeout_s=timeout_s, heartbeat_s=0)
+        with cam:
+            cam.configure(**settings)
+            cam.arm()
+            for _ in range(frames):
+                cam.trigger()
+                cam.grab()
+            identity = cam.identity()
+    finally:
+        tap.stop()
+    meta = {"format": FORMAT, "frames": frames, "firmware": identity.firmware, "device_type": identity.model,
+            "settings": settings, "recorded_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **meta}
+    (out_dir / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return out_dir
+
+
+def _load_callable(spec: str):
+    mod, _, attr = spec.partition(":")
+    obj = importlib.import_module(mod)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m drivers.o3d201.record", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", type=Path, help="fixture directory to write")
+    what = ap.add_mutually_exclusive_group(required=True)
+    what.add_argument("--synthetic", action="store_true", help="record the fake fed with the plane+box scene")
+    what.add_argument("--source", metavar="MODULE:CALLABLE",
+                      help="record the fake fed by a source(index) -> (distance, amplitude) factory's result")
+    what.add_argument("--host", help="record a real camera at this address")
+    ap.add_argument("--xmlrpc-port", type=int, default=8080)
+    ap.add_argument("--data-port", type=int, default=50002)
+    ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--modulation-frequency", type=int, default=0, choices=range(4))
+    ap.add_argument("--plane-z", type=float, default=1.20, help="synthetic: plane Z in m")
+    ap.add_argument("--box-z", type=float, default=0.85, help="synthetic: box top Z in m")
+    ap.add_argument("--step-z", type=float, default=0.0, help="synthetic: plane Z change per trigger, m")
+    args = ap.parse_args(argv)
+    if args.frames < 1:
+        ap.error("--frames must be at least 1")
+    settings = {"modulation_frequency": args.modulation_frequency, "trigger_mode": "software",
+                "integration_time_us": 500, "integration_time2_us": 2000}
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.host:
+        record_session(args.host, args.xmlrpc_port, args.data_port, args.out, args.frames, settings,
+                       {"recorded_from": f"camera {args.host}"})
+    else:
+        from drivers.o3d201.fake import FakeO3D201
+
+        if args.synthetic:
+            from drivers.o3d201.synthetic import PlaneBoxScene
+
+            scene = PlaneBoxScene(plane_z_m=args.plane_z, box_z_m=args.box_z, step_z_m=args.step_z)
+            source, truth, origin = scene, scene.truth(), "FakeO3D201 + drivers.o3d201.synthetic.PlaneBoxScene"
+        else:
+            source = _load_callable(args.source)()
+            truth, origin = getattr(source, "truth", lambda: None)(), f"FakeO3D201 + {args.source}"
+        with FakeO3D201(source=source) as fake:
+            record_session("127.0.0.1", fake.xmlrpc_port, fake.data_port, args.out, args.frames, settings,
+                           {"recorded_from": origin})
+        if truth is not None:
+            (args.out / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
+    fx = load_fixture(args.out)
+    size = sum(f.stat().st_size for f in args.out.iterdir())
+    print(f"{args.out}: {len(fx.frames)} frames, {len(fx.calls)} XML-RPC exchanges, {size} bytes", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
