@@ -1,0 +1,580 @@
+"""The SWMR session writer: a bounded queue feeding one writer thread.
+
+The trigger loop calls :meth:`SessionWriter.submit` and never waits on disk:
+when the queue is full the trigger is counted as dropped, an event is logged
+and ``submit`` returns False (the trigger still gets a row, status
+``dropped``, so indexes are never skipped). ``event()`` and ``set_plant()``
+also never block; the writer thread drains them.
+
+Commit protocol per flush: data rows -> ``flush()`` -> ``/status.n_triggers``
+-> ``flush()`` (-> ``os.fsync`` every ``fsync_every`` triggers). So every row
+below the committed count was on disk before the count said so, and a reader
+or recovery after SIGKILL trusts exactly those rows.
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import queue
+import re
+import shutil
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from rigd.session import layout as L
+from rigd.session.errors import SessionError
+from rigd.session.lock import SessionLock
+from rigd.session.records import DepthRecord, RigFrame, TriggerRecord
+
+_ROW_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
+_DROP_MARKS_MAX = 100_000
+
+
+def utc_iso(t_ns: int) -> str:
+    dt = datetime.fromtimestamp(t_ns / 1e9, tz=timezone.utc)
+    return dt.strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def make_session_id(row_id: str, t_utc_ns: int) -> str:
+    """``20261213T130501Z_R12``: UTC start second + row id."""
+    dt = datetime.fromtimestamp(t_utc_ns / 1e9, tz=timezone.utc)
+    return f"{dt:%Y%m%dT%H%M%SZ}_{row_id}"
+
+
+def default_free_bytes(directory: Path) -> int:
+    return shutil.disk_usage(directory).free
+
+
+@dataclass
+class _Item:
+    seq: int
+    trigger: TriggerRecord
+    frames: dict
+    depth: DepthRecord | None
+    submitted_ns: int
+
+
+class _Stop(Exception):
+    """Internal: the writer stops early (disk low)."""
+
+
+class SessionWriter:
+    """Write one session file. See docs/session-format.md and docs/ARCHITECTURE.md.
+
+    Optional extras beyond the contract: ``free_bytes(directory) -> int`` (the
+    free-space query, injectable for tests), ``disk_check_every`` (triggers
+    between free-space checks), ``before_write(trigger)`` (called in the writer
+    thread before each trigger is written), ``on_commit(n)`` (called after each
+    commit with the committed trigger count), ``session_id`` (explicit id),
+    ``event_buffer`` (size of the pending-event buffer).
+    """
+
+    def __init__(self, directory, spec: L.SessionSpec, flush_every: int = 1, fsync_every: int = 0,
+                 min_free_mb: float = 2048, queue_size: int = 64, *,
+                 free_bytes: Callable[[Path], int] | None = None, disk_check_every: int = 10,
+                 before_write: Callable[[TriggerRecord], None] | None = None,
+                 on_commit: Callable[[int], None] | None = None,
+                 session_id: str | None = None, event_buffer: int = 1024, poll_s: float = 0.05):
+        if flush_every < 1:
+            raise ValueError("flush_every must be >= 1")
+        if fsync_every < 0:
+            raise ValueError("fsync_every must be >= 0")
+        if queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        self.directory = Path(directory)
+        self.spec = spec
+        self.flush_every = int(flush_every)
+        self.fsync_every = int(fsync_every)
+        self.min_free_mb = float(min_free_mb)
+        self.queue_size = int(queue_size)
+        self._free_bytes = free_bytes or default_free_bytes
+        self.disk_check_every = max(1, int(disk_check_every))
+        self._before_write = before_write
+        self._on_commit = on_commit
+        self._requested_id = session_id
+        self._event_cap = int(event_buffer)
+        self._poll_s = poll_s
+
+        self.session_id: str | None = None
+        self.path: Path | None = None  # current name (.partial while writing)
+        self.final_path: Path | None = None
+        self.stopped_reason: str | None = None
+        self.error: BaseException | None = None
+
+        self._rig_names = [r.name for r in spec.rigs]
+        self._rig_set = set(self._rig_names)
+        self._q: queue.Queue[_Item] = queue.Queue(maxsize=self.queue_size)
+        self._lock = threading.Lock()
+        self._seq = 0
+        self._accepting = False
+        self._closing = threading.Event()
+        self._done = threading.Event()
+        self._commit_cv = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._file = None
+        self._flock: SessionLock | None = None
+
+        self._events: list[tuple] = []
+        self._plants: dict[int, tuple] = {}
+        self._drop_marks: collections.deque = collections.deque()
+        self.dropped = 0
+        self.drop_marks_lost = 0
+        self.events_lost = 0
+        self.rejected = 0
+        self._n = 0  # rows written (extent)
+        self._committed = 0
+        self._n_events = 0
+        self._n_plants = 0
+        self._since_flush = 0
+        self._since_fsync = 0
+        self._last_write_ms = 0.0
+        self._last_flush_ms = 0.0
+        self._free_mb = float("nan")
+
+    # ---------------------------------------------------------------- start
+    def _check_spec(self) -> None:
+        if not _ROW_ID_RE.match(self.spec.row_id or ""):
+            raise SessionError(f"row_id {self.spec.row_id!r}: use 1-32 letters, digits, '.', '_' or '-'")
+        if len(self._rig_set) != len(self._rig_names):
+            raise SessionError(f"rig names are not unique: {self._rig_names}")
+        for r in self.spec.rigs:
+            if not re.match(r"^[A-Za-z0-9_-]{1,16}$", r.name):
+                raise SessionError(f"rig name {r.name!r}: use 1-16 letters, digits, '_' or '-'")
+
+    def _check_free(self) -> float:
+        try:
+            free = self._free_bytes(self.directory) / 1e6
+        except OSError as exc:
+            raise SessionError(f"{self.directory}: cannot read free space: {exc.strerror or exc}") from None
+        self._free_mb = free
+        return free
+
+    def _paths(self, sid: str) -> tuple[Path, Path, Path]:
+        d = self.directory
+        return d / f"{sid}.h5.partial", d / f"{sid}.h5", d / f"{sid}.lock"
+
+    def start(self) -> Path:
+        """Create ``<dir>/<session_id>.h5.partial`` + lock, the full layout, switch SWMR on."""
+        import h5py
+
+        from rigd import __version__
+
+        if self._thread is not None:
+            raise RuntimeError("SessionWriter.start() called twice")
+        self._check_spec()
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SessionError(f"{self.directory}: cannot create session directory: {exc.strerror}") from None
+        if not os.access(self.directory, os.W_OK):
+            raise SessionError(f"{self.directory}: session directory is not writable")
+        free = self._check_free()
+        if free < self.min_free_mb:
+            raise SessionError(
+                f"{self.directory}: only {free:.0f} MB free, below the floor of {self.min_free_mb:.0f} MB",
+                hint="free some space or lower storage.min_free_mb")
+
+        t_utc = time.time_ns()
+        sid = self._requested_id
+        if sid is None:
+            base = make_session_id(self.spec.row_id, t_utc)
+            sid, k = base, 1
+            while any(p.exists() for p in self._paths(sid)):
+                k += 1
+                sid = f"{base}-{k}"
+        partial, final, lockp = self._paths(sid)
+        self._flock = SessionLock(lockp)
+        self._flock.acquire()
+        try:
+            for p in (final, partial):
+                if p.exists():
+                    what = "an unfinished (crashed?) session: run `rigd session recover`" \
+                        if p == partial else "a finished session"
+                    raise SessionError(f"{p}: already exists ({what}); refusing to overwrite")
+            try:
+                f = h5py.File(partial, "w", libver=L.LIBVER)
+            except OSError as exc:
+                raise SessionError(f"{partial}: cannot create: {exc}") from None
+            try:
+                L.create_layout(f, self.spec, session_id=sid, started_utc=utc_iso(t_utc),
+                                started_utc_ns=t_utc, software_version=__version__,
+                                host=socket.gethostname())
+                f.swmr_mode = True
+                f.flush()
+            except BaseException:
+                f.close()
+                partial.unlink(missing_ok=True)
+                raise
+        except BaseException:
+            self._flock.release()
+            raise
+        self._file = f
+        self._bind(f)
+        self.session_id, self.path, self.final_path = sid, partial, final
+        self._accepting = True
+        self._thread = threading.Thread(target=self._run, name=f"session-writer-{sid}", daemon=True)
+        self._thread.start()
+        return partial
+
+    def _bind(self, f) -> None:
+        self._rows = [f[p] for p in L.per_trigger_paths(self._rig_names, self.spec.depthcam)]
+        self._ds_trig = f["triggers"]
+        self._ds_tele = f["telemetry"]
+        self._ds_status = f["status"]
+        self._ds_events = f["events"]
+        self._ds_plants = f["plants"]
+        self._rig_ds = {}
+        for r in self.spec.rigs:
+            g = f["rigs"][r.name]
+            self._rig_ds[r.name] = (r, g["colour"], g["tof/distance"], g["tof/amplitude"], g["tof/header"],
+                                    g["status"], g["t_ns"], g["flash_fired"])
+        if self.spec.depthcam:
+            g = f["depthcam"]
+            self._depth_ds = tuple(g[k] for k in ("rgb", "depth_mm", "levels", "status", "t_ns",
+                                                  "frame_id", "t_device_us"))
+        self._trig_row = np.zeros(1, dtype=L.TRIGGER_DTYPE)
+        self._tele_row = np.zeros(1, dtype=L.TELEMETRY_DTYPE)
+        self._status_row = np.zeros(1, dtype=self._ds_status.dtype)
+
+    # -------------------------------------------------------- caller side
+    def submit(self, trigger: TriggerRecord, frames: dict[str, RigFrame],
+               depth: DepthRecord | None = None) -> bool:
+        """Queue one trigger; never blocks. False = not written (dropped or writer stopped)."""
+        for name in frames:
+            if name not in self._rig_set:
+                raise ValueError(f"unknown rig {name!r}; this session has {self._rig_names}")
+        now = time.monotonic_ns()
+        with self._lock:
+            if not self._accepting:
+                self.rejected += 1
+                return False
+            item = _Item(self._seq, trigger, frames, depth, now)
+            self._seq += 1
+            try:
+                self._q.put_nowait(item)
+                return True
+            except queue.Full:
+                self.dropped += 1
+                if len(self._drop_marks) < _DROP_MARKS_MAX:
+                    self._drop_marks.append(item)
+                    item.frames, item.depth = {}, None  # keep only the trigger record
+                else:
+                    self.drop_marks_lost += 1
+                self._event_locked("warning", "session.writer",
+                                   f"queue full ({self.queue_size}): trigger {trigger.index} dropped "
+                                   f"(total dropped {self.dropped})")
+                return False
+
+    def event(self, level: str = "info", source: str = "", message: str = "") -> bool:
+        """Log an event into ``/events``; thread-safe, never blocks. False = buffer full (counted)."""
+        if level not in L.LEVEL_CODES:
+            raise ValueError(f"event level {level!r}: use one of {sorted(L.LEVEL_CODES)}")
+        with self._lock:
+            return self._event_locked(level, source, message)
+
+    def _event_locked(self, level: str, source: str, message: str) -> bool:
+        if len(self._events) >= self._event_cap:
+            self.events_lost += 1
+            return False
+        self._events.append((time.time_ns(), time.monotonic_ns(), L.LEVEL_CODES[level], source, message))
+        return True
+
+    def set_plant(self, slot: int, plant_id: str, rig: str, first_trigger: int, last_trigger: int,
+                  decode_count: int, quality: float) -> None:
+        """Create or update plant row ``slot`` (0 <= slot < max_plants); never blocks."""
+        if not 0 <= slot < self.spec.max_plants:
+            raise ValueError(f"plant slot {slot} outside 0..{self.spec.max_plants - 1}")
+        rec = (L.fixed_bytes(str(plant_id), L.PLANT_ID_LEN), L.fixed_bytes(str(rig), L.RIG_NAME_LEN),
+               int(first_trigger), int(last_trigger), int(decode_count), float(quality), time.time_ns())
+        with self._lock:
+            self._plants[slot] = rec
+
+    def stats(self) -> dict:
+        return dict(queue_depth=self._q.qsize(), dropped=self.dropped, written=self._n,
+                    committed=self._committed, last_write_ms=self._last_write_ms,
+                    last_flush_ms=self._last_flush_ms, free_mb=self._free_mb,
+                    events_lost=self.events_lost, rejected=self.rejected,
+                    stopped_reason=self.stopped_reason)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and not self._done.is_set()
+
+    def wait_committed(self, n: int, timeout_s: float) -> bool:
+        """Wait until at least ``n`` triggers are committed (or the writer stopped)."""
+        with self._commit_cv:
+            return self._commit_cv.wait_for(lambda: self._committed >= n or self._done.is_set(),
+                                            timeout=timeout_s) and self._committed >= n
+
+    def close(self, timeout_s: float = 120.0) -> Path:
+        """Drain the queue, write stopped_utc, close and rename to ``<session_id>.h5``."""
+        if self._thread is None:
+            raise RuntimeError("SessionWriter.close() before start()")
+        with self._lock:
+            self._accepting = False
+        self._closing.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            raise SessionError(f"{self.path}: writer did not finish within {timeout_s:.0f} s")
+        return self.path
+
+    def __enter__(self) -> SessionWriter:
+        if self._thread is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._thread is not None and not self._done.is_set():
+            self.close()
+
+    # -------------------------------------------------------- writer thread
+    def _run(self) -> None:
+        try:
+            while True:
+                try:
+                    item = self._q.get(timeout=self._poll_s)
+                except queue.Empty:
+                    item = None
+                if item is not None:
+                    self._write_marks(before_seq=item.seq)
+                    self._write_trigger(item)
+                    self._drain_side()
+                    if self._since_flush >= self.flush_every:
+                        self._commit()
+                else:
+                    self._write_marks(before_seq=None)
+                    dirty = self._drain_side()
+                    if dirty or self._since_flush:
+                        self._commit()
+                    if self._closing.is_set() and self._q.empty():
+                        break
+        except _Stop:
+            pass
+        except BaseException as exc:  # keep the reason; the file stays .partial for `recover`
+            self.error = exc
+            self.stopped_reason = "write-error"
+            with self._lock:
+                self._accepting = False
+        finally:
+            self._finish()
+
+    def _write_marks(self, before_seq: int | None) -> None:
+        while True:
+            with self._lock:
+                if not self._drop_marks or (before_seq is not None and self._drop_marks[0].seq > before_seq):
+                    return
+                mark = self._drop_marks.popleft()
+            self._write_trigger(mark, dropped=True)
+
+    def _disk_check(self) -> None:
+        free = self._check_free()
+        if free < self.min_free_mb:
+            with self._lock:
+                self._accepting = False
+            lost = 1  # the trigger being written now
+            while True:
+                try:
+                    self._q.get_nowait()
+                    lost += 1
+                except queue.Empty:
+                    break
+            with self._lock:
+                self.dropped += lost
+                self._event_locked("error", "session.writer",
+                                   f"disk low: {free:.0f} MB free < floor {self.min_free_mb:.0f} MB in "
+                                   f"{self.directory}; stopping, {lost} queued triggers not written")
+            self.stopped_reason = "disk-low"
+            raise _Stop()
+
+    def _write_trigger(self, item: _Item, dropped: bool = False) -> None:
+        t_pick = time.monotonic_ns()
+        trig = item.trigger
+        if not dropped:
+            if self._before_write is not None:
+                self._before_write(trig)
+            if self._n % self.disk_check_every == 0:
+                self._disk_check()
+        n = self._n
+        for ds in self._rows:
+            ds.resize(n + 1, axis=0)
+        miss = L.STATUS_CODES["dropped" if dropped else "missing"]
+        for name, (spec, colour, dist, amp, head, status, t_ns, flash) in self._rig_ds.items():
+            fr = item.frames.get(name)
+            if fr is None:
+                status[n] = miss
+                continue
+            code = L.STATUS_CODES.get(fr.status)
+            if code is None:
+                self._event("error", f"{name}", f"trigger {trig.index}: unknown status {fr.status!r}")
+                code = L.STATUS_CODES["corrupt"]
+            bad = False
+            bad |= not self._put(colour, n, fr.colour, spec.colour_shape, np.uint8, name, "colour", trig)
+            bad |= not self._put(dist, n, fr.tof_distance, spec.tof_shape, np.float32, name, "tof_distance", trig)
+            bad |= not self._put(amp, n, fr.tof_amplitude, spec.tof_shape, np.float32, name, "tof_amplitude", trig)
+            bad |= not self._put(head, n, fr.tof_header, (spec.tof_header_len,), np.float32, name,
+                                 "tof_header", trig)
+            status[n] = L.STATUS_CODES["corrupt"] if bad else code
+            t_ns[n] = int(fr.t_ns)
+            flash[n] = 1 if fr.flash_fired else 0
+        if self.spec.depthcam:
+            rgb, dmm, lev, dstat, dt, fid, tdev = self._depth_ds
+            d = item.depth
+            if d is None:
+                dstat[n] = miss
+            else:
+                code = L.STATUS_CODES.get(d.status, L.STATUS_CODES["corrupt"])
+                bad = not self._put(rgb, n, d.rgb, tuple(self.spec.depth_rgb_shape), np.uint8, "depthcam", "rgb", trig)
+                bad |= not self._put(dmm, n, d.depth_mm, tuple(self.spec.depth_shape), np.float32, "depthcam",
+                                     "depth_mm", trig)
+                bad |= not self._put(lev, n, d.levels, tuple(self.spec.depth_shape), np.uint8, "depthcam",
+                                     "levels", trig)
+                dstat[n] = L.STATUS_CODES["corrupt"] if bad else code
+                dt[n], fid[n], tdev[n] = int(d.t_ns), int(d.frame_id), int(d.t_device_us)
+        t_done = time.monotonic_ns()
+        r = self._trig_row
+        r["index"], r["t_monotonic_ns"], r["t_utc_ns"] = trig.index, trig.t_monotonic_ns, trig.t_utc_ns
+        r["controller_t_us"], r["position_mm"], r["ticks"] = trig.controller_t_us, trig.position_mm, trig.ticks
+        r["skew_us"], r["late_ms"] = trig.skew_us, trig.late_ms
+        r["submitted_ns"], r["written_ns"] = item.submitted_ns, t_done
+        r["write_latency_ms"] = (t_done - item.submitted_ns) / 1e6
+        r["dropped"] = 1 if dropped else 0
+        self._ds_trig[n] = r[0]
+        self._last_write_ms = (t_done - t_pick) / 1e6
+        t = self._tele_row
+        t["index"] = trig.index
+        t["queue_wait_ms"] = (t_pick - item.submitted_ns) / 1e6
+        t["write_ms"] = self._last_write_ms
+        t["prev_flush_ms"] = self._last_flush_ms
+        t["queue_depth"] = self._q.qsize()
+        t["dropped_total"] = self.dropped
+        t["events_lost_total"] = self.events_lost
+        t["free_mb"] = self._free_mb
+        self._ds_tele[n] = t[0]
+        self._n = n + 1
+        self._since_flush += 1
+        self._since_fsync += 1
+
+    def _put(self, ds, n, arr, shape, dtype, rig, what, trig) -> bool:
+        """Write one frame; False (and an event) when it has the wrong shape or type."""
+        if arr is None:
+            return True
+        a = np.asarray(arr)
+        if a.shape != tuple(shape) or a.dtype != dtype:
+            self._event("error", rig, f"trigger {trig.index}: {what} has shape {a.shape} {a.dtype}, "
+                        f"expected {tuple(shape)} {np.dtype(dtype)}; stored as corrupt")
+            return False
+        if ds.chunks[0] == 1:
+            # One chunk per frame, no filters: hand the bytes straight to the file.
+            ds.id.write_direct_chunk((n,) + (0,) * a.ndim, np.ascontiguousarray(a))
+        else:
+            ds[n] = a
+        return True
+
+    def _event(self, level, source, message) -> None:
+        with self._lock:
+            self._event_locked(level, source, message)
+
+    def _drain_side(self) -> bool:
+        with self._lock:
+            events, self._events = self._events, []
+            plants, self._plants = self._plants, {}
+        if events:
+            room = self.spec.max_events - self._n_events
+            if len(events) > room:
+                with self._lock:
+                    self.events_lost += len(events) - room
+                events = events[:room]
+            if events:
+                rows = np.zeros(len(events), dtype=self._ds_events.dtype)
+                for i, (tu, tm, lv, src, msg) in enumerate(events):
+                    rows[i] = (tu, tm, lv, L.fixed_bytes(str(src), L.SOURCE_LEN),
+                               L.fixed_bytes(str(msg), L.MESSAGE_LEN))
+                k = self._n_events
+                self._ds_events.resize(k + len(rows), axis=0)
+                self._ds_events[k:k + len(rows)] = rows
+                self._n_events = k + len(rows)
+        if plants:
+            top = max(plants) + 1
+            if top > self._ds_plants.shape[0]:
+                self._ds_plants.resize(top, axis=0)
+            for slot, rec in plants.items():
+                self._ds_plants[slot] = rec
+            self._n_plants = int(self._ds_plants.shape[0])
+        return bool(events or plants)
+
+    def _write_status(self, state: str = "writing") -> None:
+        s = self._status_row
+        s["n_triggers"] = self._n
+        s["n_events"] = self._n_events
+        s["n_plants"] = self._n_plants
+        s["dropped"] = self.dropped
+        s["events_lost"] = self.events_lost
+        s["state"] = L.STATE_CODES[state]
+        s["stopped_reason"] = L.fixed_bytes(self.stopped_reason or "", L.REASON_LEN)
+        s["updated_utc_ns"] = time.time_ns()
+        self._ds_status[0] = s[0]
+
+    def _commit(self, state: str = "writing", fsync: bool = False) -> None:
+        t0 = time.monotonic_ns()
+        f = self._file
+        f.flush()  # rows first ...
+        self._write_status(state)
+        f.flush()  # ... then the count that vouches for them
+        if fsync or (self.fsync_every and self._since_fsync >= self.fsync_every):
+            os.fsync(f.id.get_vfd_handle())
+            self._since_fsync = 0
+        self._since_flush = 0
+        self._last_flush_ms = (time.monotonic_ns() - t0) / 1e6
+        with self._commit_cv:
+            self._committed = self._n
+            self._commit_cv.notify_all()
+        if self._on_commit is not None:
+            self._on_commit(self._n)
+
+    def _finish(self) -> None:
+        f = self._file
+        with self._lock:
+            self._accepting = False
+        try:
+            if f is not None and self.error is None:
+                self._write_marks(before_seq=None)
+                self._drain_side()
+                self.stopped_reason = self.stopped_reason or "closed"
+                stop_ns = time.time_ns()
+                a = f.attrs
+                a.modify("stopped_utc", np.bytes_(L.fixed_bytes(utc_iso(stop_ns), L.UTC_LEN)))
+                a.modify("stopped_reason", np.bytes_(L.fixed_bytes(self.stopped_reason, L.REASON_LEN)))
+                a.modify("n_triggers", np.int64(self._n))
+                self._commit(state="closed", fsync=True)
+                f.close()
+                self._file = None
+                os.replace(self.path, self.final_path)
+                dfd = os.open(self.directory, os.O_RDONLY)
+                try:
+                    os.fsync(dfd)
+                finally:
+                    os.close(dfd)
+                self.path = self.final_path
+        except BaseException as exc:
+            self.error = self.error or exc
+            self.stopped_reason = "write-error"
+        finally:
+            if self._file is not None:
+                try:
+                    self._file.close()
+                except Exception:
+                    pass
+                self._file = None
+            if self._flock is not None:
+                self._flock.release()
+            self._done.set()
+            with self._commit_cv:
+                self._commit_cv.notify_all()
