@@ -68,3 +68,12 @@ def test_fake_cli_serves_until_interrupted(root):
         if p.poll() is None:
             p.kill()
             p.wait(timeout=10)
+
+
+def test_fake_cli_bad_fixture_is_a_user_error(cli, tmp_path):
+    r = cli("fake", "trigger", "--fixture", str(tmp_path / "missing.jsonl"), timeout=60)
+    assert r.returncode == 2 and "missing.jsonl: no such file" in r.stderr and "Traceback" not in r.stderr
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not json\n")
+    r = cli("fake", "trigger", "--fixture", str(bad), timeout=60)
+    assert r.returncode == 2 and "header is not JSON" in r.stderr and "Traceback" not in r.stderr
