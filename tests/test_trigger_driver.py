@@ -165,3 +165,21 @@ def test_distance_mode_with_stops_matches_fake_truth():
         assert fake.trolley.ticks_at(ev.t_us - BOOT_US - 1) < ev.ticks
     gaps = [b.t_us - a.t_us for a, b in zip(events, events[1:], strict=False)]
     assert max(gaps) > 400_000  # the 0.4 s stop shows in the trigger times
+
+
+def test_overrun_skips_triggers_and_reports_it(rig):
+    from drivers.trigger import protocol as P
+
+    clock, _, ctl = rig
+    for ch in range(4):
+        ctl.set_flash(ch, 1500)  # longer than the 1 ms interval: every other trigger collides
+    ctl.set_time_mode(1000)
+    t_arm = ctl.ping()
+    ctl.arm()
+    clock.advance(10_000_000)
+    events = drain(ctl)
+    # Trigger k is due at t_arm + 1000·k; k=1 fires, k=2 falls inside its 1.5 ms pulses, k=3 fires, …
+    assert [e.t_us - t_arm for e in events] == [1000 * k for k in range(1, 11, 2)]
+    assert [e.seq for e in events] == list(range(5))  # skipped triggers consume no trig_seq
+    overruns = [f for f in ctl.take_faults() if isinstance(f, P.DeviceEvent) and f.code == P.V_OVERRUN]
+    assert sum(int(f.text.split("missed=")[1]) for f in overruns) == 5

@@ -223,6 +223,7 @@ class FakeController:
         self._arm_us = 0
         self._arm_ticks = 0
         self._stall_since: float | None = None
+        self._last_trig_us: int | None = None
         self._scheduled: list[tuple[int, int]] = []  # replay: (t_us, index of the recorded line), in order
 
     # --- truth -----------------------------------------------------------------------------------
@@ -311,11 +312,17 @@ class FakeController:
                 _, index = self._scheduled.pop(0)
                 self.replay._emit(self, index)
             return
+        missed = 0
         while self.armed and self._next_due is not None and self._next_due <= now and self._master >= 0:
             t = self._next_due
-            self._trigger(t, self.ticks_at_us(t) if self.mode and self.mode[0] == "TIME" else self._threshold())
+            if self._last_trig_us is not None and t - self._last_trig_us < max(self.pulse_us):
+                missed += 1  # flashes of the previous trigger still pulsing: skip (PROTOCOL.md 5.1)
+            else:
+                self._trigger(t, self.ticks_at_us(t) if self.mode and self.mode[0] == "TIME" else self._threshold())
             self._k += 1
             self._schedule_next()
+        if missed and self._master >= 0:
+            self._send("EVT", P.V_OVERRUN, "overrun", f"missed={missed}")
 
     def _threshold(self) -> int:
         assert self.mode is not None
@@ -335,6 +342,7 @@ class FakeController:
                    if self.pulse_us[ch] > 0 and ch not in self.faults.flash_fail)
 
     def _trigger(self, t_us: int, ticks: int) -> int:
+        self._last_trig_us = t_us
         seq = self.trig_seq
         self.trig_seq = (self.trig_seq + 1) % P.TRIG_SEQ_MOD
         ev = P.TrigEvent(self._lseq, seq, t_us, ticks, self._flash_mask())
