@@ -73,7 +73,7 @@ def _side(quad: np.ndarray) -> float:
     return float(np.mean([np.linalg.norm(quad[i] - quad[(i + 1) % 4]) for i in range(4)]))
 
 
-def pot_band(shape: tuple[int, ...], top_fraction: float = 0.4) -> tuple[int, int, int, int]:
+def pot_band(shape: tuple[int, ...], top_fraction: float = 0.25) -> tuple[int, int, int, int]:
     """ROI (x, y, w, h) of the lower band of a frame, where rig0 sees the pots and their labels."""
     h, w = shape[:2]
     y0 = int(round(h * top_fraction))
@@ -84,7 +84,10 @@ class _Run:
     """State of one decode call: the budget, the found codes, the attempt count."""
 
     def __init__(self, budget_ms: float, n_variants: int):
+        # The budget counts this thread's CPU time, not wall time: the same image gets the same
+        # work (and the same result) on an idle and on a loaded machine.
         self.t0 = time.perf_counter()
+        self.cpu0 = time.thread_time()
         self.budget_s = budget_ms / 1000.0
         self.codes: dict[str, Code] = {}
         self.quads: list[np.ndarray] = []
@@ -94,7 +97,7 @@ class _Run:
         self.out_of_time = False
 
     def time_left(self) -> bool:
-        if time.perf_counter() - self.t0 < self.budget_s:
+        if time.thread_time() - self.cpu0 < self.budget_s:
             return True
         self.out_of_time = True
         return False
@@ -156,7 +159,10 @@ def decode_report(
     """Decode every QR symbol in ``image`` (RGB or grey uint8); ``roi`` = (x, y, w, h) limits the search.
 
     Corners are returned in ``image`` coordinates whatever the ROI. The budget
-    bounds the extra work; the plain zbar pass always runs.
+    bounds the extra work in CPU milliseconds of the calling thread (so results do
+    not depend on machine load); the plain zbar pass always runs (``budget_ms=0``:
+    nothing else). One step may overrun the budget by its own cost (a few ms
+    to a few tens of ms on 1280x480).
     """
     image = np.asarray(image)
     if image.ndim not in (2, 3) or image.size == 0:

@@ -5,7 +5,7 @@ A label is a QR symbol (``cv2.QRCodeEncoder``, error correction M) printed
 camera (pinhole, focal length ``f`` px, principal point at the image centre,
 480 x 1280 RGB) at 55-120 cm, tilted in three axes. The frame then gets the
 flash's fall-off, optional specular glare on the label, defocus and motion
-blur and sensor noise. Rendering is 4x supersampled around the label so small
+blur and sensor noise. Rendering is 3x supersampled around the label so small
 codes are band-limited like a real sensor's, not aliased.
 """
 
@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 FRAME_SHAPE = (480, 1280)
-SUPER = 4
+SUPER = 3
 
 
 @dataclass(frozen=True)
@@ -67,23 +67,81 @@ def project_label(s: LabelScene, u_cm: np.ndarray) -> np.ndarray:
     return np.c_[s.f * pts[:, 0] / pts[:, 2] + w / 2.0, s.f * pts[:, 1] / pts[:, 2] + h / 2.0]
 
 
+_BANK: dict[str, np.ndarray] = {}
+
+
+def _bank(name: str, shape: tuple[int, ...], make) -> np.ndarray:
+    if name not in _BANK:
+        _BANK[name] = make(shape)
+    return _BANK[name]
+
+
+def _window(rng: np.random.Generator, bank: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A random frame-sized window of a precomputed field (cheap per-frame variety)."""
+    dy = int(rng.integers(0, bank.shape[0] - shape[0] + 1))
+    dx = int(rng.integers(0, bank.shape[1] - shape[1] + 1))
+    return bank[dy : dy + shape[0], dx : dx + shape[1]]
+
+
+def _make_texture(shape):
+    small = np.random.default_rng(12345).random((shape[0] // 16, shape[1] // 16, 3), dtype=np.float32) - 0.5
+    return cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+
+
+def _make_noise(shape):
+    return np.random.default_rng(54321).standard_normal(shape, dtype=np.float32)
+
+
 def _background(rng: np.random.Generator) -> np.ndarray:
     """Greenhouse-ish clutter: leafy greens above, a brown pot band below, smooth texture."""
     h, w = FRAME_SHAPE
-    small = rng.random((h // 16, w // 16, 3))
-    tex = cv2.resize(small.astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
-    img = np.empty((h, w, 3), np.float32)
-    img[:] = (60, 110, 50)
-    img += (tex - 0.5) * 70
+    tex = _window(rng, _bank("texture", (2 * h, 2 * w, 3), _make_texture), (h, w))
     pot_top = int(h * 0.55)
-    img[pot_top:] = (120, 70, 45) + (tex[pot_top:] - 0.5) * 40
+    img = np.empty((h, w, 3), np.float32)
+    img[:pot_top] = cv2.add(cv2.multiply(tex[:pot_top], 70.0), (60.0, 110.0, 50.0, 0.0))
+    img[pot_top:] = cv2.add(cv2.multiply(tex[pot_top:], 40.0), (120.0, 70.0, 45.0, 0.0))
     return img
 
 
 def render(s: LabelScene) -> tuple[np.ndarray, np.ndarray]:
     """One RGB frame (480, 1280, 3) uint8 with the label, and the symbol's 4 corners (px), clockwise from top-left."""
-    rng = np.random.default_rng(s.seed)
+    frame, corners = render_many([s])
+    return frame, corners[0]
+
+
+def render_many(scenes: list[LabelScene]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Several labels in one frame (poses and glare each their own; optics, noise and seed from the first)."""
+    s0 = scenes[0]
+    rng = np.random.default_rng(s0.seed)
     frame = _background(rng)
+    corners = [_draw_label(frame, s) for s in scenes]
+    frame = cv2.multiply(frame, _falloff(), scale=float(s0.exposure))
+    if s0.defocus_px > 0:
+        frame = cv2.GaussianBlur(frame, (0, 0), s0.defocus_px)
+    if s0.motion_px >= 1:
+        k = np.full((1, int(round(s0.motion_px)) | 1), 1.0, np.float32)
+        frame = cv2.filter2D(frame, -1, k / k.size)
+    h, w = FRAME_SHAPE
+    noise = _window(rng, _bank("noise", (h + 97, w + 131, 3), _make_noise), (h, w))
+    frame = cv2.scaleAdd(noise, float(s0.noise), frame)
+    return np.clip(frame, 0, 255, out=frame).astype(np.uint8), corners
+
+
+_FALLOFF: list[np.ndarray] = []
+
+
+def _falloff() -> np.ndarray:
+    """Flash fall-off across the frame (cached: it is the same for every frame)."""
+    if not _FALLOFF:
+        h, w = FRAME_SHAPE
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        f = 1.0 - 0.35 * (((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / h) ** 2)
+        _FALLOFF.append(cv2.merge([f, f, f]))
+    return _FALLOFF[0]
+
+
+def _draw_label(frame: np.ndarray, s: LabelScene) -> np.ndarray:
+    """Paint one label (stake, symbol, glare) into ``frame`` in place; returns the symbol corners."""
     modules = qr_modules(s.text)
     n = modules.shape[0]
     mod_cm = s.symbol_cm / n
@@ -97,54 +155,42 @@ def render(s: LabelScene) -> tuple[np.ndarray, np.ndarray]:
     stake = project_label(s, stake_cm)
 
     # Local supersampled patch around the stake.
+    h, w = FRAME_SHAPE
     x0, y0 = np.floor(stake.min(axis=0)).astype(int) - 4
     x1, y1 = np.ceil(stake.max(axis=0)).astype(int) + 4
-    pw, ph = (x1 - x0) * SUPER, (y1 - y0) * SUPER
-    patch = cv2.resize(frame[max(y0, 0):y1, max(x0, 0):x1], None, fx=SUPER, fy=SUPER,
-                       interpolation=cv2.INTER_LINEAR) if x0 >= 0 and y0 >= 0 else None
-    if patch is None or patch.shape[:2] != (ph, pw):
+    if x0 < 0 or y0 < 0 or x1 > w or y1 > h:
         raise ValueError("label outside the frame: move it or shrink it")
+    pw, ph = (x1 - x0) * SUPER, (y1 - y0) * SUPER
+    patch = cv2.resize(frame[y0:y1, x0:x1], (pw, ph), interpolation=cv2.INTER_LINEAR)
     to_patch = lambda p: (p - [x0, y0]) * SUPER  # noqa: E731
-    label_white = np.array([235.0, 235.0, 228.0])
+    label_white = np.array([235.0, 235.0, 228.0], np.float32)
     stake_mask = np.zeros((ph, pw), np.uint8)
     cv2.fillConvexPoly(stake_mask, np.round(to_patch(stake) * 16).astype(np.int32), 255, cv2.LINE_AA, 4)
     m = (stake_mask.astype(np.float32) / 255.0)[:, :, None]
     patch = patch * (1 - m) + label_white * m
 
     # Symbol: module matrix -> patch through the homography of its corners.
-    ppm = 16  # module image pixels per module
+    ppm = 8  # module image pixels per module
     sym = cv2.resize((1 - modules).astype(np.float32), (n * ppm, n * ppm), interpolation=cv2.INTER_NEAREST)
     src = np.array([[0, 0], [n * ppm, 0], [n * ppm, n * ppm], [0, n * ppm]], np.float32)
     H = cv2.getPerspectiveTransform(src, to_patch(corners).astype(np.float32))
-    ink = cv2.warpPerspective(sym, H, (pw, ph), flags=cv2.INTER_AREA, borderValue=1.0)
-    dark_ink = np.array([25.0, 25.0, 30.0])
+    ink = cv2.warpPerspective(sym, H, (pw, ph), flags=cv2.INTER_LINEAR, borderValue=1.0)[:, :, None]
     inside = cv2.warpPerspective(np.ones_like(sym), H, (pw, ph), flags=cv2.INTER_LINEAR)[:, :, None]
-    sym_rgb = ink[:, :, None] * label_white + (1 - ink[:, :, None]) * dark_ink
+    dark_ink = np.array([25.0, 25.0, 30.0], np.float32)
+    sym_rgb = ink * label_white + (1 - ink) * dark_ink
     patch = patch * (1 - inside) + sym_rgb * inside
 
     if s.glare > 0:
         gx, gy = s.glare_at
         centre = project_label(s, np.array([[(gx - 0.5) * s.symbol_cm, (gy - 0.5) * s.symbol_cm]]))[0]
         radius = s.glare_radius * np.linalg.norm(corners[1] - corners[0]) * SUPER
-        yy, xx = np.mgrid[0:ph, 0:pw]
         c = to_patch(centre[None])[0]
-        blob = np.exp(-((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (2 * radius**2))
-        patch = patch + (s.glare * blob * (m[:, :, 0] > 0.5))[:, :, None]
-    frame[y0:y1, x0:x1] = cv2.resize(patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
-
-    # Flash fall-off across the frame, then optics and sensor.
-    h, w = FRAME_SHAPE
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    falloff = 1.0 - 0.35 * (((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / h) ** 2)
-    frame *= (s.exposure * falloff)[:, :, None]
-    if s.defocus_px > 0:
-        frame = cv2.GaussianBlur(frame, (0, 0), s.defocus_px)
-    if s.motion_px >= 1:
-        k = np.zeros((1, int(round(s.motion_px)) | 1), np.float32)
-        k[:] = 1.0 / k.size
-        frame = cv2.filter2D(frame, -1, k)
-    frame += rng.normal(0, s.noise, frame.shape).astype(np.float32)
-    return np.clip(frame, 0, 255).astype(np.uint8), corners
+        gx = np.exp(-((np.arange(pw, dtype=np.float32) - c[0]) ** 2) / (2 * radius**2))
+        gy = np.exp(-((np.arange(ph, dtype=np.float32) - c[1]) ** 2) / (2 * radius**2))
+        blob = np.outer(gy, gx) * (m[:, :, 0] > 0.5)  # a separable gaussian, only on the stake
+        patch = patch + (s.glare * blob)[:, :, None]
+    frame[y0:y1, x0:x1] = cv2.resize(patch.astype(np.float32), (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+    return corners
 
 
 def random_scene(rng: np.random.Generator, text: str, hard: bool = False) -> LabelScene:
@@ -157,7 +203,7 @@ def random_scene(rng: np.random.Generator, text: str, hard: bool = False) -> Lab
         text=text,
         distance_cm=d,
         x_cm=rng.uniform(-0.3, 0.3) * d * 640 / 1100,
-        y_cm=rng.uniform(0.05, 0.12) * d,
+        y_cm=rng.uniform(0.04, 0.09) * d,
         yaw_deg=rng.uniform(-35, 35),
         pitch_deg=rng.uniform(-20, 20),
         roll_deg=rng.uniform(-12, 12),
@@ -170,3 +216,13 @@ def random_scene(rng: np.random.Generator, text: str, hard: bool = False) -> Lab
         exposure=rng.uniform(0.75, 1.1),
         seed=int(rng.integers(0, 2**31)),
     )
+
+
+def random_pair(rng: np.random.Generator, texts: tuple[str, str], hard: bool = False) -> list[LabelScene]:
+    """Two labels in one frame, one in each half (the previous pot leaving, the next one entering)."""
+    out = []
+    for side, text in zip((-1, 1), texts):
+        s = random_scene(rng, text, hard)
+        x = side * rng.uniform(0.35, 0.75) * s.distance_cm * 640 / s.f  # 224-480 px off centre: no overlap
+        out.append(LabelScene(**{**s.__dict__, "x_cm": x}))
+    return out
