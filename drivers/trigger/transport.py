@@ -75,6 +75,7 @@ class SerialTransport:
         self._reader: threading.Thread | None = None
         self._stop = threading.Event()
         self._dead: DeviceError | None = None
+        self._dead_why = ""
         self._last_lseq: int | None = None
         self._last_trig: int | None = None
 
@@ -115,7 +116,7 @@ class SerialTransport:
             except (serial.SerialException, OSError):
                 pass
             self._ser = None
-        self._fail_all(DeviceDisconnected("port closed", device=self.name))
+        self._fail_all(DeviceDisconnected("port closed", device=self.name), "port closed")
 
     @property
     def is_open(self) -> bool:
@@ -127,8 +128,7 @@ class SerialTransport:
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
         with self._cond:
             if self._dead is not None:
-                raise DeviceDisconnected(str(self._dead.args[0]) if self._dead.args else "disconnected",
-                                         device=self.name)
+                raise DeviceDisconnected(self._dead_why, device=self.name)
             if self._ser is None:
                 raise DeviceDisconnected("port not open", device=self.name)
             seq = self._seq
@@ -176,7 +176,7 @@ class SerialTransport:
         with self._cond:
             while not self._events:
                 if self._dead is not None:
-                    raise DeviceDisconnected(str(self._dead.args[0]), device=self.name)
+                    raise DeviceDisconnected(self._dead_why, device=self.name)
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
@@ -198,8 +198,8 @@ class SerialTransport:
                 data = ser.read(ser.in_waiting or 1)
             except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                 if not self._stop.is_set():
-                    self._fail_all(DeviceDisconnected(f"{self.port} went away ({exc}); {UDEV_HINT}",
-                                                      device=self.name))
+                    why = f"{self.port} went away ({exc}); {UDEV_HINT}"
+                    self._fail_all(DeviceDisconnected(why, device=self.name), why)
                 return
             if not data:
                 continue
@@ -271,10 +271,10 @@ class SerialTransport:
                     self._last_trig = None
                 self._faults.append(msg)
 
-    def _fail_all(self, err: DeviceError) -> None:
+    def _fail_all(self, err: DeviceError, why: str) -> None:
         with self._cond:
             if self._dead is None:
-                self._dead = err
+                self._dead, self._dead_why = err, why
             for pend in list(self._pending.values()):
                 if not pend.done.is_set():
                     pend.result = err
