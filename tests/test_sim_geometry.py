@@ -96,7 +96,12 @@ def test_flat_square_leaf_area_from_masks_and_depth(Z, size):
     _, truth = render_rig(scene, 0, 0, noise=False)
     m = truth.colour_leaf_id == leaf.id
     est = float(((truth.colour_depth[m] / CAM.f) ** 2).sum())
-    assert est == pytest.approx(size * size, rel=0.02)
+    side_px = size * CAM.f / Z
+    # a side of side_px pixels covers floor or ceil of it: at most ~2/side_px relative error
+    assert est == pytest.approx(size * size, rel=2.5 / side_px)
+    seen = truth.leaves[leaf.id]
+    assert seen.in_frame and seen.complete
+    assert seen.projected_px == pytest.approx((size * CAM.f / Z) ** 2, rel=1e-6)
 
 
 def test_tof_square_leaf_area():
@@ -105,7 +110,7 @@ def test_tof_square_leaf_area():
     _, truth = render_rig(scene, 1, 0, noise=False)
     m = truth.tof_leaf_id == leaf.id
     est = float(((truth.tof_depth[m] / CAM.tof_f) ** 2).sum())
-    assert est == pytest.approx(900.0, rel=0.06)
+    assert est == pytest.approx(900.0, rel=2.5 / (30.0 * CAM.tof_f / 100.0))
 
 
 def test_occlusion_nearer_leaf_wins():
@@ -116,7 +121,13 @@ def test_occlusion_nearer_leaf_wins():
     c = truth.colour_leaf_id[239:241, 639:641]
     assert (c == near.id).all()
     assert truth.colour_depth[240, 640] == pytest.approx(60.0, rel=1e-5)
-    assert (truth.colour_leaf_id == far.id).sum() > 0
+    # the truth reports how much of the far leaf is hidden: its projection minus the near one's
+    far_side, near_side = 20.0 * CAM.f / 110.0, 5.0 * CAM.f / 60.0  # px
+    far_px, near_px = far_side**2, near_side**2
+    # pixel quantisation: each side may round by one pixel
+    assert truth.leaves[far.id].visible_px == pytest.approx(far_px - near_px, abs=2.5 * (far_side + near_side))
+    assert truth.leaves[far.id].fraction == pytest.approx(1 - near_px / far_px, abs=0.02)
+    assert not truth.leaves[far.id].complete and truth.leaves[near.id].complete
 
 
 def test_generated_leaves_have_their_stated_area_and_lie_in_range():
@@ -128,6 +139,7 @@ def test_generated_leaves_have_their_stated_area_and_lie_in_range():
         assert float(triangle_areas(v[lf.mesh.faces]).sum()) == pytest.approx(lf.area_cm2)
         assert 55.0 <= v[:, 2].min() and v[:, 2].max() <= 120.0
         assert lf.length_cm > np.sqrt(lf.area_cm2)  # elongated blades
+        assert lf.chord_cm <= lf.length_cm + 1e-9  # a bent midrib is longer than its chord
 
 
 def test_plant_tops_appear_in_the_upper_rig():

@@ -20,7 +20,7 @@ from rigd.sim.labels import label_reflectance
 from rigd.sim.mesh import Kind
 from rigd.sim.raster import Pinhole, Raster, rasterise
 from rigd.sim.scene import Scene
-from rigd.sim.truth import LabelSighting, RigTruth, TriggerTruth, DepthCamTruth, label_sightings
+from rigd.sim.truth import DepthCamTruth, LabelSighting, LeafSighting, RigTruth, TriggerTruth, label_sightings, leaf_sightings
 
 TOF_INVALID_M = -1.0  # distance of a pixel whose amplitude is below CameraParams.tof_min_amplitude
 DEPTH_RGB_SHAPE = (960, 1280)
@@ -214,13 +214,15 @@ def render_rig(scene: Scene, rig: int, trigger: int, noise: bool = True) -> tupl
     tof_depth = np.vstack([sf_t.Z, np.zeros((pad, TOF_WIDTH), np.float32)])
     tof_leaf = np.vstack([leaf_ids(sf_t), np.zeros((pad, TOF_WIDTH), np.int32)])
     cam = colour_camera(scene, rig, trigger)
+    colour_leaf = leaf_ids(sf_c)
     truth = RigTruth(
         colour_depth=sf_c.Z,
-        colour_leaf_id=leaf_ids(sf_c),
+        colour_leaf_id=colour_leaf,
         colour_kind=sf_c.kind,
         tof_depth=tof_depth,
         tof_leaf_id=tof_leaf,
         labels=label_sightings(scene, cam, sf_c.kind, sf_c.obj),
+        leaves=leaf_sightings(scene, cam, colour_leaf),
     )
     return RigImages(colour, dist, amp), truth
 
@@ -244,5 +246,5 @@ def render_trigger(scene: Scene, trigger: int, depthcam: bool = True, noise: boo
 
 __all__ = [
     "render_trigger", "render_rig", "render_colour", "render_tof", "render_depthcam", "colour_camera", "tof_camera",
-    "depth_camera", "depth_rgb_camera", "TriggerRender", "RigImages", "LabelSighting", "TOF_INVALID_M",
+    "depth_camera", "depth_rgb_camera", "TriggerRender", "RigImages", "LabelSighting", "LeafSighting", "TOF_INVALID_M",
 ]

@@ -32,6 +32,7 @@ class Leaf:
     plant_index: int  # -1 for a leaf not on a plant (test scenes)
     area_cm2: float  # true 3D area of the rendered mesh
     length_cm: float  # arc length of the midrib, base to tip
+    chord_cm: float  # straight distance base -> tip
     centroid: tuple[float, float, float]
     mesh: Mesh = field(repr=False)
 
@@ -101,10 +102,11 @@ class Scene:
     def add_mesh(self, mesh: Mesh) -> Mesh:
         self.meshes.append(mesh)
         self.__dict__.pop("soup", None)
+        self.__dict__.pop("leaf_triangles", None)
         return mesh
 
     def add_leaf(self, vertices, faces, plant_index: int = -1, length_cm: float | None = None,
-                 albedo=(0.20, 0.50, 0.13), ir_albedo: float = 0.7) -> Leaf:
+                 chord_cm: float | None = None, albedo=(0.20, 0.50, 0.13), ir_albedo: float = 0.7) -> Leaf:
         """Add any triangulated surface as a leaf; its truth area is the mesh's area."""
         v, f = np.asarray(vertices, float), np.asarray(faces, int)
         lid = len(self.leaves) + 1
@@ -112,7 +114,8 @@ class Scene:
         area = float(triangle_areas(v[f]).sum())
         if length_cm is None:
             length_cm = float(np.ptp(v, axis=0).max())
-        leaf = Leaf(lid, plant_index, area, float(length_cm), tuple(v.mean(0)), mesh)
+        leaf = Leaf(lid, plant_index, area, float(length_cm), float(length_cm if chord_cm is None else chord_cm),
+                    tuple(float(c) for c in v.mean(0)), mesh)
         self.leaves.append(leaf)
         return leaf
 
@@ -175,7 +178,9 @@ class Scene:
             z_ok = v[:, 2].min() >= p.leaf_z_min_cm and v[:, 2].max() <= p.leaf_z_max_cm
             if z_ok and (-v[:, 1]).min() >= p.pot_top_cm + 2.0:  # above the pots: labels stay readable
                 albedo = tuple(np.clip(np.array([0.20, 0.50, 0.13]) * shade, 0, 1))
-                leaf = self.add_leaf(v, f, plant.index, midrib_length(v, LEAF_NU, LEAF_NV), albedo=albedo)
+                mid = v.reshape(LEAF_NU, LEAF_NV, 3)[:, LEAF_NV // 2]
+                leaf = self.add_leaf(v, f, plant.index, midrib_length(v, LEAF_NU, LEAF_NV),
+                                     float(np.linalg.norm(mid[-1] - mid[0])), albedo=albedo)
                 plant.leaf_ids.append(leaf.id)
                 return
 
@@ -198,6 +203,13 @@ class Scene:
     @cached_property
     def texture(self) -> np.ndarray:
         return texture_tile(self.seed)
+
+    @cached_property
+    def leaf_triangles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T, 3, 3) triangles of all leaves and the leaf id of each."""
+        s = self.soup
+        m = s.kind[:-1] == Kind.LEAF
+        return s.tris[m], s.object_id[:-1][m]
 
     @cached_property
     def noise_bank(self) -> np.ndarray:
@@ -232,6 +244,7 @@ class Scene:
             ],
             "leaves": [
                 {"id": lf.id, "plant_index": lf.plant_index, "area_cm2": lf.area_cm2, "length_cm": lf.length_cm,
+                 "chord_cm": lf.chord_cm,
                  "centroid_cm": [float(c) for c in lf.centroid]}
                 for lf in self.leaves
             ],

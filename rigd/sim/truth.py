@@ -26,6 +26,25 @@ class LabelSighting:
 
 
 @dataclass
+class LeafSighting:
+    """How much of one leaf an image shows."""
+
+    leaf_id: int
+    visible_px: int
+    projected_px: float  # area of the leaf's whole projection (sum over its triangles), unoccluded
+    in_frame: bool  # every vertex inside the image
+
+    @property
+    def fraction(self) -> float:
+        return self.visible_px / self.projected_px if self.projected_px > 0 else 0.0
+
+    @property
+    def complete(self) -> bool:
+        """Whole leaf in the image and (almost) nothing in front of it."""
+        return self.in_frame and self.fraction >= 0.97
+
+
+@dataclass
 class RigTruth:
     colour_depth: np.ndarray  # (480, 1280) float32, Z cm of the surface seen (background: its plane)
     colour_leaf_id: np.ndarray  # (480, 1280) int32, 0 = not a leaf
@@ -33,6 +52,7 @@ class RigTruth:
     tof_depth: np.ndarray  # (50, 64) float32, Z cm; rows 48-49 = 0
     tof_leaf_id: np.ndarray  # (50, 64) int32
     labels: list[LabelSighting]
+    leaves: dict[int, LeafSighting]  # colour image, leaves with at least one visible pixel
 
     def leaf_pixels(self) -> dict[int, int]:
         ids, n = np.unique(self.colour_leaf_id[self.colour_leaf_id > 0], return_counts=True)
@@ -59,7 +79,7 @@ class TriggerTruth:
         for name, rt in self.rigs.items():
             out["rigs"][name] = {
                 "labels": [_sighting_dict(s) for s in rt.labels],
-                "leaf_pixels": {str(k): v for k, v in rt.leaf_pixels().items()},
+                "leaves": {str(k): _leaf_dict(v) for k, v in sorted(rt.leaves.items())},
                 "tof_leaf_ids": sorted(int(i) for i in np.unique(rt.tof_leaf_id) if i > 0),
             }
         if self.depthcam is not None:
@@ -85,6 +105,30 @@ def _sighting_dict(s: LabelSighting) -> dict:
     d["bbox"] = list(s.bbox)
     d["fraction"] = round(s.fraction, 4)
     return d
+
+
+def _leaf_dict(s: LeafSighting) -> dict:
+    return {"visible_px": s.visible_px, "projected_px": round(s.projected_px, 1), "in_frame": s.in_frame,
+            "fraction": round(s.fraction, 4), "complete": s.complete}
+
+
+def leaf_sightings(scene, cam, leaf_id: np.ndarray) -> dict[int, LeafSighting]:
+    """Visible pixels of every leaf in ``leaf_id`` against its unoccluded projection in ``cam``."""
+    n = len(scene.leaves)
+    visible = np.bincount(leaf_id.ravel(), minlength=n + 1)
+    out: dict[int, LeafSighting] = {}
+    ids = np.flatnonzero(visible[1:]) + 1
+    if len(ids) == 0:
+        return out
+    tris, tri_leaf = scene.leaf_triangles
+    x, y = cam.project(tris)
+    area = 0.5 * np.abs((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0]))
+    projected = np.bincount(tri_leaf, weights=area, minlength=n + 1)
+    inside = (x >= -0.5).all(1) & (x <= cam.width - 0.5).all(1) & (y >= -0.5).all(1) & (y <= cam.height - 0.5).all(1)
+    outside_count = np.bincount(tri_leaf, weights=(~inside).astype(float), minlength=n + 1)
+    for i in ids:
+        out[int(i)] = LeafSighting(int(i), int(visible[i]), float(projected[i]), bool(outside_count[i] == 0))
+    return out
 
 
 def _polygon_area(x, y) -> float:
