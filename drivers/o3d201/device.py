@@ -242,7 +242,13 @@ class O3D201Camera:
                 pass
             raise
         except (DeviceDisconnected, ProtocolError) as exc:
+            # The stream lost its framing or its link: start a fresh channel now, so a trigger
+            # fired before the next grab() is not missed (a dead camera just fails here; reconnect()).
             self._drop_image_channel()
+            try:
+                self._reopen_image_channel()
+            except DeviceError:
+                pass
             exc.device = exc.device or self.name
             raise
         if (dist.image_type, amp.image_type) != (p.DISTANCE, p.AMPLITUDE):

@@ -16,6 +16,7 @@ import socket
 import socketserver
 import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,7 @@ class Faults:
 
 
 NAN_PIXEL = (10, 20)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python does not export it
 TRUNCATE_AT = 200
 
 
@@ -101,6 +103,7 @@ class FakeO3D201:
         self.average = 1
         self.triggers = 0  # triggered frames produced so far
         self._frames: dict[int, tuple[np.ndarray, np.ndarray, int, p.FrontendData]] = {}
+        self._captured_at: dict[int, int] = {}  # trigger index -> time.time_ns() of capture
         self._free_index = 0
         self.frames_served = 0
         self.heartbeats = 0
@@ -209,7 +212,9 @@ class FakeO3D201:
     def _capture_locked(self) -> int:
         index = self.triggers
         self._frames[index] = self._render(index)
+        self._captured_at[index] = time.time_ns()
         self._frames.pop(index - self.history, None)
+        self._captured_at.pop(index - self.history, None)
         self.triggers += 1
         self._cond.notify_all()
         return index
@@ -245,16 +250,31 @@ class FakeO3D201:
             self._threads.append(t)
 
     def _serve_conn(self, conn: socket.socket, stop: threading.Event) -> None:
-        with self._cond:
-            cursor = self.triggers  # sync requests get triggers from this one on
+        # A synchronous request is answered with the first trigger captured after the request
+        # reached this host. The kernel's receive timestamp makes that independent of how late
+        # this thread gets to read the letters (the driver posts them before it triggers).
+        try:
+            conn.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            stamped = True
+        except OSError:
+            stamped = False
+        cursor = 0  # lowest trigger index this connection may still be given
         offset = 0
         try:
             conn.settimeout(0.05)
             while not stop.is_set():
                 try:
-                    data = conn.recv(4096)
+                    if stamped:
+                        data, anc, _, _ = conn.recvmsg(4096, socket.CMSG_SPACE(16))
+                    else:
+                        data, anc = conn.recv(4096), []
                 except socket.timeout:
                     continue
+                t_arrival = time.time_ns()
+                for level, kind, payload in anc:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= 16:
+                        sec, nsec = struct.unpack("qq", payload[:16])
+                        t_arrival = sec * 1_000_000_000 + nsec
                 if not data:
                     return
                 try:
@@ -266,7 +286,7 @@ class FakeO3D201:
                     with self._cond:
                         if self.working_mode != 1:
                             return
-                    frame, cursor = self._frame_for(req, cursor, conn, stop)
+                    frame, cursor = self._frame_for(req, cursor, t_arrival, conn, stop)
                     if frame is None:
                         if stop.is_set() or _peer_closed(conn):
                             return
@@ -281,7 +301,13 @@ class FakeO3D201:
             self._conns.discard(conn)
             _hard_close(conn, reset=False)
 
-    def _frame_for(self, req: p.Request, cursor: int, conn: socket.socket, stop: threading.Event):
+    def _next_sync_locked(self, cursor: int, t_request: int) -> int | None:
+        for idx in sorted(self._frames):
+            if idx >= cursor and self._captured_at[idx] >= t_request:
+                return idx
+        return None
+
+    def _frame_for(self, req: p.Request, cursor: int, t_request: int, conn: socket.socket, stop: threading.Event):
         with self._cond:
             if self.trigger_mode == p.TRIGGER_MODES["free"]:
                 idx = self._free_index
@@ -292,15 +318,11 @@ class FakeO3D201:
                     last = max(self._frames)
                     return self._frames[last] + (last,), cursor
                 return self._render(0) + (0,), cursor
-            waited = 0.0
-            while self.triggers <= cursor:
-                if stop.is_set() or waited >= self.sync_wait_s:
+            deadline = time.monotonic() + self.sync_wait_s
+            while (idx := self._next_sync_locked(cursor, t_request)) is None:
+                if stop.is_set() or time.monotonic() >= deadline or _peer_closed(conn):
                     return None, cursor
                 self._cond.wait(0.05)
-                waited += 0.05
-                if _peer_closed(conn):
-                    return None, cursor
-            idx = max(cursor, min(self._frames))  # fell behind the history: oldest kept
             return self._frames[idx] + (idx,), idx + 1
 
     def _send_frame(self, conn: socket.socket, req: p.Request, frame, stop: threading.Event) -> bool:
