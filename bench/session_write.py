@@ -5,9 +5,9 @@ Writes a realistic 4-rig session (per trigger: 4 x 480x1280x3 uint8 colour,
 SessionWriter into the current directory, then the same bytes with plain
 ``os.write``; both fsync'd at the end. Files are removed afterwards.
 
-    python bench/session_write.py [--triggers 300] [--dir .] [--flush-every 1]
+    python bench/session_write.py [--triggers 300] [--dir .] [--flush-every 1] [--repeat 3]
 
-Last line: ``ratio=<writer MB/s / raw MB/s>`` (target >= 0.8).
+Last line: ``ratio=<writer MB/s / raw MB/s>`` (best run of each; target >= 0.8).
 """
 
 from __future__ import annotations
@@ -52,8 +52,11 @@ def bench_writer(directory: Path, n: int, n_rigs: int, flush_every: int, frames,
             w.wait_committed(w.stats()["committed"] + 1, timeout_s=10)
         if not w.submit(trig, fr):
             dropped += 1
+    t_sub = time.perf_counter() - t0
     path = w.close()  # drains, fsyncs, renames
     dt = time.perf_counter() - t0
+    print(f"writer: all submitted after {t_sub:.2f} s, closed (drained + fsync) after {dt:.2f} s",
+          file=sys.stderr)
     tele = w.stats()
     size = path.stat().st_size
     path.unlink()
@@ -65,16 +68,19 @@ def bench_raw(directory: Path, n: int, frames) -> tuple[float, int]:
     bufs = [memoryview(a).cast("B") for a in (*colour, *dist, *amp, *head)]
     p = directory / "raw_bench.bin"
     t0 = time.perf_counter()
+    t_last = t0
     fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     total = 0
     try:
         for _ in range(n):
             for b in bufs:
                 total += os.write(fd, b)
+        t_last = time.perf_counter()
         os.fsync(fd)
     finally:
         os.close(fd)
     dt = time.perf_counter() - t0
+    print(f"raw: written after {t_last - t0:.2f} s, fsync'd after {dt:.2f} s", file=sys.stderr)
     p.unlink()
     return dt, total
 
@@ -86,6 +92,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", type=Path, default=Path.cwd(), help="where to write (default: current dir)")
     ap.add_argument("--flush-every", type=int, default=1)
     ap.add_argument("--queue-size", type=int, default=64)
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved writer/raw runs; ratio of the best")
     a = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="rigd-bench-", dir=a.dir))
     try:
@@ -98,15 +105,22 @@ def main(argv=None) -> int:
             return 2
         print(f"{a.triggers} triggers x {a.rigs} rigs, payload {payload / 1e6:.0f} MB, dir {a.dir}",
               file=sys.stderr)
-        dt_w, size, st, dropped, waits = bench_writer(work, a.triggers, a.rigs, a.flush_every, frames, a.queue_size)
-        mbs_w = payload / dt_w / 1e6
-        print(f"writer: {payload / 1e6:.0f} MB payload ({size / 1e6:.0f} MB file) in {dt_w:.2f} s = "
-              f"{mbs_w:.0f} MB/s (flush_every={a.flush_every}, last write {st['last_write_ms']:.1f} ms, "
-              f"last flush {st['last_flush_ms']:.1f} ms, queue-full waits {waits}, dropped {dropped})")
-        dt_r, total = bench_raw(work, a.triggers, frames)
-        mbs_r = total / dt_r / 1e6
-        print(f"raw:    {total / 1e6:.0f} MB in {dt_r:.2f} s = {mbs_r:.0f} MB/s")
-        print(f"ratio={mbs_w / mbs_r:.2f}")
+        best_w = best_r = 0.0
+        for k in range(a.repeat):  # interleaved runs, best of each: the machine is shared and noisy
+            dt_w, size, st, dropped, waits = bench_writer(work, a.triggers, a.rigs, a.flush_every, frames,
+                                                          a.queue_size)
+            mbs_w = payload / dt_w / 1e6
+            best_w = max(best_w, mbs_w)
+            print(f"writer: {payload / 1e6:.0f} MB payload ({size / 1e6:.0f} MB file) in {dt_w:.2f} s = "
+                  f"{mbs_w:.0f} MB/s (flush_every={a.flush_every}, last write {st['last_write_ms']:.1f} ms, "
+                  f"last flush {st['last_flush_ms']:.1f} ms, queue-full waits {waits}, dropped {dropped})")
+            dt_r, total = bench_raw(work, a.triggers, frames)
+            mbs_r = total / dt_r / 1e6
+            best_r = max(best_r, mbs_r)
+            print(f"raw:    {total / 1e6:.0f} MB in {dt_r:.2f} s = {mbs_r:.0f} MB/s")
+        if a.repeat > 1:
+            print(f"best of {a.repeat}: writer {best_w:.0f} MB/s, raw {best_r:.0f} MB/s")
+        print(f"ratio={best_w / best_r:.2f}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

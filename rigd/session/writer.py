@@ -32,6 +32,7 @@ import numpy as np
 from rigd.session import layout as L
 from rigd.session.errors import SessionError
 from rigd.session.lock import SessionLock
+from rigd.session.rows import ChunkRows
 from rigd.session.records import DepthRecord, RigFrame, TriggerRecord
 
 _ROW_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
@@ -225,21 +226,19 @@ class SessionWriter:
         return partial
 
     def _bind(self, f) -> None:
-        self._rows = [f[p] for p in L.per_trigger_paths(self._rig_names, self.spec.depthcam)]
-        self._ds_trig = f["triggers"]
-        self._ds_tele = f["telemetry"]
+        paths = L.per_trigger_paths(self._rig_names, self.spec.depthcam)
+        self._cols = {p: ChunkRows(f[p]) for p in paths}
         self._ds_status = f["status"]
         self._ds_events = f["events"]
         self._ds_plants = f["plants"]
-        self._rig_ds = {}
-        for r in self.spec.rigs:
-            g = f["rigs"][r.name]
-            self._rig_ds[r.name] = (r, g["colour"], g["tof/distance"], g["tof/amplitude"], g["tof/header"],
-                                    g["status"], g["t_ns"], g["flash_fired"])
+        c = self._cols
+        self._rig_ds = {r.name: (r, *(c[f"rigs/{r.name}/{k}"] for k in (
+            "colour", "tof/distance", "tof/amplitude", "tof/header", "status", "t_ns", "flash_fired")))
+            for r in self.spec.rigs}
         if self.spec.depthcam:
-            g = f["depthcam"]
-            self._depth_ds = tuple(g[k] for k in ("rgb", "depth_mm", "levels", "status", "t_ns",
-                                                  "frame_id", "t_device_us"))
+            self._depth_ds = tuple(c[f"depthcam/{k}"] for k in ("rgb", "depth_mm", "levels", "status", "t_ns",
+                                                                "frame_id", "t_device_us"))
+        self._small = [col for col in c.values() if col.buf is not None]
         self._trig_row = np.zeros(1, dtype=L.TRIGGER_DTYPE)
         self._tele_row = np.zeros(1, dtype=L.TELEMETRY_DTYPE)
         self._status_row = np.zeros(1, dtype=self._ds_status.dtype)
@@ -403,13 +402,13 @@ class SessionWriter:
             if self._n % self.disk_check_every == 0:
                 self._disk_check()
         n = self._n
-        for ds in self._rows:
-            ds.resize(n + 1, axis=0)
+        for col in self._cols.values():
+            col.extend(n + 1)
         miss = L.STATUS_CODES["dropped" if dropped else "missing"]
         for name, (spec, colour, dist, amp, head, status, t_ns, flash) in self._rig_ds.items():
             fr = item.frames.get(name)
             if fr is None:
-                status[n] = miss
+                status.put(n, miss)
                 continue
             code = L.STATUS_CODES.get(fr.status)
             if code is None:
@@ -421,14 +420,14 @@ class SessionWriter:
             bad |= not self._put(amp, n, fr.tof_amplitude, spec.tof_shape, np.float32, name, "tof_amplitude", trig)
             bad |= not self._put(head, n, fr.tof_header, (spec.tof_header_len,), np.float32, name,
                                  "tof_header", trig)
-            status[n] = L.STATUS_CODES["corrupt"] if bad else code
-            t_ns[n] = int(fr.t_ns)
-            flash[n] = 1 if fr.flash_fired else 0
+            status.put(n, L.STATUS_CODES["corrupt"] if bad else code)
+            t_ns.put(n, int(fr.t_ns))
+            flash.put(n, 1 if fr.flash_fired else 0)
         if self.spec.depthcam:
             rgb, dmm, lev, dstat, dt, fid, tdev = self._depth_ds
             d = item.depth
             if d is None:
-                dstat[n] = miss
+                dstat.put(n, miss)
             else:
                 code = L.STATUS_CODES.get(d.status, L.STATUS_CODES["corrupt"])
                 bad = not self._put(rgb, n, d.rgb, tuple(self.spec.depth_rgb_shape), np.uint8, "depthcam", "rgb", trig)
@@ -436,8 +435,10 @@ class SessionWriter:
                                      "depth_mm", trig)
                 bad |= not self._put(lev, n, d.levels, tuple(self.spec.depth_shape), np.uint8, "depthcam",
                                      "levels", trig)
-                dstat[n] = L.STATUS_CODES["corrupt"] if bad else code
-                dt[n], fid[n], tdev[n] = int(d.t_ns), int(d.frame_id), int(d.t_device_us)
+                dstat.put(n, L.STATUS_CODES["corrupt"] if bad else code)
+                dt.put(n, int(d.t_ns))
+                fid.put(n, int(d.frame_id))
+                tdev.put(n, int(d.t_device_us))
         t_done = time.monotonic_ns()
         r = self._trig_row
         r["index"], r["t_monotonic_ns"], r["t_utc_ns"] = trig.index, trig.t_monotonic_ns, trig.t_utc_ns
@@ -446,7 +447,7 @@ class SessionWriter:
         r["submitted_ns"], r["written_ns"] = item.submitted_ns, t_done
         r["write_latency_ms"] = (t_done - item.submitted_ns) / 1e6
         r["dropped"] = 1 if dropped else 0
-        self._ds_trig[n] = r[0]
+        self._cols["triggers"].put(n, r[0])
         self._last_write_ms = (t_done - t_pick) / 1e6
         t = self._tele_row
         t["index"] = trig.index
@@ -457,12 +458,14 @@ class SessionWriter:
         t["dropped_total"] = self.dropped
         t["events_lost_total"] = self.events_lost
         t["free_mb"] = self._free_mb
-        self._ds_tele[n] = t[0]
+        self._cols["telemetry"].put(n, t[0])
+        for col in self._small:
+            col.write()
         self._n = n + 1
         self._since_flush += 1
         self._since_fsync += 1
 
-    def _put(self, ds, n, arr, shape, dtype, rig, what, trig) -> bool:
+    def _put(self, col, n, arr, shape, dtype, rig, what, trig) -> bool:
         """Write one frame; False (and an event) when it has the wrong shape or type."""
         if arr is None:
             return True
@@ -471,11 +474,10 @@ class SessionWriter:
             self._event("error", rig, f"trigger {trig.index}: {what} has shape {a.shape} {a.dtype}, "
                         f"expected {tuple(shape)} {np.dtype(dtype)}; stored as corrupt")
             return False
-        if ds.chunks[0] == 1:
-            # One chunk per frame, no filters: hand the bytes straight to the file.
-            ds.id.write_direct_chunk((n,) + (0,) * a.ndim, np.ascontiguousarray(a))
+        if col.buf is None:
+            col.frame(n, a)  # one chunk per frame: the bytes go straight to the file
         else:
-            ds[n] = a
+            col.put(n, a)
         return True
 
     def _event(self, level, source, message) -> None:
