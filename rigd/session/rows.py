@@ -1,0 +1,45 @@
+"""Fast row appends to a growing, unfiltered chunked dataset.
+
+h5py's ``ds[n] = x`` builds selections in Python (~0.1-0.2 ms a call); a
+trigger touches ~30 datasets, which cost more than writing the pixels. Here
+each dataset keeps its current chunk in memory and hands whole chunks to
+``write_direct_chunk`` (no selection, no chunk cache, no conversion), and the
+extent is grown with the low-level ``set_extent``. Requires: no filters, the
+numpy dtype identical to the file's (layout.py guarantees both).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ChunkRows:
+    def __init__(self, ds):
+        self.id = ds.id
+        self.rows = ds.chunks[0]
+        self.shape = tuple(ds.shape[1:])
+        self.tail = (0,) * len(self.shape)
+        self.dtype = ds.dtype
+        self.base = 0
+        self.buf = np.zeros((self.rows, *self.shape), dtype=self.dtype) if self.rows > 1 else None
+
+    def extend(self, n: int) -> None:
+        self.id.set_extent((n, *self.shape))
+
+    def frame(self, n: int, arr: np.ndarray) -> None:
+        """Write row ``n`` of a one-row-per-chunk dataset straight from ``arr`` (no copy if contiguous)."""
+        self.id.write_direct_chunk((n, *self.tail), np.ascontiguousarray(arr))
+
+    def put(self, n: int, value) -> None:
+        """Set row ``n`` in the in-memory chunk; :meth:`write` sends the chunk to the file."""
+        if self.buf is None:
+            self.frame(n, np.asarray(value, dtype=self.dtype).reshape(self.shape))
+            return
+        if not self.base <= n < self.base + self.rows:
+            self.base = n - n % self.rows
+            self.buf[...] = 0
+        self.buf[n - self.base] = value
+
+    def write(self) -> None:
+        if self.buf is not None:
+            self.id.write_direct_chunk((self.base, *self.tail), self.buf)
