@@ -57,9 +57,6 @@ def daemon(
                         format="%(levelname)s %(name)s: %(message)s" if os.environ.get("INVOCATION_ID")
                         else "%(asctime)s %(levelname)s %(name)s: %(message)s")
     cfg = load_config(config)
-    # A short GIL switch interval lets the trigger thread take the interpreter back quickly from
-    # Python-heavy worker threads (QR decoding, XML-RPC): see docs/control-protocol.md, "Timing".
-    sys.setswitchinterval(0.0005)
     d = Daemon(cfg, socket_path=socket_path, notifier=Notifier())
 
     def _stop(signum, _frame):

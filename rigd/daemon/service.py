@@ -18,6 +18,7 @@ import logging
 import os
 import re
 import shutil
+import sys
 import threading
 import time
 from collections import deque
@@ -32,6 +33,7 @@ from rigd.daemon import protocol as P
 from rigd.daemon.control import CommandError, ControlServer, PeerPolicy
 from rigd.daemon.notify import Notifier
 from rigd.daemon.pipeline import Pipeline, QRWorker
+from rigd.daemon.qrproc import QRDecoder
 from rigd.daemon.rigs import DeviceFactory, DeviceSpec, bring_up, build_devices, safe_close
 from rigd.daemon.scheduler import DistanceSource, TimeScheduler, TimeSource
 from rigd.daemon.state import IllegalTransition, State, StateMachine
@@ -58,7 +60,7 @@ class Daemon:
                  socket_path: str | os.PathLike[str] | None | bool = None, peer_policy: PeerPolicy | None = None,
                  notifier: Notifier | None = None, utc_ns: Callable[[], int] = time.time_ns,
                  late_grace_s: float | None = None, controller_failures_to_fault: int = 3,
-                 qr: bool = True, open_timeout_s: float | None = None):
+                 qr: bool = True, qr_in_process: bool = False, open_timeout_s: float | None = None):
         self.cfg = cfg
         self.clock, self.utc_ns = clock, utc_ns
         self.session_dir = Path(session_dir) if session_dir is not None else Path(cfg.storage.directory)
@@ -71,6 +73,7 @@ class Daemon:
         self.late_grace_s = late_grace_s
         self.failures_to_fault = controller_failures_to_fault
         self.qr_enabled = qr
+        self.qr_decoder = QRDecoder(in_process=qr_in_process)
         self.open_timeout_s = open_timeout_s
         self.sm = StateMachine(on_change=self._on_state)
         self.devices = build_devices(cfg, device_factory, devices)
@@ -93,6 +96,8 @@ class Daemon:
     def start(self) -> None:
         if self.server:
             self.server.start()
+        if self.qr_enabled:
+            self.qr_decoder.warm_up()
         self.event("info", "daemon", f"rigd daemon up, {len(self.devices)} devices configured")
 
     def stop(self, timeout_s: float = 30.0) -> None:
@@ -107,6 +112,7 @@ class Daemon:
             scan.join(timeout_s)
         if self.server:
             self.server.stop()
+        self.qr_decoder.close()
         for role, (_, dev) in self.devices.items():
             safe_close(dev)
         self._up.clear()
@@ -118,6 +124,9 @@ class Daemon:
     def run(self, stop: threading.Event | None = None) -> int:
         """Foreground main loop for systemd: READY, WATCHDOG at half WATCHDOG_USEC, STATUS, STOPPING."""
         stop = stop or self._stop
+        # A short GIL switch interval lets the trigger thread take the interpreter back quickly from
+        # the camera and writer threads (measured in bench/daemon_timing.py; docs/control-protocol.md).
+        sys.setswitchinterval(0.0005)
         self.start()
         n = self.notifier
         n.ready(self.status_line())
@@ -431,12 +440,14 @@ class _Scan:
     # -- QR ------------------------------------------------------------------------------------
     def _qr_process(self, index: int, image: Any) -> None:
         from rigd.plants import SeenCode, TriggerLabels
-        from rigd.qr import decode_report, pot_band
 
-        rep = decode_report(image, roi=pot_band(image.shape))
+        try:
+            rep = self.d.qr_decoder.decode(image)
+        except Exception:
+            self._qr_skip(index)  # the tracker must still see this trigger
+            raise
         rig = self.d.cfg.rigs[0].name
-        labels = TriggerLabels(index, tuple(SeenCode(c.text, rig, c.quality) for c in rep.codes),
-                               rep.detected_but_unread)
+        labels = TriggerLabels(index, tuple(SeenCode(t, rig, q) for t, q in rep.codes), rep.detected_but_unread)
         self._plants_apply(self.tracker.observe(labels))
 
     def _qr_skip(self, index: int) -> None:
