@@ -91,15 +91,19 @@ class SquareClassifier:
 
     def scores(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both discriminant scores of every pixel, computed without building the feature array."""
+        import cv2
+
         c = rgb.astype(np.float32) * np.float32(1 / 255.0)
-        inv = 1.0 / (c.sum(axis=-1) + np.float32(1e-3))
-        out = []
-        for lda in (self.square, self.layer):
-            w = lda.w.astype(np.float32)
-            lin = c @ w[:3]
-            chroma = (c[..., 0] * w[3] + c[..., 1] * w[4]) * inv
-            out.append(lin + chroma + np.float32(lda.b))
-        return out[0], out[1]
+        # rows: the two linear parts, then the two chromaticity numerators, then R+G+B
+        m = np.zeros((5, 3), np.float32)
+        for k, lda in enumerate((self.square, self.layer)):
+            m[k] = lda.w[:3]
+            m[2 + k, :2] = lda.w[3:5]
+        m[4] = 1.0
+        t = cv2.transform(c, m)  # (H, W, 5), one pass in C
+        inv = 1.0 / (t[..., 4] + np.float32(1e-3))
+        return tuple(t[..., k] + t[..., 2 + k] * inv + np.float32(lda.b)
+                     for k, lda in enumerate((self.square, self.layer)))
 
     @classmethod
     def train(cls, pairs: list[tuple[np.ndarray, np.ndarray]], max_per_class: int = 60_000,
@@ -253,6 +257,18 @@ def detect_tof(distance_m: np.ndarray, amplitude: np.ndarray, z_cm: float, gap_c
     if b - a < gap_cm / 4:
         return [], a / 100, b / 100
     alpha = np.where(valid, np.clip((b - np.nan_to_num(z, nan=b)) / (b - a), 0.0, 1.0), 0.0)
+    # A mixed pixel's distance is the amplitude-weighted mean of the two layers, so the depth fraction
+    # alpha over-weights the brighter (nearer) tile; with r = A_tile / A_back the area coverage is
+    # c = alpha / (alpha + r (1 - alpha)), linear again, which keeps the centroids unbiased.
+    amp = np.asarray(amplitude, float)[:TOF_VALID_ROWS]
+    if core_near.any() and core_far.any():
+        a_back = float(np.median(amp[core_far]))
+        r = float(np.median(amp[core_near])) / max(a_back, 1e-6)
+        if np.isfinite(r) and r > 0:
+            alpha = alpha / np.maximum(alpha + r * (1.0 - alpha), 1e-9)
+        # A pixel darker than the back plane also holds part of a dark back-layer square (or is
+        # invalid): its depth says little about the tile, so it does not count unless mostly tile.
+        alpha = np.where((amp < 0.7 * a_back) & (alpha < 0.9), 0.0, alpha)
     n, labels, stats, _ = cv2.connectedComponentsWithStats((alpha > 0.5).astype(np.uint8), connectivity=4)
     h, w = dist.shape
     blobs = []

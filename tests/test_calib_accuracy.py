@@ -60,4 +60,4 @@ def test_calibrated_models_map_tof_to_colour_like_truth(clf):
     x_t, y_t, Z_t = tof_to_colour(cam.colour_model(), cam.tof_model(), xp, yp, z_m)
     x_c, y_c, Z_c = tof_to_colour(r.colour_model(), r.tof_model(), xp, yp, z_m)
     assert np.max(np.abs(Z_c - Z_t)) < 0.5  # cm
-    assert np.max(np.hypot(x_c - x_t, y_c - y_t)) < 4.0  # colour px (1 ToF px ~ 13 colour px)
+    assert np.max(np.hypot(x_c - x_t, y_c - y_t)) < 1.0  # colour px (1 ToF px ~ 13 colour px)

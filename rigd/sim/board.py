@@ -7,8 +7,8 @@ A small dedicated rasteriser (the board is planes and axis-aligned squares):
   are anti-aliased exactly and centroids are sub-pixel true; then flash
   fall-off with depth, vignetting, exposure jitter, a slight Gaussian blur
   and additive pixel noise.
-- ToF: 6x6 supersampled rays per pixel through eqs. 7-8 hit a front tile or
-  the back plane; amplitude ~ reflectivity / distance^2 with vignetting,
+- ToF: the same exact coverage through eqs. 7-8 for the front tiles, the
+  back-layer squares and the back board; amplitude ~ reflectivity / distance^2 with vignetting,
   distance = amplitude-weighted mix of the depths in the pixel (mixed pixels
   at tile edges, like a PMD sensor), mapped through the inverse z'->Z line,
   PMD-like noise growing with distance and falling with amplitude, and pixels
@@ -37,7 +37,6 @@ BACK_SQUARE_RGB = np.array([0.14, 0.22, 0.62])
 FRONT_RGB = np.array([0.74, 0.15, 0.12])
 IR_BACK, IR_BACK_SQUARE, IR_FRONT = 0.70, 0.06, 0.80
 TOF_AMP_AT_1M = 1500.0  # amplitude of a white (reflectance 1) target at 1 m, image centre
-TOF_SUPERSAMPLE = 6
 
 
 @dataclass
@@ -120,47 +119,61 @@ def render_colour(cam: CameraParams, board: BoardGeometry, z_cm: float, shift_cm
     img *= (_vignette(h, w, 0.3) * np.float32(exposure * 255.0))[..., None]
     img = cv2.GaussianBlur(img, (0, 0), 0.7)
     if noise and cam.colour_noise > 0:
-        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cam.colour_noise)
+        # OpenCV's generator is several times faster than numpy's here; seeded from rng, so deterministic
+        cv2.setRNGSeed(int(rng.integers(2**31)))
+        grain = np.empty_like(img)
+        cv2.randn(grain, 0.0, float(cam.colour_noise))
+        img += grain
     np.clip(img + 0.5, 0, 255, out=img)
     return img.astype(np.uint8)
 
 
-def _grid_hit(u: np.ndarray, v: np.ndarray, cols: int, rows: int, pitch: float, side: float) -> np.ndarray:
-    """Which (u, v) in board coordinates fall on a square of a centred cols x rows grid."""
-    ku = np.rint(u / pitch + (cols - 1) / 2.0)
-    kv = np.rint(v / pitch + (rows - 1) / 2.0)
-    du = u - (ku - (cols - 1) / 2.0) * pitch
-    dv = v - (kv - (rows - 1) / 2.0) * pitch
-    return ((ku >= 0) & (ku < cols) & (kv >= 0) & (kv < rows)
-            & (np.abs(du) < side / 2.0) & (np.abs(dv) < side / 2.0))
+def _add_coverage(cov: np.ndarray, x1: float, x2: float, y1: float, y2: float) -> None:
+    """Add the exact area coverage of the pixel-space rectangle [x1, x2] x [y1, y2] to ``cov``."""
+    h, w = cov.shape
+    cx0, wx = _coverage_1d(x1, x2, w)
+    cy0, wy = _coverage_1d(y1, y2, h)
+    if wx.size and wy.size:
+        cov[cy0:cy0 + wy.size, cx0:cx0 + wx.size] += np.outer(wy, wx)
+
+
+def _layer_coverage(model, centres: np.ndarray, side: float, z: float, shift: float,
+                    centre_cm: tuple[float, float], shape: tuple[int, int]) -> np.ndarray:
+    cov = np.zeros(shape)
+    for u, v in centres:
+        X, Y = centre_cm[0] + u, centre_cm[1] + v
+        x1, y1 = model.project(X - side / 2, Y - side / 2, z, shift)
+        x2, y2 = model.project(X + side / 2, Y + side / 2, z, shift)
+        _add_coverage(cov, float(x1), float(x2), float(y1), float(y2))
+    return np.minimum(cov, 1.0)
 
 
 def render_tof(cam: CameraParams, board: BoardGeometry, z_cm: float, shift_cm: float,
                centre_cm: tuple[float, float], rng: np.random.Generator, noise: bool = True
                ) -> tuple[np.ndarray, np.ndarray]:
-    """ToF (distance m, amplitude) float32 (50, 64) of the board with its front layer at ``z_cm``."""
+    """ToF (distance m, amplitude) float32 (50, 64) of the board with its front layer at ``z_cm``.
+
+    Per pixel the exact area of front tiles, back-layer squares and plain back board it sees
+    (the back layer's parts behind a tile are hidden in proportion to the tile's coverage).
+    """
     model = cam.tof_model()
-    k = TOF_SUPERSAMPLE
-    sub = (np.arange(k) + 0.5) / k - 0.5
-    xs = (np.arange(TOF_WIDTH)[:, None] + sub[None, :]).ravel()
-    ys = (np.arange(TOF_ROWS)[:, None] + sub[None, :]).ravel()
-    xx, yy = np.meshgrid(xs, ys)
+    shape = (TOF_ROWS, TOF_WIDTH)
     zb = board.layer_z(z_cm, "back")
-    Xf, Yf = model.backproject(xx, yy, z_cm, shift_cm)
-    front = _grid_hit(Xf - centre_cm[0], Yf - centre_cm[1], board.front_cols, board.front_rows,
-                      board.front_pitch_cm, board.front_square_cm)
-    Xb, Yb = model.backproject(xx, yy, zb, shift_cm)
-    ub, vb = Xb - centre_cm[0], Yb - centre_cm[1]
-    on_back = (np.abs(ub) < board.back_width_cm / 2) & (np.abs(vb) < board.back_height_cm / 2)
-    back_sq = _grid_hit(ub, vb, board.back_cols, board.back_rows, board.front_pitch_cm, board.back_square_cm)
-    refl = np.where(front, IR_FRONT, np.where(on_back, np.where(back_sq, IR_BACK_SQUARE, IR_BACK), 0.0))
-    depth = np.where(front, z_cm, zb)
-    amp = TOF_AMP_AT_1M * refl / (depth / 100.0) ** 2
-    amp *= _vignette(TOF_ROWS * k, TOF_WIDTH * k, 0.4, ym=(model.ym + 0.5) * k - 0.5)
-    a = amp.reshape(TOF_ROWS, k, TOF_WIDTH, k).sum(axis=(1, 3))
-    ad = (amp * depth).reshape(TOF_ROWS, k, TOF_WIDTH, k).sum(axis=(1, 3))
-    z_mix = np.where(a > 0, ad / np.maximum(a, 1e-9), zb)
-    amplitude = a / (k * k)
+    c_front = _layer_coverage(model, board.front_centres(), board.front_square_cm, z_cm, shift_cm, centre_cm, shape)
+    c_bsq = _layer_coverage(model, board.back_centres(), board.back_square_cm, zb, shift_cm, centre_cm, shape)
+    c_board = np.zeros(shape)
+    bx1, by1 = model.project(centre_cm[0] - board.back_width_cm / 2, centre_cm[1] - board.back_height_cm / 2,
+                             zb, shift_cm)
+    bx2, by2 = model.project(centre_cm[0] + board.back_width_cm / 2, centre_cm[1] + board.back_height_cm / 2,
+                             zb, shift_cm)
+    _add_coverage(c_board, float(bx1), float(bx2), float(by1), float(by2))
+    seen_back = 1.0 - c_front
+    a_front = c_front * IR_FRONT / (z_cm / 100.0) ** 2
+    a_back = seen_back * (np.clip(c_board - c_bsq, 0, 1) * IR_BACK + c_bsq * IR_BACK_SQUARE) / (zb / 100.0) ** 2
+    vign = _vignette(TOF_ROWS, TOF_WIDTH, 0.4, ym=model.ym)
+    amplitude = TOF_AMP_AT_1M * (a_front + a_back) * vign
+    # a PMD pixel sees the amplitude-weighted mix of the depths in its footprint (mixed pixels)
+    z_mix = np.where(a_front + a_back > 0, (a_front * z_cm + a_back * zb) / np.maximum(a_front + a_back, 1e-12), zb)
     dist = model.tof_from_z(z_mix)
     if noise:
         amplitude = amplitude * (1.0 + rng.normal(0, 0.02, amplitude.shape))
