@@ -1,0 +1,207 @@
+"""Check a session file, and make a crashed one whole again.
+
+A SWMR writer killed mid-scan leaves the HDF5 superblock's "file open for
+write" flags set: plain ``h5py.File(p, 'r')`` and h5dump refuse it. Recovery
+clears them with ``h5clear -s`` (hdf5-tools), trims every per-trigger dataset
+to the committed count, marks the file ``recovered`` and renames a
+``.h5.partial`` to ``.h5``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rigd.session import layout as L
+from rigd.session.errors import SessionError
+from rigd.session.lock import is_locked
+from rigd.session.reader import SessionReader, _text, check_format, open_h5
+from rigd.session.writer import utc_iso
+
+PARTIAL = ".h5.partial"
+
+
+def lock_path_for(p: Path) -> Path:
+    name = p.name
+    sid = name[: -len(PARTIAL)] if name.endswith(PARTIAL) else p.stem
+    return p.with_name(f"{sid}.lock")
+
+
+def _plain_open_ok(p: Path) -> bool:
+    import h5py
+
+    try:
+        h5py.File(p, "r").close()
+        return True
+    except OSError:
+        return False
+
+
+def clear_status_flags(p: Path) -> None:
+    """``h5clear -s``: clear the superblock's write-access flags left by a killed writer."""
+    tool = shutil.which("h5clear")
+    if tool is None:
+        raise SessionError(f"{p}: cannot recover: `h5clear` not found",
+                           hint="install hdf5-tools (apt-get install hdf5-tools)")
+    r = subprocess.run([tool, "-s", str(p)], capture_output=True, text=True, timeout=120)
+    if r.returncode != 0:
+        msg = (r.stderr or r.stdout).strip().splitlines()
+        raise SessionError(f"{p}: h5clear -s failed: {msg[-1] if msg else 'exit ' + str(r.returncode)}",
+                           exit_code=1)
+
+
+@dataclass
+class RecoverReport:
+    path: Path
+    n_triggers: int
+    trimmed_rows: int
+    was_open: bool
+    renamed_from: Path | None
+    n_events: int
+    n_plants: int
+    rig_counts: dict = field(default_factory=dict)
+
+    def text(self) -> str:
+        lines = [f"{self.path}: recovered {self.n_triggers} intact triggers, "
+                 f"{self.n_events} events, {self.n_plants} plants"]
+        if self.trimmed_rows:
+            lines.append(f"  dropped {self.trimmed_rows} partly written trigger row(s) after the last commit")
+        if not self.was_open:
+            lines.append("  the file was not left open; marked recovered anyway")
+        if self.renamed_from is not None:
+            lines.append(f"  renamed from {self.renamed_from.name}")
+        for rig, c in self.rig_counts.items():
+            lines.append(f"  {rig}: " + ", ".join(f"{k} {v}" for k, v in c.items() if v or k == "frames"))
+        return "\n".join(lines)
+
+
+def recover(path) -> RecoverReport:
+    """Make a crashed session openable by plain h5py/h5dump; see module docstring."""
+    import h5py
+
+    p = Path(path)
+    holder = is_locked(lock_path_for(p))
+    if holder:
+        raise SessionError(f"{p}: still being written by {holder}; recover only after the writer is gone")
+    # Validate first (SWMR read works on a crashed file) and learn the committed count.
+    with SessionReader(p) as r:
+        intact = r.n_triggers
+        n_events, n_plants = r.n_events, r.n_plants
+        rigs, depth = r.rigs, r.depthcam is not None
+    was_open = not _plain_open_ok(p)
+    if was_open:
+        clear_status_flags(p)
+    trimmed = 0
+    try:
+        f = h5py.File(p, "r+")
+    except OSError as exc:
+        raise SessionError(f"{p}: cannot open for recovery after h5clear: {exc}", exit_code=1) from None
+    with f:
+        check_format(f, p)
+        for name in L.per_trigger_paths(rigs, depth):
+            ds = f[name]
+            if ds.shape[0] > intact:
+                trimmed = max(trimmed, ds.shape[0] - intact)
+                ds.resize(intact, axis=0)
+        if f["events"].shape[0] > n_events:
+            f["events"].resize(n_events, axis=0)
+        st = f["status"][0]
+        st["n_triggers"] = intact
+        st["n_events"] = n_events
+        st["n_plants"] = n_plants
+        st["state"] = L.STATE_CODES["recovered"]
+        if not _text(st["stopped_reason"]):
+            st["stopped_reason"] = b"crashed"
+        f["status"][0] = st
+        now = utc_iso(time.time_ns())
+        a = f.attrs
+        a.modify("recovered", np.int8(1))
+        a.modify("recovered_utc", np.bytes_(L.fixed_bytes(now, L.UTC_LEN)))
+        a.modify("n_triggers", np.int64(intact))
+        if not _text(a.get("stopped_reason")):
+            a.modify("stopped_reason", np.bytes_(L.fixed_bytes("crashed", L.REASON_LEN)))
+        if not _text(a.get("stopped_utc")) and intact:
+            last_utc = int(f["triggers"][intact - 1]["t_utc_ns"])
+            a.modify("stopped_utc", np.bytes_(L.fixed_bytes(utc_iso(last_utc), L.UTC_LEN)))
+        f.flush()
+    renamed = None
+    if p.name.endswith(PARTIAL):
+        target = p.with_name(p.name[: -len(".partial")])
+        if target.exists():
+            raise SessionError(f"{p}: recovered in place; not renamed because {target.name} already exists")
+        p.rename(target)
+        renamed, p = p, target
+    lock_path_for(p).unlink(missing_ok=True)  # stale lock of the dead writer (nobody holds it)
+    with SessionReader(p) as r:
+        counts = {name: r.rig(name).counts() for name in r.rigs}
+    return RecoverReport(p, intact, trimmed, was_open, renamed, n_events, n_plants, counts)
+
+
+@dataclass
+class CheckReport:
+    path: Path
+    problems: list[str]
+    notes: list[str]
+    n_triggers: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def check(path, *, read_data: bool = True) -> CheckReport:
+    """Look for damage: crashed-not-recovered, inconsistent counts, unreadable chunks.
+
+    Raises SessionError for files that are not (readable) sessions at all.
+    """
+    p = Path(path)
+    problems: list[str] = []
+    notes: list[str] = []
+    live = is_locked(lock_path_for(p))
+    with SessionReader(p) as r:
+        st = r.status
+        n = r.n_triggers
+        if live:
+            notes.append(f"being written by {live}: checked the {n} triggers committed so far")
+        elif st["state"] == "writing":
+            problems.append("crashed, not recovered: the writer never closed it "
+                            f"(run `rigd session recover {p}`)")
+        if r.committed > n:
+            problems.append(f"counts inconsistent: /status says {r.committed} triggers, "
+                            f"the shortest dataset has {n} rows")
+        if st["state"] in ("closed", "recovered"):
+            attr_n = int(r.file.attrs.get("n_triggers", -1))
+            if attr_n != r.committed:
+                problems.append(f"counts inconsistent: attribute n_triggers={attr_n}, /status says "
+                                f"{r.committed}")
+            for ds in r._rows:
+                if ds.shape[0] != n:
+                    problems.append(f"counts inconsistent: {ds.name} has {ds.shape[0]} rows, expected {n}")
+        if r.info.recovered:
+            notes.append(f"recovered on {r.info.recovered_utc}")
+        if r.n_events > r.file["events"].shape[0] or r.n_plants > r.file["plants"].shape[0]:
+            problems.append("counts inconsistent: events/plants beyond the dataset extent")
+        trig = r.triggers
+        if n and np.any(np.diff(trig["index"]) <= 0):
+            problems.append("trigger indexes are not strictly increasing")
+        for name in r.rigs:
+            codes = r.rig(name).status
+            bad = np.setdiff1d(np.unique(codes), list(L.STATUS_CODES.values()))
+            if bad.size:
+                problems.append(f"rigs/{name}/status has unknown codes {bad.tolist()}")
+        if read_data:
+            for ds in r._rows:
+                step = max(1, (16 << 20) // max(1, ds.id.get_storage_size() // max(1, ds.shape[0])))
+                for i in range(0, n, step):
+                    try:
+                        ds[i:min(n, i + step)]
+                    except (OSError, ValueError) as exc:
+                        problems.append(f"unreadable data in {ds.name} rows {i}..{min(n, i + step) - 1}: "
+                                        f"{str(exc).splitlines()[0]}")
+                        break
+        return CheckReport(p, problems, notes, n)
