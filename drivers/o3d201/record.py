@@ -16,7 +16,6 @@ Regenerate the checked-in fixtures: ``python -m drivers.o3d201.record --syntheti
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import socket
 import sys
@@ -220,12 +219,24 @@ def record_session(host: str, xmlrpc_port: int, data_port: int, out_dir: Path, f
     return out_dir
 
 
-def _load_callable(spec: str):
-    mod, _, attr = spec.partition(":")
-    obj = importlib.import_module(mod)
-    for part in attr.split("."):
-        obj = getattr(obj, part)
-    return obj
+def record_fake(source, out_dir: str | Path, frames: int = 6, settings: dict | None = None,
+                truth: dict | None = None, origin: str = "") -> Path:
+    """Record the fake fed by ``source(index) -> (distance, amplitude)`` into a fixture directory."""
+    from drivers.o3d201.fake import FakeO3D201
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = settings or dict(DEFAULT_SETTINGS)
+    with FakeO3D201(source=source) as fake:
+        record_session("127.0.0.1", fake.xmlrpc_port, fake.data_port, out, frames, settings,
+                       {"recorded_from": origin or "FakeO3D201"})
+    if truth is not None:
+        (out / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
+    return out
+
+
+DEFAULT_SETTINGS = {"modulation_frequency": 0, "trigger_mode": "software", "integration_time_us": 500,
+                    "integration_time2_us": 2000}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,8 +245,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("out", type=Path, help="fixture directory to write")
     what = ap.add_mutually_exclusive_group(required=True)
     what.add_argument("--synthetic", action="store_true", help="record the fake fed with the plane+box scene")
-    what.add_argument("--source", metavar="MODULE:CALLABLE",
-                      help="record the fake fed by a source(index) -> (distance, amplitude) factory's result")
     what.add_argument("--host", help="record a real camera at this address")
     ap.add_argument("--xmlrpc-port", type=int, default=8080)
     ap.add_argument("--data-port", type=int, default=50002)
@@ -247,28 +256,17 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.frames < 1:
         ap.error("--frames must be at least 1")
-    settings = {"modulation_frequency": args.modulation_frequency, "trigger_mode": "software",
-                "integration_time_us": 500, "integration_time2_us": 2000}
+    settings = {**DEFAULT_SETTINGS, "modulation_frequency": args.modulation_frequency}
     args.out.mkdir(parents=True, exist_ok=True)
     if args.host:
         record_session(args.host, args.xmlrpc_port, args.data_port, args.out, args.frames, settings,
                        {"recorded_from": f"camera {args.host}"})
     else:
-        from drivers.o3d201.fake import FakeO3D201
+        from drivers.o3d201.synthetic import PlaneBoxScene
 
-        if args.synthetic:
-            from drivers.o3d201.synthetic import PlaneBoxScene
-
-            scene = PlaneBoxScene(plane_z_m=args.plane_z, box_z_m=args.box_z, step_z_m=args.step_z)
-            source, truth, origin = scene, scene.truth(), "FakeO3D201 + drivers.o3d201.synthetic.PlaneBoxScene"
-        else:
-            source = _load_callable(args.source)()
-            truth, origin = getattr(source, "truth", lambda: None)(), f"FakeO3D201 + {args.source}"
-        with FakeO3D201(source=source) as fake:
-            record_session("127.0.0.1", fake.xmlrpc_port, fake.data_port, args.out, args.frames, settings,
-                           {"recorded_from": origin})
-        if truth is not None:
-            (args.out / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
+        scene = PlaneBoxScene(plane_z_m=args.plane_z, box_z_m=args.box_z, step_z_m=args.step_z)
+        record_fake(scene, args.out, args.frames, settings, scene.truth(),
+                    "FakeO3D201 + drivers.o3d201.synthetic.PlaneBoxScene")
     fx = load_fixture(args.out)
     size = sum(f.stat().st_size for f in args.out.iterdir())
     print(f"{args.out}: {len(fx.frames)} frames, {len(fx.calls)} XML-RPC exchanges, {size} bytes", file=sys.stderr)
