@@ -86,3 +86,33 @@ def test_trigger_render_api_shapes():
         assert t.tof_depth.shape == (50, 64) and t.tof_leaf_id.shape == (50, 64)
     assert r.depth_rgb.shape == (960, 1280, 3) and r.depth_levels.shape == (235, 237)
     assert r.shift_cm == pytest.approx(TROLLEY.baseline_cm)
+
+
+def test_tof_edge_pixels_mix_near_and_far_like_a_real_camera():
+    from rigd.sim.params import SceneParams
+
+    def edge_distances(k):
+        scene = Scene.empty(TROLLEY, SceneParams(n_plants=0, tof_supersample=k))
+        scene.add_square_leaf((0.0, -110.0, 100.0), 80.0)  # far wall of leaf
+        scene.add_square_leaf((-20.0, -110.0, 60.0), 30.0)  # nearer leaf in front, its right edge mid-image
+        dist, _, _ = render_tof(scene, 1, 0, noise=False)
+        d = dist[:TOF_VALID_ROWS]
+        near = (60.0 - CAM.tof_offset_cm) / CAM.tof_gain / 100
+        far = (100.0 - CAM.tof_offset_cm) / CAM.tof_gain / 100
+        return d, near, far
+
+    d1, near, far = edge_distances(1)
+    mixed1 = (d1 > near + 0.02) & (d1 < far - 0.02)
+    assert not mixed1.any()  # point sampling: every pixel is one surface
+    d3, _, _ = edge_distances(3)
+    mixed3 = (d3 > near + 0.02) & (d3 < far - 0.02)
+    # the seam of the point-sampled image: pixels with a neighbour on the other surface
+    is_near = d1 < (near + far) / 2
+    p = np.pad(is_near, 1, mode="edge")
+    seam = np.zeros_like(is_near)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            seam |= p[1 + dy : 1 + dy + is_near.shape[0], 1 + dx : 1 + dx + is_near.shape[1]] != is_near
+    assert mixed3.sum() >= 20  # the near leaf's edges in view: ~90 px of seam
+    # mixing happens on the seam and nowhere else (the image border has no outer neighbour to compare)
+    assert not (mixed3 & ~seam)[1:-1, 1:-1].any()

@@ -6,7 +6,7 @@ test reads the same truth. Lengths in cm unless the name says otherwise.
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from calibration.models import ColourModel, ToFModel
 
@@ -97,4 +97,12 @@ class SceneParams(_M):
     background_z_cm: float = Field(250.0, gt=0)
     flash_ref_cm: float = Field(80.0, gt=0, description="distance at which a white surface facing the flash is full scale")
     tof_amp_at_1m: float = Field(2000.0, gt=0, description="ToF amplitude of a white surface facing the camera at 1 m")
+    tof_supersample: int = Field(3, ge=1, le=7, description="k x k samples per ToF pixel (mixed pixels at edges); 1 = point sampling")
     depth_noise_levels: float = Field(0.5, ge=0, description="sigma of the depth camera's level noise")
+
+    @field_validator("tof_supersample")
+    @classmethod
+    def _odd(cls, v: int) -> int:
+        if v % 2 == 0:
+            raise ValueError("must be odd (one sample sits on the pixel centre)")
+        return v

@@ -79,9 +79,14 @@ def rasterise(tris: np.ndarray, normals: np.ndarray, cam: Pinhole, background_z:
     xs, ys = x[rt], y[rt]  # (R, 3)
     xa, ya = xs, ys
     xb, yb = np.roll(xs, -1, 1), np.roll(ys, -1, 1)
+    # orient every edge bottom-up so the two triangles sharing it compute bit-identical crossings
+    # (otherwise rounding can leave a pixel on the shared edge to neither of them: a crack)
+    flip = yb < ya
+    xa, xb = np.where(flip, xb, xa), np.where(flip, xa, xb)
+    ya, yb = np.where(flip, yb, ya), np.where(flip, ya, yb)
     yy = ry[:, None]
     dy = yb - ya
-    crosses = ((ya <= yy) & (yy <= yb) | (yb <= yy) & (yy <= ya)) & (dy != 0)
+    crosses = (ya <= yy) & (yy <= yb) & (dy != 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         xi = xa + (yy - ya) * (xb - xa) / dy
     xl = np.where(crosses, xi, np.inf).min(1)

@@ -155,12 +155,42 @@ def render_colour(scene: Scene, rig: int, trigger: int, noise: bool = True) -> t
     return _colour_image(scene, colour_camera(scene, rig, trigger), cam_p.colour_noise, rng)
 
 
+def _supersampled(cam: Pinhole, k: int) -> Pinhole:
+    """k x k samples per pixel (k odd): sample (u, v) of pixel (x, y) at u = k x + (k - 1) / 2 + j."""
+    c = (k - 1) / 2
+    return Pinhole(cam.f * k, cam.cx * k + c, cam.cy * k + c, cam.width * k, cam.height * k, cam.centre)
+
+
+def _centre_samples(sf: Surface, k: int) -> Surface:
+    c = (k - 1) // 2
+    return Surface(*(a[c::k, c::k] for a in (sf.t, sf.Z, sf.X, sf.Y, sf.cos, sf.dist, sf.kind, sf.obj)))
+
+
+def _pixel_mean(a: np.ndarray, k: int) -> np.ndarray:
+    h, w = a.shape[0] // k, a.shape[1] // k
+    return a.reshape(h, k, w, k).mean(axis=(1, 3))
+
+
 def render_tof(scene: Scene, rig: int, trigger: int, noise: bool = True):
-    """(distance m, amplitude, Surface of the 48 optical rows) — see module doc for the invalid value."""
+    """(distance m, amplitude, Surface of the 48 optical rows at the pixel centres).
+
+    Each pixel integrates k x k samples (``SceneParams.tof_supersample``): the
+    amplitude is their mean and the distance their amplitude-weighted mean, so
+    pixels straddling a leaf edge get the in-between ("flying") distances a real
+    ToF camera reports. The truth (leaf ids, depth) is the pixel-centre sample.
+    """
     cp = scene.trolley.rigs[rig].camera
-    sf = surface(scene, tof_camera(scene, rig, trigger))
-    amp = scene.params.tof_amp_at_1m * scene.soup.ir_albedo[sf.t] * sf.cos * (100.0 / sf.dist) ** 2
-    z_m = cp.tof_model().tof_from_z(sf.Z)
+    k = scene.params.tof_supersample
+    cam = tof_camera(scene, rig, trigger)
+    sfs = surface(scene, _supersampled(cam, k) if k > 1 else cam)
+    amp_s = scene.params.tof_amp_at_1m * scene.soup.ir_albedo[sfs.t] * sfs.cos * (100.0 / sfs.dist) ** 2
+    z_s = cp.tof_model().tof_from_z(sfs.Z)
+    if k > 1:
+        amp = _pixel_mean(amp_s, k)
+        z_m = _pixel_mean(amp_s * z_s, k) / np.maximum(amp, 1e-12)
+        sf = _centre_samples(sfs, k)
+    else:
+        amp, z_m, sf = amp_s, z_s, sfs
     if noise:
         rng = nz.rng_for(scene.seed, trigger, rig, nz.STREAM_TOF)
         n1, n2 = rng.standard_normal((2,) + amp.shape)
