@@ -2,7 +2,9 @@
 
 Order of work on one image (each step runs only while time is left):
 
-1. zbar on the plain grey image (most labels stop here, a few ms);
+1. zbar on the plain grey image (most labels stop here, a few ms); for a
+   small image (< 0.4 Mpx) that did not decode, the whole-image variants of
+   step 3 come next, as they are cheaper there than step 2;
 2. OpenCV's finder search (``detectMulti``, classic and ArUco-based) for
    candidate symbols not yet covered by a decode; each candidate is padded,
    cropped, rescaled to ~240 px and run through the crop variants and OpenCV's
@@ -28,6 +30,7 @@ from rigd.qr import engines
 from rigd.qr.variants import Variant, crop_variants, full_frame_variants, to_grey
 
 DEFAULT_BUDGET_MS = 250.0
+SMALL_IMAGE_PX = 400_000  # below this, whole-image variants go before the finder search
 
 
 @dataclass(frozen=True)
@@ -184,6 +187,10 @@ def decode_report(
 
     _try(run, Variant("plain", lambda g, c: g), grey, colour, ox, oy)
     run.rank = 1
+    done_full = 0
+    if not run.codes and grey.size <= SMALL_IMAGE_PX:
+        # Small image: whole-image zbar variants cost ~1 ms each, OpenCV's finder search tens of ms.
+        done_full = _full_frame(run, full, grey, colour, ox, oy, start=0)
 
     unread: list[np.ndarray] = []
     if detect and run.time_left():
@@ -206,18 +213,12 @@ def decode_report(
                 break
 
     if not run.codes:
-        for i, variant in enumerate(full):
-            if not run.time_left():
+        _full_frame(run, full, grey, colour, ox, oy, start=done_full)
+        for kind in ("plain", "aruco"):
+            if run.codes or not run.time_left():
                 break
-            run.rank = i + 2
-            if _try(run, variant, grey, colour, ox, oy):
-                break
-        else:
-            for kind in ("plain", "aruco"):
-                if run.codes or not run.time_left():
-                    break
-                run.rank += 1
-                _try_opencv(run, grey, ox, oy, "full", kind)
+            run.rank += 1
+            _try_opencv(run, grey, ox, oy, "full", kind)
     # A candidate some later whole-image pass did decode is not unread any more.
     unread = [q for q in unread if not _covered(run, q)]
     return DecodeReport(
@@ -227,6 +228,16 @@ def decode_report(
         attempts=run.attempts,
         out_of_time=run.out_of_time,
     )
+
+
+def _full_frame(run: _Run, full: list[Variant], grey, colour, ox, oy, start: int) -> int:
+    """Whole-image variants from ``start`` until one decodes or time runs out; returns where it stopped."""
+    i = start
+    while i < len(full) and not run.codes and run.time_left():
+        run.rank = i + 2
+        _try(run, full[i], grey, colour, ox, oy)
+        i += 1
+    return i
 
 
 def _decode_candidate(run: _Run, grey, colour, quad: np.ndarray, ox: float, oy: float) -> bool:

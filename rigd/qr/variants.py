@@ -55,20 +55,28 @@ def least_saturated_channel(g: Image, colour: Image | None) -> Image | None:
 
 
 def deglare(g: Image, _c=None) -> Image | None:
-    """Clip saturated highlights: inpaint the blown-out blob from its surroundings, then flatten the field."""
+    """Clip saturated highlights: inpaint each compact blown-out blob from its surroundings, then
+    flatten the field. Large saturated areas are white paper or sky, not glare: left alone."""
     mask = (g >= 245).astype(np.uint8)
-    if not mask.any():
+    frac = np.count_nonzero(mask) / mask.size
+    if frac == 0 or frac > 0.2:
         return None
     mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
     filled = g.copy()
-    # Inpaint each blown-out blob in its own small window: whole-frame inpainting costs ~80 ms.
+    # Inpaint each blob in its own small window: whole-frame inpainting costs ~80 ms.
     n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
     h, w = g.shape
-    for x, y, bw, bh, _area in stats[1:]:
+    done = 0
+    for x, y, bw, bh, area in stats[1:]:
+        if area < 4 or area > 0.03 * mask.size:
+            continue
         p = max(bw, bh) // 2 + 4
         x0, y0, x1, y1 = max(0, x - p), max(0, y - p), min(w, x + bw + p), min(h, y + bh + p)
         filled[y0:y1, x0:x1] = cv2.inpaint(filled[y0:y1, x0:x1], mask[y0:y1, x0:x1], 3, cv2.INPAINT_TELEA)
-    return flatten(filled)
+        done += 1
+        if done == 8:
+            break
+    return flatten(filled) if done else None
 
 
 def flatten(g: Image, _c=None) -> Image:
