@@ -30,7 +30,7 @@ from typing import Any
 
 from drivers.backoff import Backoff
 from drivers.clock import REAL_CLOCK, Clock
-from drivers.errors import DeviceError, ProtocolError
+from drivers.errors import DeviceError, DeviceTimeout, ProtocolError
 from rigd.daemon.rigs import DeviceSpec, bring_up, safe_close
 from rigd.daemon.scheduler import Fired
 from rigd.daemon.stats import IntervalStats
@@ -77,6 +77,8 @@ class DeviceWorker:
         self.counts = {"ok": 0, "missing": 0, "corrupt": 0, "busy": 0, "errors": 0, "reconnects": 0}
         self.last_error = ""
         self.state = "closed"  # closed | up | reconnecting
+        self.timeouts_to_reconnect = 3  # a lone timeout is a missed frame; a run of them, a dead link
+        self._timeouts = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def mark_up(self) -> None:
@@ -141,6 +143,7 @@ class DeviceWorker:
         except DeviceError as exc:
             return self._failed(job, exc)
         t = getattr(frame, "t_host_ns", 0) or self.clock.monotonic_ns()
+        self._timeouts = 0
         self.counts["ok"] += 1
         self.frames.mark(t)
         return Result(self.role, job.index, "ok", frame, t)
@@ -149,6 +152,14 @@ class DeviceWorker:
         self.counts["errors"] += 1
         self.last_error = str(exc)
         status = "corrupt" if isinstance(exc, ProtocolError) else "missing"
+        if isinstance(exc, DeviceTimeout):
+            # The drivers resynchronise after a timeout themselves (e.g. the O3D201 reopens its image
+            # channel), so only a run of timeouts means the link is dead.
+            self._timeouts += 1
+            if self._timeouts < self.timeouts_to_reconnect:
+                self.event("warning", self.role, f"trigger {job.index}: {exc}")
+                return Result(self.role, job.index, status, error=str(exc))
+        self._timeouts = 0
         self.event("error", self.role, f"trigger {job.index}: {type(exc).__name__}: {exc}; reconnecting")
         self._up.clear()
         self.state = "reconnecting"

@@ -164,21 +164,22 @@ class DistanceSource:
         self.controller.disarm()
 
     def next(self, stop: threading.Event) -> Fired | None:
-        """Wait for the next TRIG; None if stopped. Raises DeviceError when the controller stops answering.
+        """The next TRIG, or None after ``poll_s`` without one (so the caller's loop stays responsive).
 
-        A trolley standing still sends no TRIG, which looks like a stall: after
-        ``idle_check_s`` without events we ask the controller for its position;
-        a timeout there is a real stall and propagates as DeviceTimeout.
+        Raises DeviceError when the controller stops answering. A trolley standing
+        still sends no TRIG, which looks like a stall: after ``idle_check_s`` without
+        events we ask the controller for its position; a timeout there is a real stall.
         """
-        while not stop.is_set():
-            ev = self.controller.next_event(timeout_s=self.poll_s)
-            if ev is not None:
-                now = self.clock.monotonic_ns()
-                self._last_ns = now
-                # The host stamp of the TRIG line's arrival is the best host time we have.
-                t_mono = ev.t_host_ns or now
-                return Fired(t_mono, self.utc_ns() - (now - t_mono), ev)
-            if self.clock.monotonic_ns() - self._last_ns > self.idle_check_s * 1e9:
-                self.controller.position()  # raises on a stalled/absent controller
-                self._last_ns = self.clock.monotonic_ns()
+        if stop.is_set():
+            return None
+        ev = self.controller.next_event(timeout_s=self.poll_s)
+        now = self.clock.monotonic_ns()
+        if ev is not None:
+            self._last_ns = now
+            # The host stamp of the TRIG line's arrival is the best host time we have.
+            t_mono = ev.t_host_ns or now
+            return Fired(t_mono, self.utc_ns() - (now - t_mono), ev)
+        if now - self._last_ns > self.idle_check_s * 1e9:
+            self.controller.position()  # raises on a stalled/absent controller
+            self._last_ns = self.clock.monotonic_ns()
         return None

@@ -530,10 +530,26 @@ class _Scan:
         self.triggers.mark(fired.t_monotonic_ns)
         self.controller_intervals.mark(fired.event.t_us * 1000)
         self.lateness.add(fired.late_ns / 1e6)
+        self._controller_faults()
         if fired.skipped_before:
             self.d.event("warning", "scheduler", f"trigger {i}: cycle overran, {fired.skipped_before} "
                                                  "time slot(s) skipped")
         self.pipeline.dispatch(i, fired)
+
+    def _controller_faults(self) -> None:
+        # EVT lines and garbled lines the controller's transport collected since the last trigger.
+        take = getattr(self.controller, "take_faults", None)
+        if take is None:
+            return
+        try:
+            faults = take()
+        except DeviceError:
+            return
+        for f in faults:
+            if hasattr(f, "code") and hasattr(f, "text") and not isinstance(f, Exception):
+                self.d.event("warning", "controller", f"controller reports {getattr(f, 'name', f.code)}: {f.text}")
+            else:
+                self.d.event("warning", "controller", f"garbled line from the controller: {f}")
 
     def _controller_failed(self, exc: DeviceError) -> str:
         self.controller_errors += 1
@@ -580,8 +596,8 @@ class _Scan:
         why = _writer_stopped(self.writer)
         if why and not fault:
             fault = f"storage: {why}"
-        if fault:
-            d._up.discard("controller") if "controller" in fault else None
+        if fault.startswith("controller"):
+            d._up.discard("controller")  # re-opened at the next scan start
         for role, w in self.pipeline.workers.items():
             if not w.up:
                 d._up.discard(role)
