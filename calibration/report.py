@@ -17,7 +17,8 @@ def plot_report(cal: Calibration, path: str | Path, dpi: int = 100) -> Path:
 
     s = cal.provenance.baseline_cm
     rigs = list(cal.rigs.values())
-    fig, axes = plt.subplots(len(rigs), 4, figsize=(17, 3.6 * len(rigs)), squeeze=False)
+    fig, axes = plt.subplots(len(rigs), 4, figsize=(17, 0.4 + 3.6 * len(rigs)), squeeze=False,
+                             layout="constrained")
     for row, r in zip(axes, rigs):
         for ax, pts, f, unit, title in ((row[0], r.points.colour, r.f, "px", "colour"),
                                         (row[1], r.points.tof, r.f_tof, "ToF px", "ToF")):
@@ -43,7 +44,7 @@ def plot_report(cal: Calibration, path: str | Path, dpi: int = 100) -> Path:
         ax.axhline(0, color="k", lw=0.8)
         ax.set_xlabel("Z (cm)")
         ax.set_ylabel("d − s·f/Z (px)")
-        ax.set_title(f"{r.name} residuals (inliers)")
+        ax.set_title(f"{r.name} residuals of the inliers (colour px, ToF px)", fontsize=10)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         ax = row[3]
@@ -55,12 +56,12 @@ def plot_report(cal: Calibration, path: str | Path, dpi: int = 100) -> Path:
                     label=f"Z = {r.tof_gain:.4f}·z′ + {r.tof_offset_cm:.2f}")
         ax.set_xlabel("ToF z′ (cm)")
         ax.set_ylabel("Z (cm)")
-        ax.set_title(f"{r.name} depth line, RMS {r.rms_depth_cm:.2f} cm; X0 {r.x0_cm:.2f}, Y0 {r.y0_cm:.2f} cm")
+        ax.set_title(f"{r.name} z′→Z line, RMS {r.rms_depth_cm:.2f} cm\n"
+                     f"ToF offset X0 = {r.x0_cm:.2f} cm, Y0 = {r.y0_cm:.2f} cm", fontsize=10)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     fig.suptitle(f"rigd calibration {cal.provenance.created_utc}  (s = {s:g} cm, "
                  f"{len(cal.provenance.captures)} capture set(s))", fontsize=11)
-    fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=dpi)
     plt.close(fig)

@@ -69,26 +69,32 @@ class LiveBoardSource:
 
 
 def check_position(rig: str, z_cm: float, shots: list[Shot], writer: CaptureWriter,
-                   clf: SquareClassifier) -> str | None:
-    """Run detection on a fresh position; None if fine, else what is wrong (for the technician)."""
+                   clf: SquareClassifier) -> tuple[str | None, str]:
+    """Run detection on a fresh position: (what is wrong or None, what was found)."""
     man = writer.manifest
     try:
         obs = observe("live check", rig, z_cm, shots, man.board, man.baseline_cm, clf)
     except CalibrationError as exc:
-        return exc.message
+        return exc.message, ""
+    found = f"{len(obs.colour)} colour square pairs, {len(obs.tof)} ToF tile pairs"
     if not obs.tof:
-        return f"the ToF camera found no front tile in both shots at Z={z_cm:g} cm"
-    return None
+        return f"the ToF camera found no front tile in both shots at Z={z_cm:g} cm", found
+    return None, found
 
 
 def run_capture(source: BoardCaptureSource, rigs: list[str], zs: list[float], writer: CaptureWriter,
                 clf: SquareClassifier, ask: Callable[[str], str], say: Callable[[str], None],
                 auto: bool = False, max_tries: int = 3, progress: Callable[[], None] | None = None) -> None:
-    """Capture every rig at every Z. ``ask`` returns the technician's answer ('' = default / yes)."""
+    """Capture every rig at every Z. ``ask`` returns the technician's answer ('' = default / yes).
+
+    A position whose live check fails is redone, at most ``max_tries`` times; the technician may
+    also redo a good one (that does not count as a failure).
+    """
     s = writer.manifest.baseline_cm
     for rig in rigs:
         for z in zs:
-            for attempt in range(1, max_tries + 1):
+            failures = 0
+            while True:
                 if ask(f"[{rig}] place the board's front layer at Z = {z:g} cm, square to the rig; "
                        f"Enter when ready, q to quit: ").strip().lower() == "q":
                     raise CalibrationError(f"capture stopped by the operator at {rig} Z={z:g} cm",
@@ -96,18 +102,21 @@ def run_capture(source: BoardCaptureSource, rigs: list[str], zs: list[float], wr
                 shot0 = source.capture(rig, z, 0)
                 ask(f"[{rig}] now move the trolley {s:g} cm forward (board stays still); Enter when done: ")
                 shot1 = source.capture(rig, z, 1)
-                problem = getattr(source, "travel_problem", None) or check_position(rig, z, [shot0, shot1],
-                                                                                    writer, clf)
+                problem = getattr(source, "travel_problem", None)
+                found = ""
                 if problem is None:
-                    say(f"[{rig}] Z={z:g} cm: squares found in both shots")
-                    answer = "" if auto else ask("keep this position? [Y/r(edo)] ").strip().lower()
+                    problem, found = check_position(rig, z, [shot0, shot1], writer, clf)
+                if problem is None:
+                    say(f"[{rig}] Z={z:g} cm: found {found}")
+                    answer = "" if auto else ask(f"[{rig}] keep this position? [Y/r(edo)] ").strip().lower()
                     if answer in ("", "y", "yes"):
                         writer.add_position(rig, z, [shot0, shot1])
                         break
-                else:
-                    say(f"[{rig}] Z={z:g} cm: {problem} -- redo this position (try {attempt}/{max_tries})")
-            else:
-                raise CalibrationError(f"{rig} Z={z:g} cm: no usable capture after {max_tries} tries",
-                                       hint=f"positions so far are kept in {writer.path}")
+                    continue
+                failures += 1
+                say(f"[{rig}] Z={z:g} cm: {problem} -- redo this position (try {failures}/{max_tries})")
+                if failures >= max_tries:
+                    raise CalibrationError(f"{rig} Z={z:g} cm: no usable capture after {max_tries} tries",
+                                           hint=f"positions so far are kept in {writer.path}")
             if progress:
                 progress()

@@ -25,6 +25,18 @@ def clf():
     return load_classifier()  # the labels shipped in calibration/labels/
 
 
+@pytest.fixture(scope="module")
+def fits(clf):
+    """Each case calibrated once over the full 40:120:5 range (shared by the tests below)."""
+    cache = {}
+
+    def get(seed, cam):
+        if seed not in cache:
+            cache[seed] = _calibrate(cam, seed, clf, parse_z_range("40:120:5"))
+        return cache[seed]
+    return get
+
+
 def _calibrate(cam, seed, clf, zs):
     rng = np.random.default_rng(seed)
     obs = []
@@ -37,8 +49,8 @@ def _calibrate(cam, seed, clf, zs):
 
 
 @pytest.mark.parametrize("seed,cam", CASES, ids=[f"seed{c[0]}" for c in CASES])
-def test_recovers_truth_over_full_range(seed, cam, clf):
-    r = _calibrate(cam, seed, clf, parse_z_range("40:120:5"))
+def test_recovers_truth_over_full_range(seed, cam, fits):
+    r = fits(seed, cam)
     assert abs(r.f / cam.f - 1) < 0.005
     assert abs(r.f_tof / cam.tof_f - 1) < 0.01
     assert abs(r.x0_cm - cam.x0) < 0.3
@@ -49,9 +61,9 @@ def test_recovers_truth_over_full_range(seed, cam, clf):
     assert r.rms_px < 0.2  # sub-pixel centres
 
 
-def test_calibrated_models_map_tof_to_colour_like_truth(clf):
+def test_calibrated_models_map_tof_to_colour_like_truth(fits):
     seed, cam = CASES[0]
-    r = _calibrate(cam, seed, clf, parse_z_range("40:120:10"))
+    r = fits(seed, cam)
     from calibration.models import tof_to_colour
 
     rng = np.random.default_rng(3)
@@ -61,3 +73,15 @@ def test_calibrated_models_map_tof_to_colour_like_truth(clf):
     x_c, y_c, Z_c = tof_to_colour(r.colour_model(), r.tof_model(), xp, yp, z_m)
     assert np.max(np.abs(Z_c - Z_t)) < 0.5  # cm
     assert np.max(np.hypot(x_c - x_t, y_c - y_t)) < 1.0  # colour px (1 ToF px ~ 13 colour px)
+
+
+def test_residuals_per_position_are_recorded(fits):
+    seed, cam = CASES[1]
+    r = fits(seed, cam)
+    assert [p.z_cm for p in r.residuals] == parse_z_range("40:120:5")
+    for p in r.residuals:
+        assert p.n_colour >= 3 and p.rms_px is not None and p.rms_px < 0.3
+        assert p.n_tof >= 1 and p.rms_tof_px < 0.3
+        assert abs(p.depth_residual_cm) < 0.5
+    # the report's points are the observations: one colour point per matched square pair
+    assert len(r.points.colour) == sum(p.n_colour for p in r.residuals) + sum(1 for q in r.points.colour if not q[2])
