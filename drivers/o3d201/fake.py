@@ -128,6 +128,10 @@ class FakeO3D201:
         self.xmlrpc_port = self._rpc.server_address[1]
         lst = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         lst.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:  # inherited by accepted sockets, so letters queued before accept() are stamped too
+            lst.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass
         lst.bind((self.host, self.data_port))
         lst.listen(8)
         lst.settimeout(0.05)
