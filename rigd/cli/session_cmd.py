@@ -127,4 +127,7 @@ def preview(
 
 def register(app: typer.Typer) -> None:
     """Add this module's commands to the root app."""
+    from rigd.cli.label_cmd import register_label  # `rigd session label` (QR/plants engineer)
+
+    register_label(session_app)
     app.add_typer(session_app, name="session")
