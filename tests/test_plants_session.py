@@ -83,3 +83,14 @@ def test_label_errors_name_the_problem(tmp_path):
     with pytest.raises(UserError, match="at most 64"):
         apply_relabel(path, 1, "X" * 65)
     assert _rows(path)[0] == [("A", 0, 2), ("unknown-1", 3, 6), ("B", 7, 8)]  # untouched
+
+
+def test_rigd_session_label_subprocess_and_user_errors(tmp_path, cli):
+    path = _session(tmp_path, SEQ)
+    res = cli("session", "label", str(path), "--trigger", "8", "--plant", "P-0099", "--split")
+    assert res.returncode == 0, res.stderr
+    assert "split B at trigger 8" in res.stderr
+    assert _rows(path)[0] == [("A", 0, 2), ("unknown-1", 3, 6), ("B", 7, 7), ("P-0099", 8, 8)]
+    res = cli("session", "label", str(path), "--trigger", "77", "--plant", "X")
+    assert res.returncode == 2 and "trigger 77 belongs to no plant row" in res.stderr
+    assert "Traceback" not in res.stderr
