@@ -29,7 +29,7 @@ def _text(v) -> str:
     return "" if v is None else str(v)
 
 
-def _has_signature(p: Path) -> bool:
+def _superblock_offset(p: Path) -> int | None:
     # The superblock sits at 0, 512, 1024, 2048, ... (after an optional user block).
     size = p.stat().st_size
     with p.open("rb") as fh:
@@ -37,9 +37,32 @@ def _has_signature(p: Path) -> bool:
         while off + 8 <= size:
             fh.seek(off)
             if fh.read(8) == HDF5_SIGNATURE:
-                return True
+                return off
             off = 512 if off == 0 else off * 2
-    return False
+    return None
+
+
+def stored_eof(p: Path, sb_off: int) -> int | None:
+    """End-of-file address a version 2/3 superblock of a *closed* file records, else None.
+
+    A SWMR read open skips HDF5's own "truncated file" check, so we do it here.
+    Files still flagged open-for-write (live, or crashed) are skipped: their
+    stored EOF may run ahead of what is on disk until the writer closes.
+    Layout: signature(8) version(1) sizeof_offsets(1) sizeof_lengths(1) flags(1)
+    base_address, superblock_extension, end_of_file, root_header (each sizeof_offsets).
+    """
+    with p.open("rb") as fh:
+        fh.seek(sb_off + 8)
+        head = fh.read(4)
+        if len(head) < 4 or head[0] not in (2, 3) or head[1] not in (4, 8) or head[3] != 0:
+            return None
+        so = head[1]
+        addrs = fh.read(3 * so)
+        if len(addrs) < 3 * so:
+            return None
+        base = int.from_bytes(addrs[0:so], "little")
+        eof = int.from_bytes(addrs[2 * so:3 * so], "little")
+        return base + eof
 
 
 def open_h5(path, mode: str = "r"):
@@ -51,8 +74,13 @@ def open_h5(path, mode: str = "r"):
         raise SessionError(f"{p}: no such file")
     if not p.is_file():
         raise SessionError(f"{p}: not a file")
-    if p.stat().st_size == 0 or not _has_signature(p):
+    sb = _superblock_offset(p) if p.stat().st_size else None
+    if sb is None:
         raise SessionError(f"{p}: not an HDF5 file (no HDF5 signature)")
+    eof, size = stored_eof(p, sb), p.stat().st_size
+    if eof is not None and size < eof:
+        raise SessionError(f"{p}: truncated file: {size} bytes, its HDF5 superblock says {eof}; the copy or "
+                           f"the write was cut short", exit_code=1)
     errors = []
     attempts = [dict(swmr=True, libver="latest"), {}] if mode == "r" else [{}]
     for kw in attempts:
