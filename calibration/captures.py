@@ -137,6 +137,8 @@ def load_captures(path: str | Path) -> CaptureSet:
     if not man.rigs:
         raise CalibrationError(f"capture {mpath}: no rigs captured")
     for rig, positions in man.rigs.items():
+        if not positions:
+            raise CalibrationError(f"capture {mpath}: rig {rig} has no board positions")
         have = [round(q.z_cm, 3) for q in positions]
         missing = [z for z in man.planned_z_cm if round(z, 3) not in have]
         if missing:
@@ -148,6 +150,9 @@ def load_captures(path: str | Path) -> CaptureSet:
         for q in positions:
             for s in q.shots:
                 for f in (s.colour, s.tof_distance, s.tof_amplitude):
+                    if Path(f).is_absolute() or ".." in Path(f).parts:
+                        raise CalibrationError(f"capture {mpath}: rig {rig} Z={q.z_cm:g} cm: file {f!r} "
+                                               "must be a path inside the capture directory")
                     if not (p / f).is_file():
                         raise CalibrationError(f"capture {p}: rig {rig} Z={q.z_cm:g} cm: missing file {f}")
     return CaptureSet(p, man)

@@ -113,3 +113,34 @@ def test_calibration_file_errors_name_the_field(mutate, msg):
     mutate(d)
     with pytest.raises(CalibrationError, match=msg):
         parse_calibration(json.dumps(d), "c.json")
+
+
+def test_manifest_paths_must_stay_inside_the_capture(tmp_path):
+    w = CaptureWriter(tmp_path / "C", BoardGeometry(), 5.0, "sim")
+    z = np.zeros((50, 64), np.float32)
+    w.add_position("rig0", 60.0, [(np.zeros((480, 1280, 3), np.uint8), z, z)] * 2)
+    man = json.loads((tmp_path / "C" / "captures.json").read_text())
+    man["rigs"]["rig0"][0]["shots"][0]["colour"] = "../../etc/passwd"
+    (tmp_path / "C" / "captures.json").write_text(json.dumps(man))
+    with pytest.raises(CalibrationError, match="inside the capture directory"):
+        load_captures(tmp_path / "C")
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_json = st.recursive(st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers() | st.text(max_size=8),
+                     lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
+                     max_leaves=20)
+
+
+@settings(max_examples=60, deadline=None)
+@given(doc=st.fixed_dictionaries({"format": st.just("rigd-board-captures"), "format_version": st.just(1)},
+                                 optional={"created_utc": _json, "source": _json, "baseline_cm": _json,
+                                           "board": _json, "planned_z_cm": _json, "rigs": _json}),
+       raw=st.binary(max_size=64))
+def test_any_broken_manifest_is_a_calibration_error(tmp_path_factory, doc, raw):
+    d = tmp_path_factory.mktemp("fuzz")
+    for text in (json.dumps(doc).encode(), raw):
+        (d / "captures.json").write_bytes(text)
+        with pytest.raises(CalibrationError, match="captures.json|capture"):
+            load_captures(d)
