@@ -158,6 +158,7 @@ class Scene:
         area = float(np.exp(rng.uniform(np.log(p.leaf_area_min_cm2), np.log(p.leaf_area_max_cm2))))
         aspect, droop, cup = rng.uniform(0.42, 0.6), rng.uniform(0.05, 0.35), rng.uniform(0.0, 0.15)
         shade = rng.uniform(0.85, 1.15, size=3)
+        petiole = rng.uniform(2.0, 5.0)  # cm from the stem to the blade
         for _attempt in range(30):  # redraw the pose until the blade lies in the allowed volume
             h = rng.uniform(lo, hi)
             t = (h - p.pot_top_cm) / (p.plant_top_cm + 5.0 - p.pot_top_cm)
@@ -170,9 +171,9 @@ class Scene:
             normal = np.cross(axis, side)
             if normal[1] > 0:  # make the normal point up (-Y) so droop bends the tip down
                 normal, side = -normal, -side
-            shape = LeafShape(stem_pt + 1.0 * axis, axis, side, normal, 1.0, aspect, droop, cup, LEAF_NU, LEAF_NV)
+            base = stem_pt + petiole * axis
+            shape = LeafShape(base, axis, side, normal, 1.0, aspect, droop, cup, LEAF_NU, LEAF_NV)
             v1, f = leaf_mesh(shape)
-            shape.base = stem_pt + 1.0 * axis
             shape.length = float(np.sqrt(area / triangle_areas(v1[f]).sum()))
             v, f = leaf_mesh(shape)
             z_ok = v[:, 2].min() >= p.leaf_z_min_cm and v[:, 2].max() <= p.leaf_z_max_cm
@@ -182,6 +183,8 @@ class Scene:
                 leaf = self.add_leaf(v, f, plant.index, midrib_length(v, LEAF_NU, LEAF_NV),
                                      float(np.linalg.norm(mid[-1] - mid[0])), albedo=albedo)
                 plant.leaf_ids.append(leaf.id)
+                pv, pf = tube(stem_pt, base, 0.25, sides=4)
+                self.add_mesh(Mesh(pv, pf, Kind.STEM, plant.index + 1, (0.22, 0.40, 0.15), 0.6))
                 return
 
     def _add_pipes(self) -> None:
