@@ -149,3 +149,21 @@ def test_bad_calibration_file_for_report(tmp_path):
 def test_bad_z_range_for_sim(tmp_path):
     p = run_cli("sim", "board", "--out", str(tmp_path / "x"), "--z", "120:40:5")
     assert p.returncode == 2 and "--z" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_custom_labels_dir_is_used_and_checked(board, tmp_path):
+    import cv2
+
+    from rigd.sim.board import write_label_pairs
+
+    labels = tmp_path / "labels"
+    write_label_pairs(labels, seed=9, png_compression=1)  # a technician's own two labelled board images
+    p = run_cli("calibrate", "solve", str(board), "-o", str(tmp_path / "c.json"), "--labels", str(labels))
+    assert p.returncode == 0, p.stderr
+    assert json.loads((tmp_path / "c.json").read_text())["provenance"]["labels"] == str(labels)
+    mask = next(labels.glob("*.mask.png"))
+    cv2.imwrite(str(mask), np.full((480, 1280), 7, np.uint8))
+    p = run_cli("calibrate", "solve", str(board), "-o", str(tmp_path / "c2.json"), "--labels", str(labels))
+    assert p.returncode == 2 and str(mask) in p.stderr and "[7]" in p.stderr
+    p = run_cli("calibrate", "solve", str(board), "-o", str(tmp_path / "c3.json"), "--labels", str(tmp_path / "no"))
+    assert p.returncode == 2 and "does not exist" in p.stderr

@@ -229,7 +229,7 @@ def label_mask(cam: CameraParams, board: BoardGeometry, z_cm: float, centre_cm: 
 
 
 def write_label_pairs(directory, cam: CameraParams | None = None, board: BoardGeometry | None = None,
-                      z_cm: tuple[float, ...] = (50.0, 105.0), seed: int = 0) -> list:
+                      z_cm: tuple[float, ...] = (50.0, 105.0), seed: int = 0, png_compression: int = 9) -> list:
     """Write the LDA training pairs NAME.png + NAME.mask.png (how calibration/labels/ was made)."""
     from pathlib import Path
 
@@ -243,8 +243,8 @@ def write_label_pairs(directory, cam: CameraParams | None = None, board: BoardGe
     for z in z_cm:
         img, mask = label_mask(cam, board, z, board_centre(5.0, rng), rng)
         name = d / f"board_z{z:05.1f}"
-        cv2.imwrite(str(name) + ".png", img[..., ::-1].copy(), [cv2.IMWRITE_PNG_COMPRESSION, 9])
-        cv2.imwrite(str(name) + ".mask.png", mask, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        cv2.imwrite(str(name) + ".png", img[..., ::-1].copy(), [cv2.IMWRITE_PNG_COMPRESSION, png_compression])
+        cv2.imwrite(str(name) + ".mask.png", mask, [cv2.IMWRITE_PNG_COMPRESSION, png_compression])
         out.append(name)
     return out
 
