@@ -24,7 +24,8 @@ def make(tmp_path):
 
     def _make(daemon_kw=None, **trolley_kw):
         tr = build(tmp_path, **trolley_kw)
-        d = Daemon(tr.cfg, device_factory=tr.factory, **(daemon_kw or {}))
+        kw = {"qr": False, **(daemon_kw or {})}  # the QR worker process only where a test looks at plants
+        d = Daemon(tr.cfg, device_factory=tr.factory, **kw)
         made.append((tr, d))
         d.start()
         return tr, d, Client(tr.cfg.control.socket, timeout_s=30)
@@ -40,7 +41,7 @@ def _status(c):
 
 
 def test_scan_records_every_trigger_on_every_rig(make):
-    tr, d, c = make(depthcam=True, interval_s=0.1, frame_deadline_s=1.5)
+    tr, d, c = make(daemon_kw={"qr": True}, depthcam=True, interval_s=0.1, frame_deadline_s=1.5)
     started = c.call("scan.start", row="R12", operator="ana", note="e2e")
     assert started["row"] == "R12" and started["session"].endswith(".h5.partial")
     wait_until(lambda: _status(c)["triggers"] >= 8, 30, "8 triggers")
@@ -237,3 +238,23 @@ def test_flash_failure_is_recorded_per_rig(make):
         assert not s.rig("rig2").flash_fired.any()
         assert s.rig("rig0").flash_fired.all() and s.rig("rig3").flash_fired.all()
         assert any(e["source"] == "rig2" and "flash channel 2" in e["message"] for e in s.event_list())
+
+
+def test_qr_labels_become_plants_in_the_session(make):
+    from rigd.qr.synth import LabelScene, render
+
+    labels = {t: render(LabelScene(text=t, distance_cm=70.0, seed=k))[0] for k, t in enumerate(["P-001", "P-002"])}
+    tr, d, c = make(daemon_kw={"qr": True}, interval_s=0.25, frame_deadline_s=1.0)
+    tr.colours[0].source = lambda i: labels["P-001" if i < 4 else "P-002"]  # rig0 sees pot 1, then pot 2
+    c.call("scan.start", row="R8")
+    wait_until(lambda: _status(c)["triggers"] >= 8 and _status(c)["plants_seen"] >= 2, 60, "two plants")
+    done = c.call("scan.stop")
+    n = done["triggers"]
+    assert done["plants"] == 2
+    with open_session(done["session"]) as s:
+        rows = {bytes(x["plant_id"]).rstrip(b"\0").decode(): x for x in s.plants}
+        assert set(rows) == {"P-001", "P-002"}
+        a, b = rows["P-001"], rows["P-002"]
+        assert int(a["first_trigger"]) == 0 and int(a["last_trigger"]) + 1 == int(b["first_trigger"])
+        assert 4 <= int(b["first_trigger"]) <= 5 and int(b["last_trigger"]) == n - 1  # one skipped frame at most
+        assert int(a["decode_count"]) >= 2 and int(b["decode_count"]) >= 2
