@@ -197,13 +197,13 @@ def fit_rig(rig: str, obs: list[PositionObs], board: BoardGeometry, baseline_cm:
     rxy = np.hypot(rows[:, 2] - rows[:, 6] - (rows[:, 4] - tm0.xm) * rows[:, 1] / f_tof - x0,
                    rows[:, 3] - (rows[:, 5] - tm0.ym) * rows[:, 1] / f_tof - y0)
     # --- z' -> Z line from the front tiles and the back plane
-    dz_pos, dzp, dZ = [], [], []
+    depth_rows = []  # (position index or -1 for the back plane, measured z' cm, known Z cm)
     for k, o in enumerate(obs):
         if o.tof_front_m is not None:
-            dz_pos.append(k), dzp.append(100 * o.tof_front_m), dZ.append(o.z_cm)
+            depth_rows.append((k, 100 * o.tof_front_m, o.z_cm))
         if o.tof_back_m is not None:
-            dz_pos.append(-1), dzp.append(100 * o.tof_back_m), dZ.append(board.layer_z(o.z_cm, "back"))
-    dz_pos, dzp, dZ = np.array(dz_pos), np.array(dzp), np.array(dZ)
+            depth_rows.append((-1, 100 * o.tof_back_m, board.layer_z(o.z_cm, "back")))
+    dz_pos, dzp, dZ = np.array(depth_rows, float).reshape(-1, 3).T
     if len(dZ) < 2 or np.ptp(dZ) <= 0:
         raise CalibrationError(f"rig {rig}: too few valid ToF depths of the board for the z'->Z line")
     gain, off, use_z = fit_depth_line(dzp, dZ)
