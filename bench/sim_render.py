@@ -8,6 +8,7 @@ Target (issue 3): under 1 s per trigger of four rigs on the 2-core CI machine.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -26,14 +27,16 @@ def main() -> None:
     setup = time.perf_counter() - t0
     print(f"scene: {len(scene.leaves)} leaves, {len(scene.soup.tris)} triangles, setup {setup:.2f} s")
     for depthcam in (False, True):
-        times = []
+        times, cpu = [], []
         for i in range(1, args.triggers + 1):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             render_trigger(scene, i * 3, depthcam=depthcam)
             times.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
         what = "4 rigs colour+ToF + depth camera" if depthcam else "4 rigs colour+ToF"
-        print(f"{what}: median {statistics.median(times):.3f} s/trigger, "
-              f"min {min(times):.3f}, max {max(times):.3f} (n={len(times)})")
+        print(f"{what}: median {statistics.median(times):.3f} s/trigger wall "
+              f"(min {min(times):.3f}, max {max(times):.3f}), {statistics.median(cpu):.3f} s CPU (n={len(times)})")
+    print(f"load average now: {os.getloadavg()[0]:.1f} (other jobs slow the wall-clock figure)")
 
 
 if __name__ == "__main__":

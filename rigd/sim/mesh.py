@@ -182,7 +182,7 @@ def soup(meshes: list[Mesh], background_albedo, background_ir: float, tex_offset
         object_id=np.concatenate(ids + [np.array([0], np.int32)]),
         albedo=np.concatenate(alb + [np.asarray([background_albedo], np.float32)]),
         ir_albedo=np.concatenate(ir + [np.array([background_ir], np.float32)]),
-        textured=np.concatenate(tex + [np.array([True])]),
+        textured=np.concatenate(tex + [np.array([False])]),  # the far background is plain
         tex_offset=np.concatenate(off + [np.zeros((1, 2), np.int32)]),
         shading_normal=np.concatenate([nrm, [[0.0, 0.0, -1.0]]]).astype(np.float32),
     )

@@ -49,23 +49,33 @@ class Raster:
     inv_z: np.ndarray  # (H, W) float32, 1/Z (1/cm)
 
 
+def _min3(a: np.ndarray) -> np.ndarray:
+    # elementwise over the 3 columns: much faster than a.min(1) on (N, 3)
+    return np.minimum(np.minimum(a[:, 0], a[:, 1]), a[:, 2])
+
+
+def _max3(a: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
+
+
 def rasterise(tris: np.ndarray, normals: np.ndarray, cam: Pinhole, background_z: float, near: float = 1.0) -> Raster:
     H, W = cam.height, cam.width
     C = np.asarray(cam.centre, float)
     x, y = cam.project(tris)  # (T, 3) each
     Z = tris[..., 2] - C[2]
-    ymin = np.ceil(y.min(1))
-    ymax = np.ceil(y.max(1)) - 1
-    ok = (Z.min(1) > near) & (x.max(1) >= 0) & (x.min(1) <= W) & (ymax >= 0) & (ymin <= H - 1)
-    # plane n.(P - C) = k  ->  1/Z = a x + b y + c
-    k = np.einsum("ij,ij->i", normals, tris[:, 0] - C)
-    ok &= np.abs(k) > 1e-9
+    ymin = np.ceil(_min3(y))
+    ymax = np.ceil(_max3(y)) - 1
+    ok = (_min3(Z) > near) & (_max3(x) >= 0) & (_min3(x) <= W) & (ymax >= 0) & (ymin <= H - 1)
     ids = np.nonzero(ok)[0]
+    # plane n.(P - C) = k  ->  1/Z = a x + b y + c
+    k = np.einsum("ij,ij->i", normals[ids], tris[ids, 0] - C)
+    keep = np.abs(k) > 1e-9
+    ids, k = ids[keep], k[keep]
     wbuf = np.full(H * W, 1.0 / background_z, np.float32)
     tbuf = np.full(H * W, -1, np.int32)
     if len(ids) == 0:
         return Raster(tbuf.reshape(H, W), wbuf.reshape(H, W))
-    x, y, n, kk = x[ids], y[ids], normals[ids], k[ids]
+    x, y, n, kk = x[ids], y[ids], normals[ids], k
     a = n[:, 0] / (cam.f * kk)
     b = n[:, 1] / (cam.f * kk)
     c = (n[:, 2] - n[:, 0] * cam.cx / cam.f - n[:, 1] * cam.cy / cam.f) / kk
@@ -89,8 +99,8 @@ def rasterise(tris: np.ndarray, normals: np.ndarray, cam: Pinhole, background_z:
     crosses = (ya <= yy) & (yy <= yb) & (dy != 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         xi = xa + (yy - ya) * (xb - xa) / dy
-    xl = np.where(crosses, xi, np.inf).min(1)
-    xr = np.where(crosses, xi, -np.inf).max(1)
+    xl = _min3(np.where(crosses, xi, np.inf))
+    xr = _max3(np.where(crosses, xi, -np.inf))
     sx0 = np.clip(np.ceil(xl), 0, W).astype(np.int64)
     sx1 = np.clip(np.ceil(xr) - 1, -1, W - 1).astype(np.int64)
     slen = np.maximum(sx1 - sx0 + 1, 0)

@@ -110,10 +110,11 @@ def _colour_image(scene: Scene, cam: Pinhole, noise_sigma: float, rng) -> tuple[
     sf = surface(scene, cam)
     g = _irradiance(scene, sf)
     g *= np.float32(255.0)
-    tex = nz.sample_tile(scene.texture, sf.X, sf.Y, np.take(col["tex_x"], sf.t), np.take(col["tex_y"], sf.t))
-    plain = ~np.take(s.textured, sf.t)
-    tex[plain] = 1.0
-    tex *= g
+    tex = g.copy()
+    m = np.take(s.textured, sf.t)  # only textured surfaces pay for the lookup (the background is plain)
+    if m.any():
+        tm = sf.t[m]
+        tex[m] *= nz.sample_tile(scene.texture, sf.X[m], sf.Y[m], np.take(col["tex_x"], tm), np.take(col["tex_y"], tm))
     val = np.empty(sf.Z.shape + (3,), np.float32)
     for c in range(3):
         np.multiply(np.take(col[f"a{c}"], sf.t), tex, out=val[..., c])
