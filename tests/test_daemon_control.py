@@ -237,3 +237,21 @@ def test_notify_datagrams(tmp_path, abstract):
 def test_notify_disabled_outside_systemd():
     n = Notifier(env={"WATCHDOG_USEC": "100", "WATCHDOG_PID": "1"})
     assert not n.enabled and not n.ready() and n.watchdog_interval_s() is None  # PID mismatch -> no watchdog
+
+
+# -- QR worker process ---------------------------------------------------------------------------
+
+def test_qr_worker_process_decodes_and_survives_a_crash():
+    from rigd.daemon.qrproc import QRDecoder
+    from rigd.qr.synth import LabelScene, render
+
+    img = render(LabelScene(text="P-042", distance_cm=70.0, seed=3))[0]
+    q = QRDecoder(timeout_s=30)
+    try:
+        assert [t for t, _ in q.decode(img).codes] == ["P-042"]
+        q._proc.kill()  # the worker dies (OOM, bug): the next frame fails over to a fresh worker
+        q._proc.wait(5)
+        assert [t for t, _ in q.decode(img).codes] == ["P-042"] and q.restarts == 1
+    finally:
+        q.close()
+    assert q._proc is None

@@ -135,6 +135,21 @@ class ControlServer:
     def start(self) -> None:
         from rigd.errors import UserError
 
+        try:
+            self._bind()
+        except OSError as exc:
+            raise UserError(f"cannot create the control socket {self.path}: {exc.strerror or exc}",
+                            hint="under systemd RuntimeDirectory=rigd provides /run/rigd; "
+                                 "elsewhere set control.socket (or --socket) to a writable place",
+                            exit_code=1) from None
+        self._thread = threading.Thread(target=self._accept_loop, name="rigd-control", daemon=True)
+        self._thread.start()
+
+    def _bind(self) -> None:
+        from rigd.errors import UserError
+
+        if len(os.fsencode(self.path)) > 107:
+            raise UserError(f"control socket path {self.path} is longer than 107 bytes (a Unix socket limit)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists() or self.path.is_symlink():
             if not stat.S_ISSOCK(self.path.lstat().st_mode):
@@ -146,6 +161,9 @@ class ControlServer:
         old = os.umask(0o177)  # no window where the socket is world-connectable
         try:
             s.bind(str(self.path))
+        except OSError:
+            s.close()
+            raise
         finally:
             os.umask(old)
         if self.group:
@@ -159,8 +177,6 @@ class ControlServer:
         s.listen(16)
         s.setblocking(False)
         self._sock = s
-        self._thread = threading.Thread(target=self._accept_loop, name="rigd-control", daemon=True)
-        self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()

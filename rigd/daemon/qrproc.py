@@ -3,22 +3,31 @@
 Decoding a pot label is CPU- and Python-heavy (OpenCV candidates, zbar passes,
 preprocessing variants). In the daemon's process it would hold the GIL against
 the trigger thread and the camera workers (measured: trigger lateness p99 up to
-~50 ms and colour frames missed on a 2-core machine, see docs/control-protocol.md).
-So the pot band of rig0's frame is sent to one worker process (``spawn``: forking a
-threaded process is unsafe) that runs at ``nice +10``; the daemon's QR thread only
-waits for the answer, which releases the GIL.
+~60 ms and colour frames missed on a 2-core machine, see docs/control-protocol.md).
+So the pot band of rig0's frame goes to one worker process running at ``nice +10``;
+the daemon's QR thread only waits for its answer, which releases the GIL.
+
+The worker is ``python -m rigd.daemon.qrproc`` speaking length-prefixed pickles on
+stdin/stdout (not multiprocessing: its ``spawn`` re-runs the parent's main script,
+and forking a threaded process is unsafe). Every wait has a timeout; a worker that
+hangs or dies is killed and restarted on the next frame.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
 import os
+import pickle
+import select
+import struct
+import subprocess
+import sys
 import threading
+import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+
+_LEN = struct.Struct("<I")
 
 
 @dataclass(frozen=True)
@@ -28,45 +37,39 @@ class Decoded:
     ms: float
 
 
-def _init_worker(nice: int) -> None:
-    try:
-        os.nice(nice)
-    except OSError:
-        pass
-
-
-def _decode_band(band: np.ndarray, budget_ms: float) -> Decoded:
+def decode_band(band: np.ndarray, budget_ms: float) -> Decoded:
     from rigd.qr import decode_report
 
     rep = decode_report(band, budget_ms=budget_ms)
     return Decoded(tuple((c.text, float(c.quality)) for c in rep.codes), bool(rep.detected_but_unread), rep.ms)
 
 
-def _warm() -> bool:
-    import rigd.qr  # noqa: F401 - import cv2/pyzbar once, before the first real frame
-
-    return True
+class QRWorkerError(Exception):
+    pass
 
 
 class QRDecoder:
-    """``decode(image) -> Decoded`` through a one-process pool; restarts the pool if it breaks or hangs."""
+    """``decode(image) -> Decoded``: the pot band of ``image`` through the worker process."""
 
     def __init__(self, budget_ms: float = 250.0, nice: int = 10, timeout_s: float = 10.0, in_process: bool = False):
         self.budget_ms, self.nice, self.timeout_s, self.in_process = budget_ms, nice, timeout_s, in_process
-        self._pool: cf.ProcessPoolExecutor | None = None
+        self._proc: subprocess.Popen | None = None
         self._lock = threading.Lock()
+        self.restarts = 0
 
-    def _get_pool(self) -> cf.ProcessPoolExecutor:
-        with self._lock:
-            if self._pool is None:
-                self._pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"),
-                                                    initializer=_init_worker, initargs=(self.nice,))
-            return self._pool
+    def _ensure(self) -> subprocess.Popen:
+        if self._proc is None or self._proc.poll() is not None:
+            if self._proc is not None:
+                self.restarts += 1
+            self._proc = subprocess.Popen([sys.executable, "-m", "rigd.daemon.qrproc", str(self.nice)],
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
+        return self._proc
 
     def warm_up(self) -> None:
-        """Start the worker in the background (spawning + importing cv2 takes ~1 s)."""
+        """Start the worker now (it imports OpenCV/pyzbar, ~1 s) rather than at the first frame."""
         if not self.in_process:
-            self._get_pool().submit(_warm)
+            with self._lock:
+                self._ensure()
 
     def decode(self, image: np.ndarray) -> Decoded:
         from rigd.qr import pot_band
@@ -74,31 +77,85 @@ class QRDecoder:
         x, y, w, h = pot_band(image.shape)
         band = np.ascontiguousarray(image[y:y + h, x:x + w])
         if self.in_process:
-            return _decode_band(band, self.budget_ms)
-        fut = self._get_pool().submit(_decode_band, band, self.budget_ms)
-        try:
-            return fut.result(timeout=self.timeout_s)
-        except (cf.TimeoutError, cf.process.BrokenProcessPool):
-            self._reset()
-            raise
-
-    def _reset(self) -> None:
+            return decode_band(band, self.budget_ms)
         with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            _kill_workers(pool)
-            pool.shutdown(wait=False, cancel_futures=True)
+            try:
+                p = self._ensure()
+                _write_msg(p.stdin, (band, self.budget_ms))
+                out = _read_msg(p.stdout.fileno(), time.monotonic() + self.timeout_s)
+            except (OSError, QRWorkerError, EOFError, pickle.UnpicklingError) as exc:
+                self._kill()
+                raise QRWorkerError(f"QR worker: {exc}") from None
+        if isinstance(out, Exception):
+            raise out
+        return out
 
-    def close(self) -> None:
-        with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _kill_workers(pool: Any) -> None:
-    for p in list(getattr(pool, "_processes", {}).values()):
-        try:
+    def _kill(self) -> None:
+        p, self._proc = self._proc, None
+        if p is not None:
             p.kill()
-        except Exception:  # noqa: BLE001
-            pass
+            p.wait(5)
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        with self._lock:
+            p, self._proc = self._proc, None
+        if p is None:
+            return
+        try:
+            p.stdin.close()  # EOF: the worker exits
+            p.wait(timeout_s)
+        except (OSError, subprocess.TimeoutExpired):
+            p.kill()
+            p.wait(5)
+
+
+def _write_msg(f, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    f.write(_LEN.pack(len(data)) + data)
+    f.flush()
+
+
+def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise QRWorkerError("no answer in time")
+        chunk = os.read(fd, n - len(buf))
+        if not chunk:
+            raise EOFError("worker exited")
+        buf += chunk
+    return bytes(buf)
+
+
+def _read_msg(fd: int, deadline: float | None):
+    (n,) = _LEN.unpack(_read_exact(fd, _LEN.size, deadline))
+    return pickle.loads(_read_exact(fd, n, deadline))
+
+
+def _serve(nice: int) -> None:
+    try:
+        os.nice(nice)
+    except OSError:
+        pass
+    import rigd.qr  # noqa: F401 - pay the import before the first frame
+
+    inp, out = sys.stdin.buffer.fileno(), sys.stdout.buffer
+    while True:
+        try:
+            band, budget = _read_msg(inp, None)
+        except EOFError:
+            return
+        try:
+            res: object = decode_band(band, budget)
+        except Exception as exc:  # noqa: BLE001 - report, keep serving
+            res = QRWorkerError(f"{type(exc).__name__}: {exc}")
+        _write_msg(out, res)
+
+
+if __name__ == "__main__":
+    # Serve through the importable module so replies pickle as rigd.daemon.qrproc.Decoded, not __main__.Decoded.
+    from rigd.daemon import qrproc
+
+    qrproc._serve(int(sys.argv[1]) if len(sys.argv) > 1 else 10)
