@@ -87,7 +87,7 @@ def check(
     from rigd.session.recover import check as do_check
 
     try:
-        rep = do_check(file, read_data=not fast)
+        rep = do_check(file, read_data=not fast, progress=True)
     except SessionError as exc:
         if exc.exit_code == 1:  # damaged (truncated, crashed) rather than "not a session"
             typer.echo(f"{file}: damaged: {exc}", err=True)

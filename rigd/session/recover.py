@@ -154,7 +154,7 @@ class CheckReport:
         return not self.problems
 
 
-def check(path, *, read_data: bool = True) -> CheckReport:
+def check(path, *, read_data: bool = True, progress: bool = False) -> CheckReport:
     """Look for damage: crashed-not-recovered, inconsistent counts, unreadable chunks.
 
     Raises SessionError for files that are not (readable) sessions at all.
@@ -195,13 +195,20 @@ def check(path, *, read_data: bool = True) -> CheckReport:
             if bad.size:
                 problems.append(f"rigs/{name}/status has unknown codes {bad.tolist()}")
         if read_data:
-            for ds in r._rows:
-                step = max(1, (16 << 20) // max(1, ds.id.get_storage_size() // max(1, ds.shape[0])))
-                for i in range(0, n, step):
-                    try:
-                        ds[i:min(n, i + step)]
-                    except (OSError, ValueError) as exc:
-                        problems.append(f"unreadable data in {ds.name} rows {i}..{min(n, i + step) - 1}: "
-                                        f"{str(exc).splitlines()[0]}")
-                        break
+            from tqdm import tqdm
+
+            total = sum(ds.id.get_storage_size() for ds in r._rows)
+            with tqdm(total=total, unit="B", unit_scale=True, desc="reading", disable=None if progress else True,
+                      leave=False) as bar:
+                for ds in r._rows:
+                    row_bytes = max(1, ds.id.get_storage_size() // max(1, ds.shape[0]))
+                    step = max(1, (16 << 20) // row_bytes)
+                    for i in range(0, n, step):
+                        try:
+                            ds[i:min(n, i + step)]
+                        except (OSError, ValueError) as exc:
+                            problems.append(f"unreadable data in {ds.name} rows {i}..{min(n, i + step) - 1}: "
+                                            f"{str(exc).splitlines()[0]}")
+                            break
+                        bar.update(row_bytes * (min(n, i + step) - i))
         return CheckReport(p, problems, notes, n)

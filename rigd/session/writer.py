@@ -54,6 +54,13 @@ def default_free_bytes(directory: Path) -> int:
     return shutil.disk_usage(directory).free
 
 
+def writer_options(storage) -> dict:
+    """``SessionWriter`` keyword arguments from a ``rigd.config.StorageConfig``."""
+    flush_every = 1 if getattr(storage, "flush", "per-trigger") == "per-trigger" else int(storage.flush_every)
+    return dict(flush_every=flush_every, fsync_every=int(storage.fsync_every),
+                min_free_mb=float(storage.min_free_mb), queue_size=int(storage.queue_size))
+
+
 @dataclass
 class _Item:
     seq: int
