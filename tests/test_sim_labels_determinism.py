@@ -58,9 +58,11 @@ def test_labels_decode_with_plain_pyzbar(scene):
         r = render_trigger(scene, i, depthcam=False, rigs=[0])
         img = r.rigs["rig0"].colour
         want = {s.plant_id for s in r.truth.rigs["rig0"].labels if s.in_frame}
+        seen = {s.plant_id for s in r.truth.rigs["rig0"].labels}
         got = {d.data.decode() for d in pyzbar.decode(np.ascontiguousarray(img[..., 1]))}
-        assert got == want, i
-        decoded_any += len(got)
+        # every whole card decodes; a card cut at the image edge may still decode if its code is inside
+        assert want <= got <= seen, i
+        decoded_any += len(want)
     assert decoded_any >= 2
 
 
