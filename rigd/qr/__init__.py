@@ -14,7 +14,18 @@ from rigd.qr.decode import (
     pot_band,
 )
 
+
+
+def trigger_labels(trigger: int, report: DecodeReport, rig: str = "rig0"):
+    """The :class:`rigd.plants.TriggerLabels` the plant tracker wants, from one frame's report."""
+    from rigd.plants import SeenCode, TriggerLabels
+
+    return TriggerLabels(trigger, [SeenCode(c.text, rig, c.quality) for c in report.codes],
+                         report.detected_but_unread)
+
+
 __all__ = [
+    "trigger_labels",
     "DEFAULT_BUDGET_MS",
     "Code",
     "DecodeReport",

@@ -86,12 +86,15 @@ def pot_band(shape: tuple[int, ...], top_fraction: float = 0.25) -> tuple[int, i
 class _Run:
     """State of one decode call: the budget, the found codes, the attempt count."""
 
-    def __init__(self, budget_ms: float, n_variants: int):
+    def __init__(self, budget_ms: float, n_variants: int, max_wall_ms: float | None = None):
         # The budget counts this thread's CPU time, not wall time: the same image gets the same
         # work (and the same result) on an idle and on a loaded machine.
         self.t0 = time.perf_counter()
         self.cpu0 = time.thread_time()
         self.budget_s = budget_ms / 1000.0
+        # ...but a loaded machine (or OpenCV's own worker threads) must not stretch the latency
+        # without bound: a wall-clock cap, 4x the budget unless told otherwise.
+        self.wall_s = (4.0 * budget_ms if max_wall_ms is None else max_wall_ms) / 1000.0
         self.codes: dict[str, Code] = {}
         self.quads: list[np.ndarray] = []
         self.attempts = 0
@@ -100,7 +103,7 @@ class _Run:
         self.out_of_time = False
 
     def time_left(self) -> bool:
-        if time.thread_time() - self.cpu0 < self.budget_s:
+        if time.thread_time() - self.cpu0 < self.budget_s and time.perf_counter() - self.t0 < self.wall_s:
             return True
         self.out_of_time = True
         return False
@@ -158,13 +161,15 @@ def decode_report(
     roi: tuple[int, int, int, int] | None = None,
     budget_ms: float = DEFAULT_BUDGET_MS,
     detect: bool = True,
+    max_wall_ms: float | None = None,
 ) -> DecodeReport:
     """Decode every QR symbol in ``image`` (RGB or grey uint8); ``roi`` = (x, y, w, h) limits the search.
 
     Corners are returned in ``image`` coordinates whatever the ROI. The budget
     bounds the extra work in CPU milliseconds of the calling thread (so results do
     not depend on machine load); the plain zbar pass always runs (``budget_ms=0``:
-    nothing else). One step may overrun the budget by its own cost (a few ms
+    nothing else); ``max_wall_ms`` (default 4 x budget) caps the wall-clock time
+    too, for a loaded machine. One step may overrun the budget by its own cost (a few ms
     to a few tens of ms on 1280x480).
     """
     image = np.asarray(image)
@@ -183,7 +188,7 @@ def decode_report(
     colour = image if image.ndim == 3 else None
     grey = to_grey(image)
     full = full_frame_variants(grey.shape)
-    run = _Run(budget_ms, len(full) + 4)
+    run = _Run(budget_ms, len(full) + 4, max_wall_ms)
 
     _try(run, Variant("plain", lambda g, c: g), grey, colour, ox, oy)
     run.rank = 1

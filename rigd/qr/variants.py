@@ -79,6 +79,17 @@ def deglare(g: Image, _c=None) -> Image | None:
     return flatten(filled) if done else None
 
 
+def local_norm(g: Image, _c=None, k: int = 25) -> Image:
+    """Stretch each neighbourhood between its local dark and light level: undoes additive glare
+    that has not saturated (modules keep their contrast, only shifted and squeezed)."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    sm = cv2.GaussianBlur(g, (3, 3), 0)
+    hi = cv2.blur(cv2.dilate(sm, kernel), (k, k)).astype(np.float32)
+    lo = cv2.blur(cv2.erode(sm, kernel), (k, k)).astype(np.float32)
+    out = (g.astype(np.float32) - lo) / np.maximum(hi - lo, 12.0)
+    return np.clip(out * 255.0, 0, 255).astype(np.uint8)
+
+
 def flatten(g: Image, _c=None) -> Image:
     """Divide by a large-scale background to remove flash fall-off and broad glare."""
     # The background is smooth: estimate it on a 1/8 image (a full-size blur this wide costs ~100 ms).
@@ -177,6 +188,7 @@ def crop_variants(side_px: float) -> list[Variant]:
         Variant(f"crop-x{s:g}-clahe", r(clahe), s),
         Variant(f"crop-x{s:g}-otsu", r(otsu), s),
         Variant(f"crop-x{s:g}-adaptive", r(adaptive), s),
+        Variant(f"crop-x{s:g}-localnorm", r(local_norm), s),
         Variant(f"crop-x{s:g}-deglare", lambda g, c: None if (g < 245).all() else r(deglare)(g, None), s),
         Variant(f"crop-x{s:g}-inverted", r(), s, inverted=True),
     ]
