@@ -111,6 +111,10 @@ def test_check_intact_and_inconsistent(tmp_path, cli):
     p = make_session(tmp_path)
     ok = cli("session", "check", p)
     assert ok.returncode == 0 and "intact, 5 triggers" in ok.stdout, ok.stderr
+    nothing = cli("session", "recover", p)
+    assert nothing.returncode == 0 and "nothing to recover" in nothing.stdout
+    with h5py.File(p, "r") as f:
+        assert f.attrs["recovered"] == 0
     with h5py.File(p, "r+") as f:
         f["rigs/rig1/tof/amplitude"].resize(3, axis=0)
     bad = cli("session", "check", p)
@@ -159,6 +163,9 @@ def test_recover_without_h5clear_and_live_refusal(tmp_path, cli):
     assert ok.returncode == 0 and "recovered 3 intact triggers" in ok.stdout, ok.stderr
     with h5py.File(partial[: -len(".partial")], "r") as f:
         assert f["rigs/rig0/colour"][2].max() == 2 and f.attrs["recovered"] == 1
+        assert f.attrs["stopped_reason"].rstrip(b"\0") == b"crashed"
+    again = cli("session", "recover", partial[: -len(".partial")])
+    assert again.returncode == 0 and "closed cleanly" not in again.stdout  # recovered != closed
 
     # a session whose writer is alive cannot be recovered under its feet
     w = SessionWriter(tmp_path, SessionSpec(row_id="L1", rigs=[RigSpec(name="rig0", colour_shape=(2, 2, 3))]),

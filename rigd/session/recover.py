@@ -65,8 +65,11 @@ class RecoverReport:
     n_events: int
     n_plants: int
     rig_counts: dict = field(default_factory=dict)
+    nothing_to_do: bool = False
 
     def text(self) -> str:
+        if self.nothing_to_do:
+            return f"{self.path}: closed cleanly, {self.n_triggers} triggers; nothing to recover"
         lines = [f"{self.path}: recovered {self.n_triggers} intact triggers, "
                  f"{self.n_events} events, {self.n_plants} plants"]
         if self.trimmed_rows:
@@ -93,7 +96,10 @@ def recover(path) -> RecoverReport:
         intact = r.n_triggers
         n_events, n_plants = r.n_events, r.n_plants
         rigs, depth = r.rigs, r.depthcam is not None
+        state = r.status["state"]
     was_open = not _plain_open_ok(p)
+    if not was_open and state == "closed" and not p.name.endswith(PARTIAL):
+        return RecoverReport(p, intact, 0, False, None, n_events, n_plants, nothing_to_do=True)
     if was_open:
         clear_status_flags(p)
     trimmed = 0
