@@ -5,7 +5,8 @@
     r.rigs["rig0"].tof_distance    # (50, 64) float32 m; -1.0 = invalid (amplitude too low), rows 48-49 = -1
     r.rigs["rig0"].tof_amplitude   # (50, 64) float32; rows 48-49 = 0
     r.depth_rgb, r.depth_levels    # (960, 1280, 3) uint8, (235, 237) uint8 (0 = out of range)
-    r.truth.rigs["rig0"].colour_depth / colour_leaf_id / tof_depth / tof_leaf_id / labels
+    r.truth.rigs["rig0"].colour_depth / colour_leaf_id / colour_kind / tof_depth / tof_leaf_id
+    r.truth.rigs["rig0"].labels (QR sightings), .leaves (visible vs projected pixels per leaf)
 """
 
 from __future__ import annotations
