@@ -20,7 +20,7 @@ import numpy as np
 from rigd.session import layout as L
 from rigd.session.errors import SessionError
 from rigd.session.lock import is_locked
-from rigd.session.reader import SessionReader, _text, check_format, open_h5
+from rigd.session.reader import SessionReader, _text, check_format
 from rigd.session.writer import utc_iso
 
 PARTIAL = ".h5.partial"
