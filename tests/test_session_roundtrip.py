@@ -310,3 +310,23 @@ def test_flush_every_and_fsync(tmp_path):
     assert commits[:2] == [3, 6] and set(commits) == {3, 6}
     with open_session(path) as r:
         assert r.n_triggers == 6
+
+
+def test_rig_frame_from_driver_frames(tmp_path):
+    from drivers.frames import ColourFrame, ToFFrame
+
+    from rigd.session import rig_frame
+
+    d, a, h = tof_of(0, 0)
+    full = rig_frame(ColourFrame(colour_of(0, 0), t_host_ns=10), ToFFrame(d, a, h, t_host_ns=12), flash_fired=True)
+    only_tof = rig_frame(None, ToFFrame(d, a, h, t_host_ns=7))
+    assert (full.status, full.t_ns, only_tof.status, only_tof.t_ns) == ("ok", 12, "missing", 7)
+    w = writer(tmp_path)
+    w.start()
+    w.submit(trig(0), {"rig0": full, "rig1": only_tof})
+    path = w.close()
+    with open_session(path) as r:
+        np.testing.assert_array_equal(r.rig("rig0").colour(0), colour_of(0, 0))
+        np.testing.assert_array_equal(r.rig("rig1").tof_amplitude(0), a)
+        assert not r.rig("rig1").colour(0).any() and r.rig("rig1").status_names == ["missing"]
+        assert bool(r.rig("rig0").flash_fired[0])
