@@ -199,3 +199,102 @@ def test_sigkill_leaves_readable_session(tmp_path):
             for i in range(n):
                 assert tagging.decode_u8(rig.colour(i)) == (i, r)
                 assert tagging.decode_tof(rig.tof_amplitude(i)) == (i, r)
+
+
+class _StubDevice:
+    """In-memory device for the watchdog test (the point is the daemon's loop, not device I/O)."""
+
+    def __init__(self, kind):
+        self.kind = kind
+        self.wedged = __import__("threading").Event()
+        self.release = __import__("threading").Event()
+        self.n = 0
+
+    def open(self):
+        return self
+
+    def close(self):
+        pass
+
+    def configure(self, **kw):
+        pass
+
+    def arm(self):
+        pass
+
+    def set_flash(self, ch, us):
+        pass
+
+    def identity(self):
+        from drivers.frames import Identity
+
+        return Identity(kind=self.kind, model="stub")
+
+    def trigger(self):
+        pass
+
+    def fire(self):
+        from drivers.frames import TriggerEvent
+
+        if self.wedged.is_set():
+            self.release.wait(30)  # a driver bug: a call that does not come back
+        self.n += 1
+        return TriggerEvent(seq=self.n, t_us=self.n * 1000, ticks=self.n, t_host_ns=time.monotonic_ns(),
+                            flashes=(True,))
+
+    def grab(self, timeout_s=None):
+        from drivers.frames import ColourFrame, ToFFrame
+
+        t = time.monotonic_ns()
+        if self.kind == "colour":
+            return ColourFrame(image=np.zeros((480, 1280, 3), np.uint8), t_host_ns=t)
+        return ToFFrame(distance=np.zeros((50, 64), np.float32), amplitude=np.zeros((50, 64), np.float32),
+                        header=np.zeros(94, np.float32), t_host_ns=t)
+
+
+def test_watchdog_withheld_while_trigger_loop_is_wedged(tmp_path):
+    import threading
+
+    from rigd.config import parse_config
+    from rigd.daemon.notify import Notifier
+    from rigd.daemon.service import Daemon
+
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(str(tmp_path / "notify"))
+    ns.settimeout(10)
+    cfg = parse_config({"rigs": [{"height_cm": 35, "tof": {"host": "127.0.0.1"}}],
+                        "trigger": {"mode": "time", "interval_s": 0.02},
+                        "storage": {"directory": str(tmp_path / "s"), "min_free_mb": 1}})
+    ctl = _StubDevice("trigger")
+    devs = {"controller": ctl, "rig0.colour": _StubDevice("colour"), "rig0.tof": _StubDevice("o3d201")}
+    d = Daemon(cfg, devices=devs, socket_path=False, qr=False,
+               notifier=Notifier(env={"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "100000"}))
+    d.wedge_limit_s = 0.3
+    stop = threading.Event()
+    th = threading.Thread(target=d.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        def next_msgs(n):
+            return [ns.recv(4096).decode() for _ in range(n)]
+
+        assert any("READY=1" in m for m in next_msgs(1))
+        d.scan_start(row="W1")
+        assert "WATCHDOG=1" in next_msgs(6)  # healthy while triggering
+        ctl.wedged.set()
+        # Once the loop has been silent for wedge_limit_s, the pings stop (STATUS keeps coming).
+        window: list[str] = []
+        for _ in range(200):
+            m = ns.recv(4096).decode()
+            window = [] if m == "WATCHDOG=1" else window + [m]
+            if len(window) >= 6:
+                break
+        assert len(window) >= 6 and all(m.startswith("STATUS=") for m in window)
+        ctl.release.set()
+        ctl.wedged.clear()
+        assert "WATCHDOG=1" in next_msgs(10)  # and resume when it recovers
+    finally:
+        ctl.release.set()
+        stop.set()
+        th.join(30)
+        ns.close()
+    assert not th.is_alive()

@@ -91,6 +91,7 @@ class Daemon:
                                         policy=peer_policy, status=self.status,
                                         on_warning=lambda m: self.event("warning", "control", m))
         self.started_mono = time.monotonic()
+        self.wedge_limit_s: float | None = None  # trigger loop silent this long = wedged (default 30 s / 3 intervals)
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -147,7 +148,7 @@ class Daemon:
         scan = self._scan
         if scan is None or self.sm.state != State.SCANNING:
             return True
-        limit = max(30.0, 3 * scan.interval_s)
+        limit = self.wedge_limit_s or max(30.0, 3 * scan.interval_s)
         return (time.monotonic() - scan.heartbeat) < limit
 
     # -- events ------------------------------------------------------------------------------
@@ -201,13 +202,17 @@ class Daemon:
                 self.sm.to(State.STARTING)
             except IllegalTransition as exc:
                 raise CommandError(P.ILLEGAL_STATE, exc.message) from None
+            scan = _Scan(self, row, operator, note)
             try:
-                scan = _Scan(self, row, operator, note)
                 scan.prepare()
             except CommandError as exc:
+                scan.abort()
                 self.sm.to(State.FAULT if exc.code == P.DEVICE else State.IDLE, exc.message)
                 raise
             except Exception as exc:
+                scan.abort()
+                if not hasattr(exc, "message"):
+                    log.exception("scan start failed")
                 msg = getattr(exc, "message", None) or f"{type(exc).__name__}: {exc}"
                 self.sm.to(State.FAULT, f"scan start failed: {msg}")
                 raise CommandError(P.INTERNAL if not hasattr(exc, "message") else P.BAD_ARGS,
@@ -411,6 +416,14 @@ class _Scan:
                                  qr=self.qr, qr_rig=cfg.rigs[0].name, clock=d.clock)
         for w in self.pipeline.workers.values():
             w.mark_up()
+
+    def abort(self) -> None:
+        """Undo a half-done prepare(): close the session file if it was opened."""
+        if self.writer is not None:
+            try:
+                self.writer.close()
+            except Exception:  # noqa: BLE001
+                log.exception("closing the aborted session failed")
 
     def _make_writer(self, controller_identity: dict[str, Any]) -> Any:
         import json
