@@ -232,7 +232,8 @@ def test_flash_failure_is_recorded_per_rig(make):
     tr, d, c = make(interval_s=0.1, frame_deadline_s=1.0)
     tr.controller.faults.flash_fail = {2}  # rig2's flash channel senses no current
     c.call("scan.start", row="R6")
-    wait_until(lambda: _status(c)["triggers"] >= 3, 30, "3 triggers")
+    wait_until(lambda: _status(c)["rigs"]["rig2"]["flash_missed"] >= 3, 30, "3 triggers without rig2's flash")
+    assert _status(c)["rigs"]["rig1"]["flash_missed"] == 0
     done = c.call("scan.stop")
     with open_session(done["session"]) as s:
         assert not s.rig("rig2").flash_fired.any()

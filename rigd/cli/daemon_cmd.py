@@ -172,6 +172,11 @@ def format_status(st: dict) -> str:
         lines.append(f"last scan: row {ls['row']}, {ls['triggers']} triggers, {ls['dropped']} dropped, "
                      f"{ls['stopped_reason']} -> {ls['session']}")
     lines.append(f"disk free: {_fmt(st.get('disk_free_mb'), 0)} MB")
+    if st.get("rigs"):
+        lines.append("rigs:")
+        for name, r in st["rigs"].items():
+            lines.append(f"  {name:<12} ok {r['ok']}  late {r['late']}  missing {r['missing']}  "
+                         f"corrupt {r['corrupt']}  flash missed {r['flash_missed']}")
     lines.append("devices:")
     for role, h in st.get("devices", {}).items():
         fr = h.get("frames")

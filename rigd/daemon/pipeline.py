@@ -362,6 +362,8 @@ class Pipeline:
         self.workers = {role: DeviceWorker(spec, dev, self.assembler.post, event, clock, reconnect_max_s)
                         for role, (spec, dev) in cameras.items()}
         self.frame_counts = {role: {"ok": 0, "late": 0, "missing": 0, "corrupt": 0} for role in self.workers}
+        self.rig_counts = {rig.name: {"ok": 0, "late": 0, "missing": 0, "corrupt": 0, "flash_missed": 0}
+                           for rig in rigs}
         self.skew = IntervalStats()  # only .series used: skew per trigger in µs
         self.submitted = 0
         self.refused = 0  # submit() returned False (writer queue full)
@@ -436,6 +438,10 @@ class Pipeline:
                 rf.tof_distance, rf.tof_amplitude, rf.tof_header = t.frame.distance, t.frame.amplitude, t.frame.header
             rf.t_ns = max([x.t_ns for x in (c, t) if x is not None and x.frame is not None], default=0)
             frames[rig.name] = rf
+            rc = self.rig_counts[rig.name]
+            rc[status] += 1
+            if not fired:
+                rc["flash_missed"] += 1
             if not fired and flashes:
                 self.event("warning", rig.name, f"trigger {p.index}: flash channel {ch} did not confirm")
         depth = None

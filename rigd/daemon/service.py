@@ -643,6 +643,7 @@ class _Scan:
                 "skipped_slots": self.scheduler.skipped if self.scheduler else 0,
                 "queue_depth": w.get("queue_depth"), "dropped": w.get("dropped", 0), "writer": w,
                 "pipeline_pending": self.pipeline.assembler.pending(),
+                "rigs": {k: dict(v) for k, v in self.pipeline.rig_counts.items()},
                 "plants_seen": len(self.plants),
                 "qr": {"done": self.qr.done, "skipped": self.qr.skipped, "errors": self.qr.errors} if self.qr else None}
 
