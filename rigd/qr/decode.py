@@ -5,10 +5,12 @@ Order of work on one image (each step runs only while time is left):
 1. zbar on the plain grey image (most labels stop here, a few ms); for a
    small image (< 0.4 Mpx) that did not decode, the whole-image variants of
    step 3 come next, as they are cheaper there than step 2;
-2. OpenCV's finder search (``detectMulti``, classic and ArUco-based) for
-   candidate symbols not yet covered by a decode; each candidate is padded,
-   cropped, rescaled to ~240 px and run through the crop variants and OpenCV's
-   decoder — small crops are cheap, so candidates go before whole-image work;
+2. candidates not yet covered by a decode: first compact patches of dense
+   high-contrast edges (cheap), then — if nothing decoded or some patch stayed
+   unread — OpenCV's finder search (``detectMulti``, classic and ArUco-based).
+   Each candidate is padded, cropped, rescaled to ~240 px and run through the
+   crop variants and OpenCV's decoder: small crops are cheap, so candidates
+   go before whole-image work;
 3. if nothing has decoded at all, whole-image variants (channel choice, glare
    inpainting, CLAHE, field flattening, sharpening, binarisation, scales,
    inverted polarity, small rotations) and OpenCV on the whole image.
@@ -197,25 +199,27 @@ def decode_report(
         # Small image: whole-image zbar variants cost ~1 ms each, OpenCV's finder search tens of ms.
         done_full = _full_frame(run, full, grey, colour, ox, oy, start=0)
 
+    # Edge-texture candidates first: cheap (~3 ms) and they find labels whose finder patterns
+    # are washed out. They do not count as unread labels (leaf texture can look like this too).
     unread: list[np.ndarray] = []
+    open_texture = 0
     if detect and run.time_left():
+        for quad in engines.texture_candidates(grey):
+            if not run.time_left():
+                open_texture += 1
+                continue
+            if not _covered(run, quad + [ox, oy]) and not _decode_candidate(run, grey, colour, quad, ox, oy):
+                open_texture += 1
+    # OpenCV's finder search (tens of ms) only when something may still be missing; its quads that
+    # stay undecoded are the "detected but unread" labels.
+    if detect and run.time_left() and (not run.codes or open_texture):
         cands = [q for q in engines.opencv_detect(grey) if _side(q) >= 8]
         for quad in cands:
             full_quad = quad + [ox, oy]
             if _covered(run, full_quad):
                 continue
-            if not _decode_candidate(run, grey, colour, quad, ox, oy):
-                if not _covered(run, full_quad):
-                    unread.append(full_quad)
-    # Edge-texture candidates catch symbols whose finder patterns the detector missed; they are
-    # not counted as unread labels (leaf texture can look like this too).
-    if detect and run.time_left():
-        for quad in engines.texture_candidates(grey):
-            if _covered(run, quad + [ox, oy]) or any(_inside(quad.mean(axis=0), q - [ox, oy]) for q in unread):
-                continue
-            _decode_candidate(run, grey, colour, quad, ox, oy)
-            if not run.time_left():
-                break
+            if not _decode_candidate(run, grey, colour, quad, ox, oy) and not _covered(run, full_quad):
+                unread.append(full_quad)
 
     if not run.codes:
         _full_frame(run, full, grey, colour, ox, oy, start=done_full)
