@@ -121,8 +121,9 @@ def test_tof_camera_drops_out_and_comes_back(make):
         assert any(m.startswith("reconnected") for m in msgs)
 
 
-def test_controller_stall_faults_without_hanging(make):
-    tr, d, c = make(interval_s=0.05, frame_deadline_s=0.5)
+@pytest.mark.parametrize("mode", ["time", "distance"])
+def test_controller_stall_faults_without_hanging(make, mode):
+    tr, d, c = make(mode=mode, interval_s=0.05, interval_mm=12.5, frame_deadline_s=0.5)
     tr.controller.faults.stall_after_events = 4  # then it stops answering (until the knob is cleared)
     c.call("scan.start", row="R7")
     wait_until(lambda: _status(c)["state"] == "fault", 30, "fault state")
