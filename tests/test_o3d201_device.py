@@ -127,7 +127,8 @@ def test_virtual_clock_timestamps(scene):
     assert stamps == [5_000_000, 5_040_000, 5_080_000]
 
 
-def test_free_running_mode_serves_fresh_frames(cam):
+def test_free_running_mode_serves_fresh_frames(cam, fake):
+    assert cam.settings["trigger_mode"] == "free" == p.TRIGGER_MODE_NAMES[fake.trigger_mode]  # read at open()
     cam.configure(trigger_mode="free")
     idx = [tagging.decode_tof(cam.grab().amplitude)[0] for _ in range(3)]
     assert idx == sorted(idx) and len(set(idx)) == 3
@@ -202,3 +203,32 @@ def test_close_is_idempotent_and_sends_quit(fake):
     cam.close()
     cam.close()
     assert fake.calls[-1][0] == "MDAXMLDisconnectCP"
+
+
+def test_fake_drops_a_client_whose_heartbeat_stops(scene):
+    import xmlrpc.client
+
+    with FakeO3D201(source=scene, heartbeat_timeout_s=0.3) as fake:
+        with O3D201Camera("127.0.0.1", fake.xmlrpc_port, fake.data_port, heartbeat_s=0.05) as cam:
+            assert fake.wait_heartbeats(12, timeout_s=10)  # > 0.3 s of heartbeats
+            assert fake.client is not None and not fake.client_dropped.is_set()
+            cam.configure(trigger_mode="software")
+            cam.trigger()
+            assert tagging.decode_tof(cam.grab().amplitude)[0] == 0
+        rpc = xmlrpc.client.ServerProxy(f"http://127.0.0.1:{fake.xmlrpc_port}/RPC2")
+        assert rpc.MDAXMLConnectCP("127.0.0.1", 1)[0] == 0  # asks for the heartbeat, never sends one
+        assert fake.client_dropped.wait(5)
+        assert fake.client is None and rpc.MDAXMLGetWorkingMode() == [p.ERR_NOT_CONNECTED]
+
+
+def test_trigger_then_grab_without_arm_and_reconfigure_between(cam):
+    cam.configure(trigger_mode="software")
+    cam.trigger()
+    assert tagging.decode_tof(cam.grab().amplitude)[0] == 0
+    cam.arm()
+    cam.configure(modulation_frequency=3)  # the posted request is replaced, not answered twice
+    for i in (1, 2):
+        cam.trigger()
+        frame = cam.grab()
+        assert tagging.decode_tof(frame.amplitude)[0] == i
+        assert p.Header.from_array(frame.header).frequency_mode == 3

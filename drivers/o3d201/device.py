@@ -89,6 +89,12 @@ class O3D201Camera:
             raise
         self._rpc = rpc
         self._posted = False
+        if not self._configured:
+            try:  # until configure(), the driver's view of the mode is the camera's own
+                self.read_settings()
+            except DeviceError:
+                self.close()
+                raise
         if self.heartbeat_s > 0:
             self._hb_stop = threading.Event()
             self._hb_thread = threading.Thread(target=self._heartbeat_loop, name=f"{self.name}-heartbeat", daemon=True)
@@ -201,7 +207,11 @@ class O3D201Camera:
             getter = setter.replace("Set", "Get", 1)
             if p.parse_int_reply(getter, rpc.call(getter)) != want:
                 raise DeviceRefused(f"{key} read back differs from {want}", code="readback", device=self.name)
-        self._posted = False  # a mode change may drop a posted request; post again on arm/grab
+        if self._posted:
+            # A request posted under the old settings must not answer the next trigger:
+            # drop it with the channel and post afresh (if armed).
+            self._drop_image_channel()
+            self._reopen_image_channel()
 
     # ------------------------------------------------------------ capture
 
@@ -217,7 +227,14 @@ class O3D201Camera:
             self._post()
 
     def trigger(self) -> None:
-        self._need_rpc().call("MDAXMLTriggerImage")
+        """Software trigger. In a triggered mode the request is posted first, so trigger-then-grab works unarmed."""
+        rpc = self._need_rpc()
+        if self._sync and not self._posted:
+            if self._img is None:
+                self._reopen_image_channel()
+            if not self._posted:
+                self._post()
+        rpc.call("MDAXMLTriggerImage")
 
     def grab(self, timeout_s: float | None = None) -> ToFFrame:
         timeout = self.timeout_s if timeout_s is None else timeout_s

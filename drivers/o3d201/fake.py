@@ -17,6 +17,7 @@ import socketserver
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,7 +68,7 @@ class FakeO3D201:
     def __init__(self, source: Source | None = None, fixture: str | Path | None = None, host: str = "127.0.0.1",
                  xmlrpc_port: int = 0, data_port: int = 0, faults: Faults | None = None, clock: Clock | None = None,
                  rig: int = 0, firmware: str = "4041", device_type: str = "O3D201AB", frame_period_us: int = 50_000,
-                 sync_wait_s: float = 10.0, history: int = 16):
+                 sync_wait_s: float = 10.0, history: int = 16, heartbeat_timeout_s: float | None = None):
         if source is not None and fixture is not None:
             raise ValueError("give source or fixture, not both")
         if fixture is not None:
@@ -107,8 +108,13 @@ class FakeO3D201:
         self._free_index = 0
         self.frames_served = 0
         self.heartbeats = 0
-        self.calls: list[tuple[str, tuple]] = []
+        self.calls: deque[tuple[str, tuple]] = deque(maxlen=10_000)  # (method, params), newest last
         self.heartbeat_seen = threading.Event()
+        # A client that asked for the heartbeat (ConnectCP(ip, 1)) and then stays silent longer
+        # than this is dropped, as the camera does (its real timeout is not public). None = never.
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._last_heartbeat = 0.0
+        self.client_dropped = threading.Event()
         # servers
         self._stop = threading.Event()
         self._rpc: _RPCServer | None = None
@@ -141,6 +147,7 @@ class FakeO3D201:
             threading.Thread(target=self._rpc.serve_forever, kwargs={"poll_interval": 0.05},
                              name="fake-o3d201-rpc", daemon=True),
             threading.Thread(target=self._accept_loop, name="fake-o3d201-accept", daemon=True),
+            threading.Thread(target=self._watchdog, name="fake-o3d201-heartbeat", daemon=True),
         ]
         for t in self._threads:
             t.start()
@@ -189,6 +196,26 @@ class FakeO3D201:
             pass
         finally:
             self.stop()
+
+    def wait_heartbeats(self, n: int, timeout_s: float) -> bool:
+        """Wait until at least ``n`` heartbeats arrived; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.heartbeats >= n, timeout_s)
+
+    def _watchdog(self) -> None:
+        stop = self._stop
+        while not stop.wait(0.05):
+            limit = self.heartbeat_timeout_s
+            with self._cond:
+                if limit is None or self.client is None or not self.heartbeat_enabled:
+                    continue
+                if time.monotonic() - self._last_heartbeat <= limit:
+                    continue
+                self.client, self.working_mode = None, 0
+                conns = list(self._conns)
+            for c in conns:
+                _hard_close(c, reset=True)
+            self.client_dropped.set()
 
     # ------------------------------------------------------------ hardware line (tests/demo)
 
@@ -251,7 +278,7 @@ class FakeO3D201:
             self.image_connections += 1
             t = threading.Thread(target=self._serve_conn, args=(conn, stop), name="fake-o3d201-img", daemon=True)
             t.start()
-            self._threads.append(t)
+            self._threads = [x for x in self._threads if x.is_alive()] + [t]
 
     def _serve_conn(self, conn: socket.socket, stop: threading.Event) -> None:
         # A synchronous request is answered with the first trigger captured after the request
@@ -432,6 +459,7 @@ class _Dispatcher:
         if f.client is not None and f.client != ip:
             return [p.ERR_WRONG_STATE]
         f.client, f.heartbeat_enabled = str(ip), bool(heartbeat)
+        f._last_heartbeat = time.monotonic()
         return [0, f.firmware, f.device_type]
 
     def MDAXMLDisconnectCP(self, ip):  # noqa: N802
@@ -441,7 +469,9 @@ class _Dispatcher:
 
     def MDAXMLHeartbeat(self, *args):  # noqa: N802
         self.f.heartbeats += 1
+        self.f._last_heartbeat = time.monotonic()
         self.f.heartbeat_seen.set()
+        self.f._cond.notify_all()
         return [0]
 
     def MDAXMLSetWorkingMode(self, mode):  # noqa: N802

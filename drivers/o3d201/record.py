@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import select
 import socket
 import sys
 import threading
@@ -103,6 +104,8 @@ class RecordingProxy:
         self._requests = open(self.out / "requests.bin", "wb")  # noqa: SIM115
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
+        self._clients: list[socket.socket] = []
+        self._forwarded = threading.Condition()
         self.xmlrpc_port = self.data_port = 0
 
     def start(self) -> RecordingProxy:
@@ -118,7 +121,23 @@ class RecordingProxy:
             self._threads.append(t)
         return self
 
+    def _drain_requests(self, limit_s: float = 0.5) -> None:
+        # Keep the order the client used: request letters it sent before this call must reach
+        # the camera before the call does (a synchronous request waits for the *next* trigger).
+        def pending() -> bool:
+            for c in self._clients:
+                try:
+                    if select.select([c], [], [], 0)[0] and c.recv(1, socket.MSG_PEEK):
+                        return True
+                except (OSError, ValueError):  # closed meanwhile
+                    continue
+            return False
+
+        with self._forwarded:
+            self._forwarded.wait_for(lambda: not pending(), timeout=limit_s)
+
     def _dispatch(self, method: str, params: tuple):
+        self._drain_requests()
         host, port, data_port = self.target
         proxy = xmlrpc.client.ServerProxy(f"http://{host}:{port}/RPC2", allow_none=True,
                                           transport=_TimeoutTransport(self.timeout_s))
@@ -157,6 +176,7 @@ class RecordingProxy:
             except OSError:
                 client.close()
                 continue
+            self._clients = [c for c in self._clients if c.fileno() >= 0] + [client]
             for src, dst, sink in ((upstream, client, self._images), (client, upstream, self._requests)):
                 t = threading.Thread(target=self._pump, args=(src, dst, sink), daemon=True, name="o3d201-pump")
                 t.start()
@@ -175,6 +195,8 @@ class RecordingProxy:
                 with self._lock:
                     sink.write(data)
                 dst.sendall(data)
+                with self._forwarded:
+                    self._forwarded.notify_all()
         except OSError:
             pass
         finally:
@@ -185,10 +207,13 @@ class RecordingProxy:
                     pass
 
     def stop(self) -> None:
-        self._stop.set()
         self._rpc.shutdown()
         self._rpc.server_close()
         self._listener.close()
+        for t in self._threads:  # let the pumps pass on the last bytes (q, the camera's close) first
+            if t.name == "o3d201-pump":
+                t.join(timeout=1)
+        self._stop.set()
         for t in self._threads:
             t.join(timeout=2)
         with self._lock:
