@@ -16,6 +16,7 @@ _SETTINGS = ("modulation_frequency", "integration_time_us", "integration_time2_u
              "median_filter", "mean_filter", "sampling_mode", "inter_frame_mute_ms")
 # Firmware whose MDAXMLSetWorkingMode answers a non-zero status although the server starts.
 _WORKING_MODE_STATUS_BUG = {"4041"}
+_QUICK_REOPEN_S = 0.3
 
 
 def local_ip_towards(host: str, port: int) -> str:
@@ -253,8 +254,8 @@ class O3D201Camera:
         except DeviceTimeout:
             # The late answer would be taken for the next trigger's: drop the channel with it.
             self._drop_image_channel()
-            try:
-                self._reopen_image_channel()
+            try:  # short connect timeout: a vanished camera must not hold the failing grab much longer
+                self._reopen_image_channel(min(self.timeout_s, _QUICK_REOPEN_S))
             except DeviceError:
                 pass
             raise
@@ -262,8 +263,8 @@ class O3D201Camera:
             # The stream lost its framing or its link: start a fresh channel now, so a trigger
             # fired before the next grab() is not missed (a dead camera just fails here; reconnect()).
             self._drop_image_channel()
-            try:
-                self._reopen_image_channel()
+            try:  # short connect timeout: a vanished camera must not hold the failing grab much longer
+                self._reopen_image_channel(min(self.timeout_s, _QUICK_REOPEN_S))
             except DeviceError:
                 pass
             exc.device = exc.device or self.name
@@ -297,9 +298,10 @@ class O3D201Camera:
             self._img = None
         self._posted = False
 
-    def _reopen_image_channel(self) -> None:
+    def _reopen_image_channel(self, connect_timeout_s: float | None = None) -> None:
         self._need_rpc()
-        self._img = ImageChannel(self.host, self._active_data_port, self.timeout_s, device=self.name)
+        self._img = ImageChannel(self.host, self._active_data_port, connect_timeout_s or self.timeout_s,
+                                 device=self.name)
         self._posted = False
         if self._sync and self._armed:
             self._post()

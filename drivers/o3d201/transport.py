@@ -91,7 +91,7 @@ class ImageChannel:
             raise _os_error(exc, f"image channel {host}:{port}", device) from exc
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._parser = p.ImageStreamParser()
-        self._ready: list[p.Image] = []
+        self._ready: list[tuple[p.Image, int]] = []  # (image, monotonic ns its last byte arrived)
         self.bytes_received = 0
 
     def send(self, data: bytes, timeout_s: float) -> None:
@@ -104,7 +104,6 @@ class ImageChannel:
     def read_image(self, timeout_s: float) -> tuple[p.Image, int]:
         """Next complete image and the host monotonic ns its last byte arrived."""
         deadline = time.monotonic() + timeout_s
-        t_arrival = time.monotonic_ns()
         while not self._ready:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -120,8 +119,8 @@ class ImageChannel:
                     self._parser.close()  # raises ProtocolError: truncated header / data
                 raise DeviceDisconnected("image channel closed by the camera", device=self.device)
             self.bytes_received += len(chunk)
-            self._ready.extend(self._parser.feed(chunk))
-        return self._ready.pop(0), t_arrival
+            self._ready.extend((img, t_arrival) for img in self._parser.feed(chunk))
+        return self._ready.pop(0)
 
     def close(self, quit: bool = True) -> None:
         if quit:
