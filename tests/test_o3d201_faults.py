@@ -177,3 +177,17 @@ def test_nothing_listening_is_device_not_found():
 def test_faults_dataclass_defaults_are_off():
     f = Faults()
     assert f.drop_after_frames is None and not f.refuse and not f.nan_pixels and f.slow_s == 0
+
+
+def test_garbage_on_the_image_channel_drops_only_that_client(fake):
+    import socket
+
+    cam = _cam(fake)
+    try:
+        with socket.create_connection(("127.0.0.1", fake.data_port), timeout=5) as s:
+            s.sendall(b"D\x00\xffZZ?")
+            s.settimeout(5)
+            assert s.recv(100) == b""  # the fake hung up on the nonsense, sending no image
+        assert tagging.decode_tof(_shot(cam).amplitude)[0] == 0  # the real client is unaffected
+    finally:
+        cam.close()

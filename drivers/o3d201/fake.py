@@ -10,7 +10,6 @@ recorded fixture; every served frame carries its trigger index in amplitude row
 
 from __future__ import annotations
 
-import errno
 import select
 import socket
 import socketserver
@@ -415,14 +414,14 @@ def _peer_closed(conn: socket.socket) -> bool:
 
 
 def _hard_close(conn: socket.socket, reset: bool = False) -> None:
+    """Close a client link; ``reset`` sends RST instead of FIN (what a crashed camera looks like)."""
     try:
-        if reset:  # RST instead of FIN: what a pulled cable / crashed camera looks like to the peer
+        if reset:
             conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
         else:
             conn.shutdown(socket.SHUT_RDWR)
-    except OSError as exc:
-        if exc.errno not in (errno.ENOTCONN, errno.EBADF):
-            pass
+    except OSError:
+        pass  # already closed / not connected
     try:
         conn.close()
     except OSError:
