@@ -96,3 +96,17 @@ def test_fake_cli_serves_fixture_until_terminated():
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=10)
     assert rc == 0
+
+
+def test_fake_cli_fault_knobs():
+    proc = subprocess.Popen([sys.executable, "-m", "rigd", "fake", "o3d201", "--refuse", "MDAXMLTriggerImage",
+                             "--rig", "3"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 30)
+        assert ready, "fake printed no ports"
+        ports = json.loads(proc.stdout.readline())
+        r = run_cli("devices", "probe", "o3d201", "--host", "127.0.0.1", "--xmlrpc-port", str(ports["xmlrpc_port"]))
+        assert r.returncode == 1 and "MDAXMLTriggerImage refused" in r.stderr
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0

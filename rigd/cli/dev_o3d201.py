@@ -87,15 +87,30 @@ def register_fake(fake_app: typer.Typer) -> None:
         data_port: int = typer.Option(0, "--data-port", min=0, max=65535, help="0 = any free port"),
         fixture: Path = typer.Option(None, "--fixture", help="recorded fixture directory to replay "
                                      "(default: synthetic plane + box scene)"),
+        rig: int = typer.Option(0, "--rig", min=0, max=15, help="rig number stamped into each frame's tag"),
+        drop_after: int = typer.Option(None, "--drop-after", min=0, help="fault: reset the link mid-image after N frames"),
+        stall_after: int = typer.Option(None, "--stall-after", min=0, help="fault: hold frame N+1 back for --stall-s"),
+        stall_s: float = typer.Option(5.0, "--stall-s", min=0, help="length of the stall, s"),
+        slow_s: float = typer.Option(0.0, "--slow-s", min=0, help="fault: added latency per reply, s"),
+        refuse: list[str] = typer.Option([], "--refuse", help="fault: answer this XML-RPC method with an error "
+                                         "(repeatable), e.g. MDAXMLTriggerImage"),
+        heartbeat_timeout: float = typer.Option(None, "--heartbeat-timeout-s", min=0.1,
+                                                help="drop a heartbeat client silent this long"),
     ) -> None:
-        """Serve a fake O3D201 (XML-RPC + image server) until Ctrl-C."""
-        from drivers.o3d201.fake import FakeO3D201
+        """Serve a fake O3D201 (XML-RPC + image server) until Ctrl-C.
+
+        Prints {"host", "xmlrpc_port", "data_port"} as one JSON line on stdout.
+        """
+        from drivers.o3d201.fake import FakeO3D201, Faults
 
         if fixture is not None and not (fixture / "images.bin").is_file():
             raise UserError(f"--fixture {fixture}: not an O3D201 fixture directory (no images.bin)",
                             hint="see fixtures/o3d201/README.md")
         try:
-            fake = FakeO3D201(fixture=fixture, host=host, xmlrpc_port=xmlrpc_port, data_port=data_port).start()
+            faults = Faults(drop_after_frames=drop_after, stall_after_frames=stall_after, stall_s=stall_s,
+                            slow_s=slow_s, refuse=set(refuse))
+            fake = FakeO3D201(fixture=fixture, host=host, xmlrpc_port=xmlrpc_port, data_port=data_port,
+                              faults=faults, rig=rig, heartbeat_timeout_s=heartbeat_timeout).start()
         except OSError as exc:
             raise UserError(f"cannot listen on {host}: {exc.strerror or exc}",
                             hint="pick other ports or stop whatever holds them") from None
