@@ -4,8 +4,9 @@ Rules (see docs/qr.md):
 
 * Each trigger belongs to the plant whose label was seen last. When a trigger
   sees several labels (the previous pot's label is still in view while the
-  next one enters), the label first seen most recently wins, so the
-  assignment moves forward with the trolley and never flip-flops.
+  next one enters), the label first seen most recently wins. The assignment
+  only moves forward (the trolley scans one way): an older label seen again
+  alone does not take triggers back, so plant rows never overlap.
 * Triggers before the first label: with ``leading="first"`` (default) they
   are back-filled into the first plant (a row starts at its first pot); with
   ``leading="none"`` they belong to no plant.
@@ -13,7 +14,9 @@ Rules (see docs/qr.md):
   on ``min_unread`` consecutive triggers with no decoded label starts an
   ``unknown-N`` plant from the first of those triggers and emits a warning
   event. A single unreadable frame is normal (label entering/leaving the
-  view) and changes nothing.
+  view) and changes nothing. If the label of the plant before the unknown
+  one is read again before any new label, the unknown was that label,
+  briefly unreadable: its triggers go back and its slot becomes a blank row.
 * Triggers may arrive out of order (decoding runs in a worker pool); they
   are applied in index order, and :meth:`PlantTracker.flush` applies what is
   left (gaps are skipped) at the end of the scan.
@@ -53,13 +56,16 @@ class TriggerLabels:
 class PlantRow:
     plant_id: str
     rig: str  # name of the rig that first read the label ("" for an unknown plant)
-    first_trigger: int
+    first_trigger: int  # -1 = owns no trigger (its label was only read next to a newer one)
     last_trigger: int
     decode_count: int  # triggers on which this label was decoded
     quality: float  # mean decode quality over those triggers, 0 when never decoded
 
     def contains(self, trigger: int) -> bool:
         return self.first_trigger <= trigger <= self.last_trigger
+
+
+BLANK_ROW = PlantRow("", "", -1, -1, 0, 0.0)
 
 
 @dataclass
@@ -95,6 +101,8 @@ class PlantTracker:
     _pending: dict[int, TriggerLabels] = field(default_factory=dict)
     _next: int | None = None
     _changed: set[int] = field(default_factory=set)
+    _unknown_prev: dict[int, int | None] = field(default_factory=dict)  # unknown slot -> plant before it
+    _dropped: set[int] = field(default_factory=set)  # merged-back unknown slots (written as blank rows)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     # -- feeding -------------------------------------------------------------
@@ -129,12 +137,14 @@ class PlantTracker:
     # -- reading -------------------------------------------------------------
     def rows(self) -> list[PlantRow]:
         with self._lock:
-            return [p.row() for p in self._plants]
+            return [p.row() for i, p in enumerate(self._plants) if i not in self._dropped]
 
     def take_changed(self) -> list[tuple[int, PlantRow]]:
-        """(slot, row) for every plant row changed since the last call, for ``SessionWriter.set_plant``."""
+        """(slot, row) for every plant row changed since the last call, for ``SessionWriter.set_plant``.
+
+        A merged-back unknown plant comes as :data:`BLANK_ROW` (empty id = unused slot in ``/plants``)."""
         with self._lock:
-            out = [(s, self._plants[s].row()) for s in sorted(self._changed)]
+            out = [(s, BLANK_ROW if s in self._dropped else self._plants[s].row()) for s in sorted(self._changed)]
             self._changed.clear()
             return out
 
@@ -160,8 +170,19 @@ class PlantTracker:
                 p.decode_count += 1
                 p.quality_sum += code.quality
                 self._changed.add(self._by_text[text])
-            newest = max(seen, key=lambda s: (self._plants[self._by_text[s]].first_seen, -self._by_text[s]))
-            self._switch_to(self._by_text[newest], t)
+            # "Newer" = first seen later; among labels first seen on the same trigger, the later slot.
+            age = lambda slot: (self._plants[slot].first_seen, slot)  # noqa: E731
+            newest = max((self._by_text[s] for s in seen), key=age)
+            cur = self._current
+            if cur is None or age(newest) >= age(cur):
+                self._switch_to(newest, t)
+            elif self._unknown_prev.get(cur) == newest:
+                events.append(self._revert_unknown(cur, newest))
+                self._switch_to(newest, t)
+            else:
+                # An older label seen again (the new pot's label hidden for a frame): the
+                # assignment only moves forward, the trolley scans in one direction.
+                self._move(t, cur)
             return events
         if lab.detected_but_unread:
             self._unread_run.append(t)
@@ -170,6 +191,7 @@ class PlantTracker:
                 self._n_unknown += 1
                 pid = f"{UNKNOWN_PREFIX}{self._n_unknown}"
                 slot = self._new_plant(pid, "", start, start)
+                self._unknown_prev[slot] = self._current
                 if self._current is None and self.leading == "first":
                     self._unread_run[:0] = self._leading
                     self._leading.clear()
@@ -188,6 +210,18 @@ class PlantTracker:
             self._move(t, self._current)
         return events
 
+    def _revert_unknown(self, unknown: int, plant: int) -> Event:
+        """The previous plant's label is readable again: the unknown was that label, unreadable for a while."""
+        u = self._plants[unknown]
+        span = f"{u.first_trigger}..{u.last_trigger}"
+        for trig in [x for x, s in self._assign.items() if s == unknown]:
+            self._move(trig, plant)
+        self._dropped.add(unknown)
+        self._changed.add(unknown)
+        del self._unknown_prev[unknown]
+        return ("info", self.source, f"{u.plant_id} (triggers {span}) was {self._plants[plant].plant_id} "
+                                     f"after all: merged back")
+
     def _current_is_unknown_since(self, start: int) -> bool:
         if self._current is None:
             return False
@@ -195,8 +229,9 @@ class PlantTracker:
         return p.plant_id.startswith(UNKNOWN_PREFIX) and p.first_trigger <= start
 
     def _new_plant(self, pid: str, rig: str, first: int, first_seen: int) -> int:
+        # Owns no trigger until _move gives it one (first = last = -1 until then).
         slot = len(self._plants)
-        self._plants.append(_Plant(pid, rig, first, first, first_seen))
+        self._plants.append(_Plant(pid, rig, -1, -1, first_seen))
         if not pid.startswith(UNKNOWN_PREFIX):
             self._by_text[pid] = slot
         self._changed.add(slot)
@@ -214,13 +249,13 @@ class PlantTracker:
         old = self._assign.get(t)
         self._assign[t] = slot
         p = self._plants[slot]
-        p.first_trigger = min(p.first_trigger, t)
+        p.first_trigger = t if p.first_trigger < 0 else min(p.first_trigger, t)
         p.last_trigger = max(p.last_trigger, t)
         self._changed.add(slot)
         if old is not None and old != slot:  # only when an unread run turns into an unknown plant
             mine = [u for u, s in self._assign.items() if s == old]
             q = self._plants[old]
-            q.first_trigger, q.last_trigger = min(mine, default=q.first_trigger), max(mine, default=q.first_trigger)
+            q.first_trigger, q.last_trigger = min(mine, default=-1), max(mine, default=-1)
             self._changed.add(old)
 
 

@@ -3,8 +3,10 @@
 import random
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from rigd.plants import PlantRow, PlantTracker, SeenCode, TriggerLabels, relabel
+from rigd.plants import BLANK_ROW, PlantRow, PlantTracker, SeenCode, TriggerLabels, relabel
 
 
 def feed(tracker, seq, start=0):
@@ -47,6 +49,39 @@ def test_two_labels_in_view_the_newest_wins_without_flip_flop():
     t = PlantTracker()
     feed(t, ["A", "A", ("A", "B"), ("B", "A"), ("A", "B"), "B", "B"])
     assert spans(t) == [("A", 0, 1, 5), ("B", 2, 6, 5)]
+
+
+def test_an_older_label_seen_alone_again_does_not_take_triggers_back():
+    t = PlantTracker()
+    feed(t, ["A", ("A", "B"), "A", None, "B", "A"])
+    assert spans(t) == [("A", 0, 0, 4), ("B", 1, 5, 2)]
+
+
+def test_unknown_plant_followed_by_the_previous_label_is_merged_back():
+    t = PlantTracker(min_unread=2)
+    feed(t, ["A", "A"])
+    t.take_changed()
+    events = feed(t, ["?", "?", "?"], start=2)
+    assert spans(t) == [("A", 0, 1, 2), ("unknown-1", 2, 4, 0)]
+    assert t.take_changed()[-1][1].plant_id == "unknown-1"
+    events += feed(t, ["A", None, "B"], start=5)
+    assert spans(t) == [("A", 0, 6, 3), ("B", 7, 7, 1)]
+    changed = dict(t.take_changed())
+    assert changed[1] == BLANK_ROW and changed[0].last_trigger == 6 and changed[2].plant_id == "B"
+    assert any("unknown-1 (triggers 2..4) was A" in e[2] for e in events)
+    # The next unknown still gets a new number: ids already reported are never reused.
+    feed(t, ["?", "?"], start=8)
+    assert spans(t)[-1] == ("unknown-2", 8, 9, 0)
+
+
+def test_labels_first_read_together_one_owns_the_triggers_the_other_is_kept_with_none():
+    t = PlantTracker()
+    feed(t, [("A", "B"), None, "C"])
+    rows = {r.plant_id: r for r in t.rows()}
+    owner = t.plant_of(0)
+    other = ({"A", "B"} - {owner}).pop()
+    assert (rows[owner].first_trigger, rows[owner].last_trigger) == (0, 1)
+    assert (rows[other].first_trigger, rows[other].last_trigger, rows[other].decode_count) == (-1, -1, 1)
 
 
 def test_unreadable_label_becomes_unknown_plant_with_a_warning():
@@ -125,3 +160,37 @@ def test_relabel_rejects_a_trigger_outside_every_row_and_an_empty_id():
         relabel(ROWS, 99, "X")
     with pytest.raises(ValueError, match="empty"):
         relabel(ROWS, 5, "  ")
+
+
+ITEM = st.one_of(st.none(), st.just("?"), st.sampled_from("ABCDE"),
+                 st.tuples(st.sampled_from("ABCDE"), st.sampled_from("ABCDE")))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(ITEM, min_size=1, max_size=60), st.integers(1, 3), st.sampled_from(["first", "none"]))
+def test_rows_tile_the_scan_without_overlap(seq, min_unread, leading):
+    t = PlantTracker(min_unread=min_unread, leading=leading)
+    feed(t, seq)
+    all_rows = t.rows()
+    assert all((r.first_trigger < 0) == (r.last_trigger < 0) for r in all_rows)
+    rows = sorted((r for r in all_rows if r.first_trigger >= 0), key=lambda r: r.first_trigger)
+    for a, b in zip(rows, rows[1:]):
+        assert a.last_trigger + 1 == b.first_trigger, rows  # contiguous, never overlapping
+    assigned = [i for i in range(len(seq)) if t.plant_of(i) is not None]
+    if rows:
+        assert assigned == list(range(rows[0].first_trigger, rows[-1].last_trigger + 1))
+        assert rows[-1].last_trigger == len(seq) - 1
+        for r in rows:
+            assert all(t.plant_of(i) == r.plant_id for i in range(r.first_trigger, r.last_trigger + 1))
+    else:
+        assert assigned == []
+    if leading == "first" and rows:
+        assert rows[0].first_trigger == 0
+    # decode_count = number of triggers on which that text was decoded
+    for r in all_rows:
+        if not r.plant_id.startswith("unknown-"):
+            expect = sum(1 for x in seq if x == r.plant_id or (isinstance(x, tuple) and r.plant_id in x))
+            assert r.decode_count == expect
+    texts = {x for item in seq if item not in (None, "?") for x in (item if isinstance(item, tuple) else (item,))}
+    assert {r.plant_id for r in all_rows if not r.plant_id.startswith("unknown-")} == texts
+    assert all(r.first_trigger >= 0 for r in all_rows if r.plant_id.startswith("unknown-"))
