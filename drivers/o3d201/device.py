@@ -161,7 +161,7 @@ class O3D201Camera:
         rpc = self._need_rpc()
         fe = p.FrontendData.from_reply(rpc.call("MDAXMLGetFrontendData"))
         got = rpc.call("MDAXMLGetTrigger")
-        mode = p.parse_int_reply("MDAXMLGetTrigger", got, len(got) - 1)
+        mode = p.parse_int_reply("MDAXMLGetTrigger", got, 1)
         self.settings.update(
             modulation_frequency=fe.modulation_frequency, sampling_mode=fe.sampling_mode,
             integration_time_us=fe.integration_time_us, integration_time2_us=fe.integration_time2_us,
@@ -200,8 +200,8 @@ class O3D201Camera:
         mode = p.TRIGGER_MODES[str(s["trigger_mode"])]
         rpc.call("MDAXMLSetTrigger", 0, 0, mode)
         got = rpc.call("MDAXMLGetTrigger")
-        if p.parse_int_reply("MDAXMLGetTrigger", got, len(got) - 1) != mode:
-            raise DeviceRefused(f"trigger mode read back as {got[-1]}, set {mode}", code="readback", device=self.name)
+        if p.parse_int_reply("MDAXMLGetTrigger", got, 1) != mode:
+            raise DeviceRefused(f"trigger mode read back as {got[1:]}, set {mode}", code="readback", device=self.name)
         for key, setter in (("median_filter", "MDAXMLSetMedianFilterStatus"), ("mean_filter", "MDAXMLSetMeanFilterStatus")):
             want = 1 if s[key] else 0
             rpc.call(setter, want)
