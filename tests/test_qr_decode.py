@@ -147,3 +147,21 @@ def test_order_corners_is_clockwise_from_top_left_whatever_the_input_order():
     for k in range(4):
         assert np.array_equal(order_corners(np.roll(sq, k, axis=0)), sq)
         assert np.array_equal(order_corners(np.roll(sq[::-1], k, axis=0)), sq)
+
+
+def test_concurrent_decoders_in_worker_threads_agree_with_serial_results():
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(99)
+    frames = [render_many(random_pair(rng, (f"T{i}A", f"T{i}B")))[0] for i in range(6)]
+    serial = [sorted(c.text for c in decode(f, budget_ms=400)) for f in frames]
+    with ThreadPoolExecutor(3) as pool:
+        parallel = list(pool.map(lambda f: sorted(c.text for c in decode(f, budget_ms=400)), frames))
+    assert parallel == serial
+    assert sum(len(s) for s in serial) >= 10
+
+
+def test_sixteen_bit_and_float_images_are_stretched_not_rejected():
+    img, _ = _big_code("P-16BIT")
+    assert _found(decode(img.astype(np.uint16) * 257), "P-16BIT")
+    assert _found(decode(img.astype(np.float32) / 255.0), "P-16BIT")

@@ -177,8 +177,8 @@ def decode_report(
     image = np.asarray(image)
     if image.ndim not in (2, 3) or image.size == 0:
         raise ValueError(f"expected a 2-D grey or 3-D colour image, got shape {image.shape}")
-    if image.dtype != np.uint8:
-        image = cv2.normalize(image, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    if image.dtype != np.uint8:  # 16-bit, float, bool: stretch to 8 bits
+        image = cv2.normalize(image.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     ox = oy = 0
     if roi is not None:
         x, y, w, h = (int(v) for v in roi)

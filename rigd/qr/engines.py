@@ -6,6 +6,7 @@ tuples with corners as a (4, 2) float array in that image's pixel coordinates.
 
 from __future__ import annotations
 
+import threading
 from ctypes import c_void_p, cast, string_at
 
 import cv2
@@ -53,26 +54,41 @@ def zbar_decode(grey: np.ndarray, inverted: bool = False) -> list[Raw]:
     return out
 
 
-_detectors: dict[str, object] = {}
+_local = threading.local()
 
 
 def _detector(kind: str):
-    # Detector objects are cheap to keep and costly-ish to build; one per thread is
-    # not needed because each call is self-contained in OpenCV.
-    if kind not in _detectors:
-        _detectors[kind] = cv2.QRCodeDetectorAruco() if kind == "aruco" else cv2.QRCodeDetector()
-    return _detectors[kind]
+    # OpenCV detector objects keep state between calls: one set per thread (decode workers).
+    cache = getattr(_local, "detectors", None)
+    if cache is None:
+        cache = _local.detectors = {}
+    if kind not in cache:
+        cache[kind] = cv2.QRCodeDetectorAruco() if kind == "aruco" else cv2.QRCodeDetector()
+    return cache[kind]
 
 
 class _quiet_opencv:
-    """OpenCV logs unsupported QR modes as ERROR lines on stderr; an unreadable label is not an error here."""
+    """OpenCV logs unsupported QR modes as ERROR lines on stderr; an unreadable label is not an error here.
+
+    The log level is process-wide: a counter under a lock restores it only when the last
+    concurrent decoder leaves."""
+
+    _lock = threading.Lock()
+    _depth = 0
+    _saved = 0
 
     def __enter__(self):
-        self.level = cv2.utils.logging.getLogLevel()
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+        with _quiet_opencv._lock:
+            if _quiet_opencv._depth == 0:
+                _quiet_opencv._saved = cv2.utils.logging.getLogLevel()
+                cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+            _quiet_opencv._depth += 1
 
     def __exit__(self, *exc):
-        cv2.utils.logging.setLogLevel(self.level)
+        with _quiet_opencv._lock:
+            _quiet_opencv._depth -= 1
+            if _quiet_opencv._depth == 0:
+                cv2.utils.logging.setLogLevel(_quiet_opencv._saved)
         return False
 
 
