@@ -63,7 +63,7 @@ def _external_trolley(tmp: Path, interval: float):
     return tr, stop
 
 
-def run(n: int, interval: float, qr: bool, switch: float, in_process: bool) -> dict:
+def run(n: int, interval: float, qr: bool, switch: float, in_process: bool, qr_thread: bool = False) -> dict:
     sys.setswitchinterval(switch)
     with tempfile.TemporaryDirectory() as tmp:
         if in_process:
@@ -71,7 +71,7 @@ def run(n: int, interval: float, qr: bool, switch: float, in_process: bool) -> d
             stop_fakes = tr.stop
         else:
             tr, stop_fakes = _external_trolley(Path(tmp), interval)
-        d = Daemon(tr.cfg, device_factory=tr.factory, socket_path=False, qr=qr)
+        d = Daemon(tr.cfg, device_factory=tr.factory, socket_path=False, qr=qr, qr_in_process=qr_thread)
         d.start()
         try:
             d.scan_start(row="BENCH")
@@ -82,8 +82,9 @@ def run(n: int, interval: float, qr: bool, switch: float, in_process: bool) -> d
         finally:
             d.stop()
             stop_fakes()
+    missing = sum(v["frames"]["missing"] for k, v in st["devices"].items() if k.endswith(".colour"))
     return {"lateness": j["lateness_ms"], "interval": j["trigger_interval_ms"], "skew": j["skew_us"],
-            "dropped": st.get("dropped"), "qr": st.get("qr")}
+            "dropped": st.get("dropped"), "qr": st.get("qr"), "colour_missing": missing}
 
 
 def main() -> None:
@@ -94,6 +95,8 @@ def main() -> None:
     ap.add_argument("--switch", type=float, nargs="*", default=[0.005, 0.0005],
                     help="GIL switch intervals to compare (s); rigd daemon uses 0.0005")
     ap.add_argument("--fakes-in-process", action="store_true")
+    ap.add_argument("--qr-thread", action="store_true",
+                    help="decode QR in a thread of the daemon (the design rigd does not use) for comparison")
     a = ap.parse_args()
     print(f"{'qr':>3} {'switch_ms':>9} {'late_p50':>9} {'late_p99':>9} {'late_max':>9} "
           f"{'intv_std':>9} {'skew_p50_ms':>11} {'skew_p99_ms':>11}  (ms; {a.triggers} triggers at {a.interval} s, "
@@ -101,11 +104,12 @@ def main() -> None:
     for qr in ([False] if a.no_qr else [False, True]):
         for sw in a.switch:
             t0 = time.monotonic()
-            r = run(a.triggers, a.interval, qr, sw, a.fakes_in_process)
+            r = run(a.triggers, a.interval, qr, sw, a.fakes_in_process, a.qr_thread)
             la, iv, sk = r["lateness"], r["interval"], r["skew"]
-            print(f"{'on' if qr else 'off':>3} {sw * 1e3:>9.1f} {la['p50']:>9.2f} {la['p99']:>9.2f} {la['max']:>9.2f} "
+            print(f"{('thr' if a.qr_thread else 'on') if qr else 'off':>3} {sw * 1e3:>9.1f} {la['p50']:>9.2f} {la['p99']:>9.2f} {la['max']:>9.2f} "
                   f"{iv['std']:>9.2f} {sk['p50'] / 1e3:>11.2f} {sk['p99'] / 1e3:>11.2f}  "
-                  f"[{time.monotonic() - t0:.0f} s, dropped {r['dropped']}]", flush=True)
+                  f"[{time.monotonic() - t0:.0f} s, dropped {r['dropped']}, colour missing {r['colour_missing']}, "
+                  f"qr {r['qr']}]", flush=True)
 
 
 if __name__ == "__main__":

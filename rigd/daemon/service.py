@@ -18,7 +18,6 @@ import logging
 import os
 import re
 import shutil
-import sys
 import threading
 import time
 from collections import deque
@@ -125,9 +124,6 @@ class Daemon:
     def run(self, stop: threading.Event | None = None) -> int:
         """Foreground main loop for systemd: READY, WATCHDOG at half WATCHDOG_USEC, STATUS, STOPPING."""
         stop = stop or self._stop
-        # A short GIL switch interval lets the trigger thread take the interpreter back quickly from
-        # the camera and writer threads (measured in bench/daemon_timing.py; docs/control-protocol.md).
-        sys.setswitchinterval(0.0005)
         self.start()
         n = self.notifier
         n.ready(self.status_line())
