@@ -286,6 +286,17 @@ def relabel(rows: Iterable[PlantRow], trigger: int, plant_id: str, split: bool =
     else:
         rows[i] = replace(old, plant_id=plant_id)
         what = f"{old.plant_id} (triggers {old.first_trigger}..{old.last_trigger}) is now {plant_id}"
+    # A row of that id that owns no trigger (its label was only read next to a newer one) joins in.
+    idle = [r for r in rows if r.plant_id == plant_id and r.first_trigger < 0]
+    if idle:
+        rows = [r for r in rows if not (r.plant_id == plant_id and r.first_trigger < 0)]
+        k = next(j for j, r in enumerate(rows) if r.plant_id == plant_id and r.contains(trigger))
+        target = rows[k]
+        for r in idle:
+            n = target.decode_count + r.decode_count
+            q = (target.quality * target.decode_count + r.quality * r.decode_count) / n if n else 0.0
+            target = replace(target, decode_count=n, quality=round(q, 4), rig=target.rig or r.rig)
+        rows[k] = target
     return _merge_neighbours(rows), what
 
 

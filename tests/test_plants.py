@@ -194,3 +194,11 @@ def test_rows_tile_the_scan_without_overlap(seq, min_unread, leading):
     texts = {x for item in seq if item not in (None, "?") for x in (item if isinstance(item, tuple) else (item,))}
     assert {r.plant_id for r in all_rows if not r.plant_id.startswith("unknown-")} == texts
     assert all(r.first_trigger >= 0 for r in all_rows if r.plant_id.startswith("unknown-"))
+
+
+def test_relabel_absorbs_a_row_of_that_id_which_owned_no_trigger():
+    rows = ROWS + [PlantRow("B", "rig0", -1, -1, 2, 0.6)]
+    new, _ = relabel(rows, 12, "B")
+    assert [(r.plant_id, r.first_trigger, r.last_trigger, r.decode_count) for r in new] == [
+        ("A", 0, 9, 5), ("B", 10, 19, 2), ("C", 20, 29, 4)]
+    assert new[1].rig == "rig0" and new[1].quality == pytest.approx(0.6)

@@ -67,6 +67,8 @@ def decode_cmd(
         try:
             if plain:
                 codes, unread = decode_plain(rgb if region is None else _crop(rgb, region)), []
+                if region is not None:
+                    codes = [_shift(c, max(0, region[0]), max(0, region[1])) for c in codes]
             else:
                 rep = decode_report(rgb, roi=region, budget_ms=budget_ms)
                 codes, unread = rep.codes, rep.unread
@@ -92,6 +94,12 @@ def decode_cmd(
     if failed:
         typer.echo(f"rigd qr decode: {failed} of {len(images)} image(s) could not be read", err=True)
         raise typer.Exit(1)
+
+
+def _shift(code, dx, dy):
+    from dataclasses import replace
+
+    return replace(code, corners=[[x + dx, y + dy] for x, y in code.corners])
 
 
 def _crop(img, roi):
