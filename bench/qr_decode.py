@@ -94,9 +94,13 @@ def main() -> int:
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG bar chart of the rates per set")
     args = ap.parse_args()
     root = args.data or find_root(REPO)
-    if root is None or not Path(root).is_dir():
-        print("benchdata/qr not found: pass --data DIR", file=sys.stderr)
+    if args.data is not None and not args.data.is_dir():
+        print(f"--data {args.data}: no such folder", file=sys.stderr)
         return 2
+    if root is None:  # `make bench` on a machine without the data: say so, do not fail
+        print("benchdata/qr not found next to the repo (../shared/benchdata/qr): skipped; "
+              "pass --data DIR", file=sys.stderr)
+        return 0
     sets = args.sets.split(",") if args.sets else None
 
     if args.synthetic:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rigd.qr import decode, decode_plain, decode_report, order_corners, pot_band
-from rigd.qr.synth import LabelScene, qr_modules, random_pair, random_scene, render, render_many
+from rigd.qr.synth import LabelScene, qr_modules, random_pair, render, render_many
 from rigd.qr.text import bytes_to_text
 
 
