@@ -2,8 +2,9 @@
 
 Decoding a pot label is CPU- and Python-heavy (OpenCV candidates, zbar passes,
 preprocessing variants). In the daemon's process it would hold the GIL against
-the trigger thread and the camera workers (measured: trigger lateness p99 up to
-~60 ms and colour frames missed on a 2-core machine, see docs/control-protocol.md).
+the trigger thread and the camera workers (measured on a loaded 2-core machine:
+trigger lateness p99 23-36 ms with a decoder thread, 10-13 ms with this process,
+the same as without QR; docs/control-protocol.md, bench/daemon_timing.py).
 So the pot band of rig0's frame goes to one worker process running at ``nice +10``;
 the daemon's QR thread only waits for its answer, which releases the GIL.
 

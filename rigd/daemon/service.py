@@ -373,6 +373,7 @@ class _Scan:
     # -- setup -------------------------------------------------------------------------------
     def prepare(self) -> None:
         d, cfg = self.d, self.d.cfg
+        self.prepare_utc_ns = d.utc_ns()
         d.session_dir.mkdir(parents=True, exist_ok=True)
         free = d.free_bytes(d.session_dir) / 1e6
         if free < cfg.storage.min_free_mb:
@@ -400,6 +401,10 @@ class _Scan:
                                          idle_check_s=max(2.0, 2 * cfg.controller.timeout_s))
         self.writer = self._make_writer(ident)
         self.path = Path(getattr(self.writer, "path", "") or d.session_dir)
+        with d._events_lock:
+            early = [e for e in d.events if e["t_utc_ns"] >= self.prepare_utc_ns]
+        for e in early:  # what happened while the devices were checked belongs in the file too
+            self.writer.event(level=e["level"], source=e["source"], message=e["message"])
         if d.qr_enabled and cfg.rigs:
             from rigd.plants import PlantTracker
 
