@@ -173,7 +173,12 @@ def full_frame_variants(shape: tuple[int, int]) -> list[Variant]:
         Variant("rot+20", rotate(20.0), rotate_deg=20.0),
     ]
     if small:
-        v += [Variant("x3", resize(3.0), 3.0), Variant("x2-otsu", resize(2.0, otsu), 2.0)]
+        v += [Variant("x3", resize(3.0), 3.0), Variant("x2-otsu", resize(2.0, otsu), 2.0),
+              Variant("x1.5", resize(1.5), 1.5)]
+    v += [
+        Variant("blur2", lambda g, c: cv2.GaussianBlur(g, (0, 0), 2.0)),  # halftone / JPEG / sensor noise
+        Variant("rot+45", rotate(45.0), rotate_deg=45.0),
+    ]
     return v
 
 
