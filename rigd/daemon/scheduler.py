@@ -131,9 +131,11 @@ class TimeSource:
         tick = self.scheduler.wait_next(stop)
         if tick is None:
             return None
-        t_utc = self.utc_ns()
+        # Host times are always the real monotonic clock (drivers stamp frames with it); the
+        # scheduler's clock (virtual in a deterministic demo) only decides when to fire.
+        t_host, t_utc = time.monotonic_ns(), self.utc_ns()
         ev = self.controller.fire()  # DeviceError propagates: the loop records it
-        return Fired(tick.woke_ns, t_utc, ev, tick.late_ns, tick.deadline_ns, tick.skipped_before)
+        return Fired(t_host, t_utc, ev, tick.late_ns, tick.deadline_ns, tick.skipped_before)
 
 
 class DistanceSource:

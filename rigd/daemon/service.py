@@ -51,6 +51,21 @@ def disk_free_bytes(path: Path) -> int:
 
 
 class Daemon:
+    """The acquisition daemon, constructible in-process.
+
+    - ``device_factory(spec) -> device`` builds each device (default: the real drivers from the
+      config, :func:`rigd.daemon.rigs.default_factory`); ``devices={role: obj}`` injects objects.
+    - ``clock`` drives the time-mode schedule only (a ``VirtualClock`` makes trigger times
+      deterministic, but then someone must ``advance()`` it); frame deadlines and host times are
+      always the real monotonic clock, which is what the drivers stamp frames with.
+    - ``session_dir`` overrides ``storage.directory``; ``writer_factory``/``writer_kwargs`` reach
+      the :class:`~rigd.session.SessionWriter`; ``free_bytes(dir) -> int`` replaces the free-space
+      query (status, scan start and the writer's disk check).
+    - ``socket_path``: None = ``control.socket``, a path, or False for no control socket.
+    - ``qr=False`` skips label decoding; ``qr_in_process=True`` decodes in a thread instead of the
+      worker process (slower trigger timing, see docs/control-protocol.md).
+    """
+
     def __init__(self, cfg: TrolleyConfig, *, device_factory: DeviceFactory | None = None,
                  devices: Mapping[str, Any] | None = None, clock: Clock = REAL_CLOCK,
                  session_dir: str | os.PathLike[str] | None = None,
@@ -397,7 +412,7 @@ class _Scan:
             if dev_tpm and abs(float(dev_tpm) - self.ticks_per_mm) > 1e-6:
                 d.event("warning", "controller", f"controller reports {dev_tpm} ticks/mm, config says "
                                                  f"{self.ticks_per_mm}: positions use the config value")
-            self.source = DistanceSource(ctl, cfg.trigger.interval_ticks, d.clock, d.utc_ns,
+            self.source = DistanceSource(ctl, cfg.trigger.interval_ticks, REAL_CLOCK, d.utc_ns,
                                          idle_check_s=max(2.0, 2 * cfg.controller.timeout_s))
         self.writer = self._make_writer(ident)
         self.path = Path(getattr(self.writer, "path", "") or d.session_dir)
@@ -414,7 +429,7 @@ class _Scan:
         self.pipeline = Pipeline(cameras, cfg.rigs, frame_deadline_s=cfg.capture.frame_deadline_s,
                                  late_grace_s=d.late_grace_s, reconnect_max_s=cfg.capture.reconnect_max_s,
                                  ticks_per_mm=self.ticks_per_mm, event=d.event, submit=self.writer.submit,
-                                 qr=self.qr, qr_rig=cfg.rigs[0].name, clock=d.clock)
+                                 qr=self.qr, qr_rig=cfg.rigs[0].name, clock=REAL_CLOCK)
         for w in self.pipeline.workers.values():
             w.mark_up()
 
