@@ -97,6 +97,7 @@ class Daemon:
         self._stop = threading.Event()
         self._scan_lock = threading.Lock()  # one scan start/stop at a time
         self._scan: _Scan | None = None
+        self._last_scan_obj: _Scan | None = None
         self.last_scan: dict[str, Any] | None = None
         self.server: ControlServer | None = None
         if socket_path is not False:
@@ -332,18 +333,18 @@ class Daemon:
         return f"{st.value}" + (f": {reason}" if reason else "")
 
     def hz(self) -> dict[str, Any]:
-        scan = self._scan
+        scan = self._scan or self._last_scan_obj  # after a stop: the figures of the scan just ended
         if scan is None:
             return {"state": self.sm.state.value, "trigger_hz": None, "devices": {}}
-        return {"state": self.sm.state.value, "trigger_hz": scan.triggers.rate.hz(),
+        return {"state": self.sm.state.value, "row": scan.row, "trigger_hz": scan.triggers.rate.hz(),
                 "target_hz": scan.target_hz,
                 "devices": {r: w.frames.rate.hz() for r, w in scan.pipeline.workers.items()}}
 
     def jitter(self) -> dict[str, Any]:
-        scan = self._scan
+        scan = self._scan or self._last_scan_obj
         if scan is None:
             return {"state": self.sm.state.value}
-        return {"state": self.sm.state.value, "mode": scan.mode,
+        return {"state": self.sm.state.value, "row": scan.row, "mode": scan.mode,
                 "lateness_ms": scan.lateness.summary(),
                 "trigger_interval_ms": scan.triggers.series.summary(),
                 "controller_interval_ms": scan.controller_intervals.series.summary(),
