@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from daemon_trolley import wait_until
 from drivers import tagging

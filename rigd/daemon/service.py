@@ -546,13 +546,21 @@ class _Scan:
                 self._record(fired)
                 why = _writer_stopped(self.writer)
                 if why:
-                    fault = f"storage: {why}"
+                    fault = self._storage_reason(why)
                     break
         except Exception as exc:  # noqa: BLE001
             log.exception("trigger loop crashed")
             fault = f"trigger loop: {type(exc).__name__}: {exc}"
         finally:
             self._finish(fault)
+
+    def _storage_reason(self, why: str) -> str:
+        s = self.d.cfg.storage
+        if why == "disk-low":
+            return (f"storage: disk-low, less than storage.min_free_mb = {s.min_free_mb} MB free in "
+                    f"{self.d.session_dir}; free some space, then `rigd scan start` again")
+        err = getattr(self.writer, "error", None)
+        return f"storage: {why}" + (f" ({err})" if err else "")
 
     def _record(self, fired) -> None:
         i = self.index
@@ -625,7 +633,7 @@ class _Scan:
         self.path = path
         why = _writer_stopped(self.writer)
         if why and not fault:
-            fault = f"storage: {why}"
+            fault = self._storage_reason(why)
         if fault.startswith("controller"):
             d._up.discard("controller")  # re-opened at the next scan start
         for role, w in self.pipeline.workers.items():
