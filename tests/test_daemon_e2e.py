@@ -211,13 +211,17 @@ def test_second_start_refused_and_bad_row(make):
         c.call("scan.start", row="R 1; rm -rf")
 
 
-def test_slow_camera_frames_recorded_late_with_data(make):
+def test_slow_camera_frames_late_and_flash_failure_recorded(make):
     from drivers.o3d201.fake import Faults
 
     tr, d, c = make(interval_s=0.5, frame_deadline_s=0.3)
     tr.tofs[1].faults = Faults(slow_s=0.2)  # trigger call + image answer: ~0.4 s > 0.3 s, < 0.6 s grace
+    tr.controller.faults.flash_fail = {2}  # rig2's flash channel senses no current
     c.call("scan.start", row="R4")
     wait_until(lambda: _status(c)["devices"]["rig1.tof"]["frames"]["late"] >= 2, 30, "late rig1.tof frames")
+    st = _status(c)
+    assert st["rigs"]["rig2"]["flash_missed"] >= 2 and st["rigs"]["rig1"]["flash_missed"] == 0
+    assert st["rigs"]["rig1"]["late"] >= 2
     done = c.call("scan.stop")
     with open_session(done["session"]) as s:
         st = s.rig("rig1").status_names
@@ -227,16 +231,7 @@ def test_slow_camera_frames_recorded_late_with_data(make):
             assert tagging.decode_tof(s.rig("rig1").tof_amplitude(i)) == (i, 1)
         assert any(e["source"] == "rig1.tof" and "late" in e["message"] for e in s.event_list())
         assert set(s.rig("rig0").status_names) <= {"ok", "late"}
-
-
-def test_flash_failure_is_recorded_per_rig(make):
-    tr, d, c = make(interval_s=0.1, frame_deadline_s=1.0)
-    tr.controller.faults.flash_fail = {2}  # rig2's flash channel senses no current
-    c.call("scan.start", row="R6")
-    wait_until(lambda: _status(c)["rigs"]["rig2"]["flash_missed"] >= 3, 30, "3 triggers without rig2's flash")
-    assert _status(c)["rigs"]["rig1"]["flash_missed"] == 0
-    done = c.call("scan.stop")
-    with open_session(done["session"]) as s:
+        # Flash confirmation per rig, from the controller's per-channel report.
         assert not s.rig("rig2").flash_fired.any()
         assert s.rig("rig0").flash_fired.all() and s.rig("rig3").flash_fired.all()
         assert any(e["source"] == "rig2" and "flash channel 2" in e["message"] for e in s.event_list())
