@@ -33,11 +33,12 @@ class Notifier:
             addr = "\0" + addr[1:]
         try:
             if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # Non-blocking: a datagram to a receiver whose queue is full would otherwise block us.
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
             self._sock.sendto("\n".join(fields).encode(), addr)
             return True
         except OSError:
-            return False  # systemd gone or not listening: never fatal
+            return False  # systemd gone, not listening or not reading: never fatal
 
     def ready(self, status: str = "") -> bool:
         return self.send("READY=1", *( [f"STATUS={status}"] if status else []))

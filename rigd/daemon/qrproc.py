@@ -64,6 +64,7 @@ class QRDecoder:
                 self.restarts += 1
             self._proc = subprocess.Popen([sys.executable, "-m", "rigd.daemon.qrproc", str(self.nice)],
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=True)
+            os.set_blocking(self._proc.stdin.fileno(), False)  # writes bounded by _send_msg's deadline
         return self._proc
 
     def warm_up(self) -> None:
@@ -82,8 +83,9 @@ class QRDecoder:
         with self._lock:
             try:
                 p = self._ensure()
-                _write_msg(p.stdin, (band, self.budget_ms))
-                out = _read_msg(p.stdout.fileno(), time.monotonic() + self.timeout_s)
+                deadline = time.monotonic() + self.timeout_s
+                _send_msg(p.stdin.fileno(), (band, self.budget_ms), deadline)
+                out = _read_msg(p.stdout.fileno(), deadline)
             except (OSError, QRWorkerError, EOFError, pickle.UnpicklingError) as exc:
                 self._kill()
                 raise QRWorkerError(f"QR worker: {exc}") from None
@@ -114,6 +116,21 @@ def _write_msg(f, obj) -> None:
     data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
     f.write(_LEN.pack(len(data)) + data)
     f.flush()
+
+
+def _send_msg(fd: int, obj, deadline: float) -> None:
+    """Like _write_msg, but never blocks past ``deadline`` (a hung worker stops reading its pipe)."""
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(_LEN.pack(len(data)) + data)
+    while view:
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([], [fd], [], left)[1]:
+            raise QRWorkerError("worker not reading (hung?)")
+        try:
+            n = os.write(fd, view[: 65536])
+        except BlockingIOError:
+            continue
+        view = view[n:]
 
 
 def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
