@@ -400,9 +400,17 @@ class _Scan:
             raise CommandError(P.DEVICE, "devices not answering: " + "; ".join(problems))
         ctl = d.devices["controller"][1]
         self.controller = ctl
-        for rig in cfg.rigs:
-            ctl.set_flash(rig.flash.channel, rig.flash.pulse_us)
+        try:
+            for rig in cfg.rigs:
+                ctl.set_flash(rig.flash.channel, rig.flash.pulse_us)
+        except DeviceError as exc:
+            d._up.discard("controller")
+            raise CommandError(P.DEVICE, f"controller refused the flash settings: {exc}") from None
         ident = _safe_identity(ctl)
+        for role, (_, dev) in d.devices.items():  # what exactly scanned this row, into the session's events
+            i = _safe_identity(dev)
+            d.event("info", role, "identity: " + " ".join(str(i[k]) for k in ("model", "serial", "firmware")
+                                                          if i.get(k)))
         if isinstance(cfg.trigger, TimeTrigger):
             self.ticks_per_mm = float(ident.get("ticks_per_mm") or 1.0)
             self.scheduler = TimeScheduler(int(cfg.trigger.interval_s * 1e9), d.clock)
