@@ -74,6 +74,8 @@ def test_scan_records_every_trigger_on_every_rig(make):
                 # The trigger index each fake stamped into its frame is the trigger it was filed under.
                 assert tagging.decode_u8(rig.colour(i)) == (i, r), (name, i)
                 assert tagging.decode_tof(rig.tof_amplitude(i)) == (i, r), (name, i)
+        ev = {e["source"]: e["message"] for e in s.event_list() if e["message"].startswith("identity:")}
+        assert "RTC-4-FAKE" in ev["controller"] and "O3D201" in ev["rig3.tof"] and "depthcam" in ev
         assert set(s.depthcam.status) <= {0, 1}  # ok / late
         assert len(s.depthcam.frame_id) == n
 
