@@ -179,3 +179,23 @@ def test_recover_without_h5clear_and_live_refusal(tmp_path, cli):
         assert chk.returncode == 0 and "being written" in chk.stderr
     finally:
         w.close()
+
+
+def test_check_finds_corrupt_chunk_index(tmp_path, cli):
+    w = SessionWriter(tmp_path, SessionSpec(row_id="X1", rigs=[RigSpec(name="rig0", colour_shape=(2, 2, 3))]),
+                      min_free_mb=0)
+    w.start()
+    for i in range(40):  # enough chunks for HDF5 to add extensible-array data blocks ("EADB")
+        w.submit(TriggerRecord(i, i, i), {"rig0": RigFrame(colour=np.full((2, 2, 3), i, np.uint8))})
+    p = w.close()
+    raw = bytearray(p.read_bytes())
+    at = raw.find(b"EADB")
+    assert at > 0, "layout changed: no extensible-array data block to damage"
+    raw[at + 20:at + 28] = b"\xff" * 8  # break the block's checksum
+    p.write_bytes(bytes(raw))
+    # Bounded: HDF5's default SWMR retry backoff would hang here for hours.
+    res = cli("session", "check", str(p), timeout=60)
+    assert res.returncode == 1 and "unreadable data in /rigs/rig0/colour" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr
+    pv = cli("session", "preview", str(p), "-o", str(tmp_path / "x.png"), timeout=60)
+    _one_line_error(pv, 1, "damaged")

@@ -12,6 +12,14 @@ session_app = typer.Typer(help="Inspect, check, recover and preview session file
 FILE_ARG = typer.Argument(..., help="Session file (.h5, or .h5.partial while/after writing).")
 
 
+def _damaged(path: Path, exc: Exception):
+    """h5py raises OSError/RuntimeError on damaged metadata or chunks: one line, exit 1."""
+    from rigd.session.errors import SessionError
+
+    return SessionError(f"{path}: damaged: {str(exc).splitlines()[0]}",
+                        hint=f"`rigd session check {path}` lists what is wrong", exit_code=1)
+
+
 def summary(path: Path) -> dict:
     """The `info --json` document."""
     from rigd.session import open_session
@@ -51,7 +59,10 @@ def info(
     events: int = typer.Option(5, "--events", help="Show the last N events (human output)."),
 ) -> None:
     """Summarise a session: metadata, triggers, per-rig frame counts, plants, events."""
-    s = summary(file)
+    try:
+        s = summary(file)
+    except (OSError, RuntimeError) as exc:
+        raise _damaged(file, exc) from None
     if json_out:
         typer.echo(json.dumps(s, indent=2))
         return
@@ -108,7 +119,10 @@ def recover(file: Path = FILE_ARG) -> None:
     """Make a crashed session readable by plain h5py/h5dump; rename .h5.partial to .h5."""
     from rigd.session.recover import recover as do_recover
 
-    rep = do_recover(file)
+    try:
+        rep = do_recover(file)
+    except (OSError, RuntimeError) as exc:
+        raise _damaged(file, exc) from None
     typer.echo(rep.text())
 
 
@@ -121,7 +135,10 @@ def preview(
     """Write a PNG contact sheet: colour and false-colour ToF distance per rig over a few triggers."""
     from rigd.session.preview import contact_sheet
 
-    p = contact_sheet(file, out, triggers=triggers)
+    try:
+        p = contact_sheet(file, out, triggers=triggers)
+    except (OSError, RuntimeError) as exc:
+        raise _damaged(file, exc) from None
     typer.echo(f"wrote {p}", err=True)
 
 

@@ -65,6 +65,49 @@ def stored_eof(p: Path, sb_off: int) -> int | None:
         return base + eof
 
 
+# HDF5's SWMR readers retry a metadata block whose checksum fails (it may be
+# mid-write) with exponential backoff; the default of 100 attempts makes a
+# corrupt file hang for hours (measured: 16 attempts 2 ms, 32 attempts 4 s,
+# 64 never returned). 20 keeps the retry window for live files but bounds it.
+SWMR_READ_ATTEMPTS = 20
+
+
+def _hdf5_lib():
+    """The HDF5 shared library h5py itself loaded (for the one call h5py does not wrap)."""
+    import ctypes
+    import os
+
+    import h5py  # noqa: F401  (makes sure the library is mapped)
+
+    with open("/proc/self/maps") as fh:
+        libs = sorted({ln.split()[-1] for ln in fh if "libhdf5" in ln and "libhdf5_hl" not in ln
+                       and ln.split()[-1].startswith("/")})
+    for lib in libs:
+        if os.path.basename(lib).startswith("libhdf5"):
+            return ctypes.CDLL(lib)
+    return None
+
+
+def _open_swmr_bounded(p: Path):
+    """``h5py.File(p, 'r', swmr=True)`` with bounded metadata retries and no chunk cache."""
+    import ctypes
+
+    import h5py
+
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+    mdc, nslots, _nbytes, w0 = fapl.get_cache()
+    fapl.set_cache(mdc, nslots, 0, w0)
+    try:
+        lib = _hdf5_lib()
+        if lib is not None:
+            lib.H5Pset_metadata_read_attempts(ctypes.c_int64(fapl.id), ctypes.c_uint(SWMR_READ_ATTEMPTS))
+    except (OSError, AttributeError):
+        pass  # unbounded retries, as plain h5py would do
+    fid = h5py.h5f.open(str(p).encode(), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ, fapl=fapl)
+    return h5py.File(fid)
+
+
 def open_h5(path, mode: str = "r"):
     """Open an HDF5 file the way the session tools need, mapping failures to SessionError."""
     import h5py
@@ -82,12 +125,15 @@ def open_h5(path, mode: str = "r"):
         raise SessionError(f"{p}: truncated file: {size} bytes, its HDF5 superblock says {eof}; the copy or "
                            f"the write was cut short", exit_code=1)
     errors = []
-    attempts = [dict(swmr=True, libver="latest"), {}] if mode == "r" else [{}]
-    for kw in attempts:
+    if mode == "r":
         try:
-            return h5py.File(p, mode, rdcc_nbytes=0, **kw)
+            return _open_swmr_bounded(p)
         except OSError as exc:
             errors.append(str(exc))
+    try:
+        return h5py.File(p, mode, rdcc_nbytes=0)
+    except OSError as exc:
+        errors.append(str(exc))
     text = " / ".join(errors)
     if "truncated" in text:
         raise SessionError(f"{p}: truncated file (shorter than its HDF5 superblock says): the copy or "

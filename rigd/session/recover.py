@@ -169,6 +169,14 @@ def check(path, *, read_data: bool = True, progress: bool = False) -> CheckRepor
     problems: list[str] = []
     notes: list[str] = []
     live = is_locked(lock_path_for(p))
+    try:
+        return _check(p, live, problems, notes, read_data, progress)
+    except (OSError, RuntimeError) as exc:
+        problems.append(f"unreadable metadata: {str(exc).splitlines()[0]}")
+        return CheckReport(p, problems, notes, 0)
+
+
+def _check(p, live, problems, notes, read_data, progress) -> CheckReport:
     with SessionReader(p) as r:
         st = r.status
         n = r.n_triggers
@@ -203,16 +211,22 @@ def check(path, *, read_data: bool = True, progress: bool = False) -> CheckRepor
         if read_data:
             from tqdm import tqdm
 
-            total = sum(ds.id.get_storage_size() for ds in r._rows)
+            def size(ds) -> int:
+                try:
+                    return ds.id.get_storage_size()
+                except (OSError, RuntimeError):
+                    return 0  # its read below reports the problem
+
+            total = sum(size(ds) for ds in r._rows)
             with tqdm(total=total, unit="B", unit_scale=True, desc="reading", disable=None if progress else True,
                       leave=False) as bar:
                 for ds in r._rows:
-                    row_bytes = max(1, ds.id.get_storage_size() // max(1, ds.shape[0]))
+                    row_bytes = max(1, size(ds) // max(1, ds.shape[0]))
                     step = max(1, (16 << 20) // row_bytes)
                     for i in range(0, n, step):
                         try:
                             ds[i:min(n, i + step)]
-                        except (OSError, ValueError) as exc:
+                        except (OSError, RuntimeError, ValueError) as exc:
                             problems.append(f"unreadable data in {ds.name} rows {i}..{min(n, i + step) - 1}: "
                                             f"{str(exc).splitlines()[0]}")
                             break
