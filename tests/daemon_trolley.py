@@ -50,7 +50,7 @@ class Trolley:
 
 def config_dict(tmp: Path, controller_port: str, tofs: list[FakeO3D201], *, mode: str = "time",
                 interval_s: float = 0.1, interval_mm: float = 25.0, depthcam: bool = False,
-                frame_deadline_s: float = 0.5, queue_size: int = 64) -> dict:
+                frame_deadline_s: float = 0.5, queue_size: int = 64, time_clock: str = "host") -> dict:
     freqs = [(0, 0), (1, 0), (2, 0), (0, 1)]  # rig3 shares 23 MHz with rig0, staggered into slot 1
     rigs = []
     for i, f in enumerate(tofs):
@@ -59,7 +59,7 @@ def config_dict(tmp: Path, controller_port: str, tofs: list[FakeO3D201], *, mode
                      "tof": {"host": "127.0.0.1", "xmlrpc_port": f.xmlrpc_port, "data_port": f.data_port,
                              "modulation_frequency": freqs[i][0], "exposure_slot": freqs[i][1], "timeout_s": 1.0},
                      "flash": {"channel": i, "pulse_us": 500}})
-    trig = ({"mode": "time", "interval_s": interval_s} if mode == "time"
+    trig = ({"mode": "time", "interval_s": interval_s, "clock": time_clock} if mode == "time"
             else {"mode": "distance", "interval_mm": interval_mm, "ticks_per_mm": TICKS_PER_MM})
     d = {"rigs": rigs, "trigger": trig,
          "controller": {"port": controller_port, "timeout_s": 0.3},

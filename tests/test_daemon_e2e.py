@@ -98,6 +98,23 @@ def test_distance_mode_positions_follow_encoder(make):
                 assert tagging.decode_tof(s.rig(name).tof_amplitude(i)) == (i, r)
 
 
+def test_time_mode_on_the_controllers_timer(make):
+    tr, d, c = make(interval_s=0.1, time_clock="controller", frame_deadline_s=1.5)
+    c.call("scan.start", row="R2")
+    wait_until(lambda: _status(c)["triggers"] >= 6, 30, "6 controller-timed triggers")
+    done = c.call("scan.stop")
+    with open_session(done["session"]) as s:
+        trig = s.triggers
+        assert s.info.trigger_mode == "time" and len(trig) == done["triggers"]
+        assert set(np.diff(trig["controller_t_us"])) == {100_000}  # the controller's timer: µs-exact
+        assert np.all(trig["late_ms"] == 0)
+        sent = tr.controller.sent_events[: len(trig)]
+        assert [e.ticks for e in sent] == list(trig["ticks"])
+        for r, name in enumerate(RIGS):
+            assert [tagging.decode_tof(s.rig(name).tof_amplitude(i)) for i in range(len(trig))] == \
+                [(i, r) for i in range(len(trig))]
+
+
 def test_tof_camera_drops_out_and_comes_back(make):
     tr, d, c = make(interval_s=0.1, frame_deadline_s=0.8)
     c.call("scan.start", row="R5")

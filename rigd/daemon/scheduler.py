@@ -138,20 +138,23 @@ class TimeSource:
         return Fired(t_host, t_utc, ev, tick.late_ns, tick.deadline_ns, tick.skipped_before)
 
 
-class DistanceSource:
-    """Distance mode: the controller fires every ``interval_ticks``; we consume its TRIG events."""
+class ControllerSource:
+    """The controller fires on its own (encoder distance, or its µs timer); we consume its TRIG events."""
 
-    mode = "distance"
+    mode = "controller"
 
-    def __init__(self, controller, interval_ticks: int, clock: Clock = REAL_CLOCK,
-                 utc_ns: Callable[[], int] = time.time_ns, poll_s: float = 0.2, idle_check_s: float = 2.0):
-        self.controller, self.interval_ticks, self.clock, self.utc_ns = controller, interval_ticks, clock, utc_ns
+    def __init__(self, controller, clock: Clock = REAL_CLOCK, utc_ns: Callable[[], int] = time.time_ns,
+                 poll_s: float = 0.2, idle_check_s: float = 2.0):
+        self.controller, self.clock, self.utc_ns = controller, clock, utc_ns
         self.poll_s, self.idle_check_s = poll_s, idle_check_s
         self._last_ns = 0
 
+    def _set_mode(self) -> None:
+        raise NotImplementedError
+
     def begin(self) -> None:
         self.controller.disarm()  # MODE is refused while armed (e.g. left armed by a crashed daemon)
-        self.controller.set_distance_mode(self.interval_ticks)
+        self._set_mode()
         self.controller.arm()
         self._last_ns = self.clock.monotonic_ns()
 
@@ -164,6 +167,9 @@ class DistanceSource:
 
     def end(self) -> None:
         self.controller.disarm()
+
+    def _late_ns(self, ev: TriggerEvent) -> int:
+        return 0
 
     def next(self, stop: threading.Event) -> Fired | None:
         """The next TRIG, or None after ``poll_s`` without one (so the caller's loop stays responsive).
@@ -180,8 +186,52 @@ class DistanceSource:
             self._last_ns = now
             # The host stamp of the TRIG line's arrival is the best host time we have.
             t_mono = ev.t_host_ns or now
-            return Fired(t_mono, self.utc_ns() - (now - t_mono), ev)
+            return Fired(t_mono, self.utc_ns() - (now - t_mono), ev, self._late_ns(ev))
         if now - self._last_ns > self.idle_check_s * 1e9:
             self.controller.position()  # raises on a stalled/absent controller
             self._last_ns = self.clock.monotonic_ns()
         return None
+
+
+class DistanceSource(ControllerSource):
+    """Distance mode: the controller fires every ``interval_ticks`` encoder ticks."""
+
+    mode = "distance"
+
+    def __init__(self, controller, interval_ticks: int, clock: Clock = REAL_CLOCK,
+                 utc_ns: Callable[[], int] = time.time_ns, poll_s: float = 0.2, idle_check_s: float = 2.0):
+        super().__init__(controller, clock, utc_ns, poll_s, idle_check_s)
+        self.interval_ticks = interval_ticks
+
+    def _set_mode(self) -> None:
+        self.controller.set_distance_mode(self.interval_ticks)
+
+
+class ControllerTimeSource(ControllerSource):
+    """Time mode on the controller's own timer (``trigger.clock = "controller"``): µs-exact spacing.
+
+    Lateness is measured on the controller's clock against its own grid (first TRIG + k·interval).
+    """
+
+    mode = "time"
+
+    def __init__(self, controller, interval_us: int, clock: Clock = REAL_CLOCK,
+                 utc_ns: Callable[[], int] = time.time_ns, poll_s: float = 0.2, idle_check_s: float = 2.0):
+        super().__init__(controller, clock, utc_ns, poll_s, max(idle_check_s, 3 * interval_us / 1e6))
+        self.interval_us = interval_us
+        self._t0_us: int | None = None
+
+    def _set_mode(self) -> None:
+        self.controller.set_time_mode(self.interval_us)
+        self._t0_us = None
+
+    def resume(self) -> None:
+        super().resume()
+        self._t0_us = None  # the controller's grid restarts at ARM
+
+    def _late_ns(self, ev: TriggerEvent) -> int:
+        if self._t0_us is None:
+            self._t0_us = ev.t_us
+            return 0
+        k = round((ev.t_us - self._t0_us) / self.interval_us)
+        return max(0, (ev.t_us - (self._t0_us + k * self.interval_us)) * 1000)

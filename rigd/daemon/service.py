@@ -34,7 +34,7 @@ from rigd.daemon.notify import Notifier
 from rigd.daemon.pipeline import Pipeline, QRWorker
 from rigd.daemon.qrproc import QRDecoder
 from rigd.daemon.rigs import DeviceFactory, DeviceSpec, bring_up, build_devices, safe_close
-from rigd.daemon.scheduler import DistanceSource, TimeScheduler, TimeSource
+from rigd.daemon.scheduler import ControllerTimeSource, DistanceSource, TimeScheduler, TimeSource
 from rigd.daemon.state import IllegalTransition, State, StateMachine
 from rigd.daemon.stats import IntervalStats, Series
 
@@ -411,10 +411,14 @@ class _Scan:
             i = _safe_identity(dev)
             d.event("info", role, "identity: " + " ".join(str(i[k]) for k in ("model", "serial", "firmware")
                                                           if i.get(k)))
-        if isinstance(cfg.trigger, TimeTrigger):
+        if isinstance(cfg.trigger, TimeTrigger) and cfg.trigger.clock == "controller":
+            self.ticks_per_mm = float(ident.get("ticks_per_mm") or 1.0)
+            self.source: Any = ControllerTimeSource(ctl, round(cfg.trigger.interval_s * 1e6), REAL_CLOCK, d.utc_ns,
+                                                    idle_check_s=max(2.0, 2 * cfg.controller.timeout_s))
+        elif isinstance(cfg.trigger, TimeTrigger):
             self.ticks_per_mm = float(ident.get("ticks_per_mm") or 1.0)
             self.scheduler = TimeScheduler(int(cfg.trigger.interval_s * 1e9), d.clock)
-            self.source: Any = TimeSource(ctl, self.scheduler, d.utc_ns)
+            self.source = TimeSource(ctl, self.scheduler, d.utc_ns)
         else:
             self.ticks_per_mm = cfg.trigger.ticks_per_mm
             dev_tpm = ident.get("ticks_per_mm")
