@@ -120,6 +120,9 @@ class ControllerConfig(_Model):
 class TimeTrigger(_Model):
     mode: Literal["time"] = "time"
     interval_s: float = Field(0.5, gt=0, le=3600)
+    clock: Literal["host", "controller"] = Field(
+        "host", description="host: the daemon fires on its monotonic grid; controller: the controller's own timer "
+        "(µs-exact spacing, interval_s must be 0.001..60)")
 
 
 class DistanceTrigger(_Model):
