@@ -124,6 +124,12 @@ class TimeTrigger(_Model):
         "host", description="host: the daemon fires on its monotonic grid; controller: the controller's own timer "
         "(µs-exact spacing, interval_s must be 0.001..60)")
 
+    @model_validator(mode="after")
+    def _controller_timer_range(self) -> "TimeTrigger":
+        if self.clock == "controller" and not 0.001 <= self.interval_s <= 60:
+            raise ValueError("interval_s must be 0.001..60 with clock = 'controller' (the controller timer's range)")
+        return self
+
 
 class DistanceTrigger(_Model):
     mode: Literal["distance"] = "distance"
