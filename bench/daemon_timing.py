@@ -47,13 +47,13 @@ class _Ports:
         self.xmlrpc_port, self.data_port = x, d
 
 
-def _external_trolley(tmp: Path, interval: float):
+def _external_trolley(tmp: Path, interval: float, clock: str = "host"):
     parent, child = mp.Pipe()
     proc = mp.get_context("fork").Process(target=_serve_fakes, args=(child,), daemon=True)
     proc.start()
     port, ports = parent.recv()
     cfg = parse_config(config_dict(tmp, port, [_Ports(*p) for p in ports], interval_s=interval,
-                                   frame_deadline_s=1.0))
+                                   frame_deadline_s=1.0, time_clock=clock))
     tr = Trolley(None, [], [FakeCaptureFactory(rig=i) for i in range(4)], None, cfg, tmp)
 
     def stop():
@@ -63,14 +63,15 @@ def _external_trolley(tmp: Path, interval: float):
     return tr, stop
 
 
-def run(n: int, interval: float, qr: bool, switch: float, in_process: bool, qr_thread: bool = False) -> dict:
+def run(n: int, interval: float, qr: bool, switch: float, in_process: bool, qr_thread: bool = False,
+        clock: str = "host") -> dict:
     sys.setswitchinterval(switch)
     with tempfile.TemporaryDirectory() as tmp:
         if in_process:
-            tr = build(Path(tmp), interval_s=interval, frame_deadline_s=1.0)
+            tr = build(Path(tmp), interval_s=interval, frame_deadline_s=1.0, time_clock=clock)
             stop_fakes = tr.stop
         else:
-            tr, stop_fakes = _external_trolley(Path(tmp), interval)
+            tr, stop_fakes = _external_trolley(Path(tmp), interval, clock)
         d = Daemon(tr.cfg, device_factory=tr.factory, socket_path=False, qr=qr, qr_in_process=qr_thread)
         d.start()
         try:
@@ -83,7 +84,9 @@ def run(n: int, interval: float, qr: bool, switch: float, in_process: bool, qr_t
             d.stop()
             stop_fakes()
     missing = sum(v["frames"]["missing"] for k, v in st["devices"].items() if k.endswith(".colour"))
-    return {"lateness": j["lateness_ms"], "interval": j["trigger_interval_ms"], "skew": j["skew_us"],
+    # With the controller's timer the host only sees when TRIG lines arrive: report the controller's spacing.
+    interval_key = "controller_interval_ms" if clock == "controller" else "trigger_interval_ms"
+    return {"lateness": j["lateness_ms"], "interval": j[interval_key], "skew": j["skew_us"],
             "dropped": st.get("dropped"), "qr": st.get("qr"), "colour_missing": missing}
 
 
@@ -95,16 +98,18 @@ def main() -> None:
     ap.add_argument("--switch", type=float, nargs="*", default=[0.005, 0.0005],
                     help="GIL switch intervals to compare (s); rigd daemon uses 0.0005")
     ap.add_argument("--fakes-in-process", action="store_true")
+    ap.add_argument("--clock", choices=["host", "controller"], default="host",
+                    help="trigger.clock: the daemon's grid, or the controller's own timer")
     ap.add_argument("--qr-thread", action="store_true",
                     help="decode QR in a thread of the daemon (the design rigd does not use) for comparison")
     a = ap.parse_args()
     print(f"{'qr':>3} {'switch_ms':>9} {'late_p50':>9} {'late_p99':>9} {'late_max':>9} "
           f"{'intv_std':>9} {'skew_p50_ms':>11} {'skew_p99_ms':>11}  (ms; {a.triggers} triggers at {a.interval} s, "
-          f"fakes {'in' if a.fakes_in_process else 'out of'} process)")
+          f"fakes {'in' if a.fakes_in_process else 'out of'} process, clock {a.clock})")
     for qr in ([False] if a.no_qr else [False, True]):
         for sw in a.switch:
             t0 = time.monotonic()
-            r = run(a.triggers, a.interval, qr, sw, a.fakes_in_process, a.qr_thread)
+            r = run(a.triggers, a.interval, qr, sw, a.fakes_in_process, a.qr_thread, a.clock)
             la, iv, sk = r["lateness"], r["interval"], r["skew"]
             print(f"{('thr' if a.qr_thread else 'on') if qr else 'off':>3} {sw * 1e3:>9.1f} {la['p50']:>9.2f} {la['p99']:>9.2f} {la['max']:>9.2f} "
                   f"{iv['std']:>9.2f} {sk['p50'] / 1e3:>11.2f} {sk['p99'] / 1e3:>11.2f}  "
