@@ -143,11 +143,39 @@ def test_real_other_uid_refused_by_peercred_and_by_mode():
     srv.start()
     try:
         assert _as_nobody(path) == ("reply", P.FORBIDDEN)
+        assert "may not control rigd" in _client_as_nobody(path)
         os.chmod(path, 0o660)  # now the kernel refuses before we ever see the peer
         assert _as_nobody(path) == ("error", "PermissionError")
+        assert _client_as_nobody(path).startswith(f"permission denied on {path}: you are not in the socket's group")
     finally:
         srv.stop()
         shutil.rmtree(d, ignore_errors=True)
+
+
+def _client_as_nobody(path) -> str:
+    """The message rigd's own client gives a user outside the group."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.setgroups([])
+            os.setgid(65534)
+            os.setuid(65534)
+            try:
+                Client(path, timeout_s=5).call("status")
+                out = "served"
+            except ClientError as exc:
+                out = exc.message
+            os.write(w, out.encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    data = b""
+    while chunk := os.read(r, 4096):
+        data += chunk
+    os.close(r)
+    os.waitpid(pid, 0)
+    return data.decode()
 
 
 def _as_nobody(path):
