@@ -115,19 +115,23 @@ def test_time_mode_on_the_controllers_timer(make):
                 [(i, r) for i in range(len(trig))]
 
 
-def test_tof_camera_drops_out_and_comes_back(make):
-    tr, d, c = make(interval_s=0.1, frame_deadline_s=0.8)
+def test_tof_camera_and_depth_camera_drop_out_and_come_back(make):
+    tr, d, c = make(depthcam=True, interval_s=0.1, frame_deadline_s=0.8)
     c.call("scan.start", row="R5")
     wait_until(lambda: _status(c)["triggers"] >= 3, 30, "3 triggers")
     tr.tofs[2].stop()  # camera off the network: connection reset, port closed
-    wait_until(lambda: _status(c)["devices"]["rig2.tof"]["frames"]["missing"] >= 2, 30, "rig2.tof missing frames")
+    tr.depth.unplug()  # USB cable pulled
+    for role in ("rig2.tof", "depthcam"):
+        wait_until(lambda: _status(c)["devices"][role]["frames"]["missing"] >= 2, 30, f"{role} missing frames")
     st = _status(c)
     assert st["state"] == "scanning"
     assert st["devices"]["rig2.tof"]["state"] == "reconnecting"
     tr.tofs[2].start()  # back on the same ports
-    wait_until(lambda: _status(c)["devices"]["rig2.tof"]["reconnects"] >= 1, 30, "rig2.tof reconnect")
-    ok_then = _status(c)["devices"]["rig2.tof"]["frames"]["ok"]
-    wait_until(lambda: _status(c)["devices"]["rig2.tof"]["frames"]["ok"] >= ok_then + 2, 30, "rig2.tof ok again")
+    tr.depth.replug()
+    for role in ("rig2.tof", "depthcam"):
+        wait_until(lambda: _status(c)["devices"][role]["reconnects"] >= 1, 30, f"{role} reconnect")
+        ok_then = _status(c)["devices"][role]["frames"]["ok"]
+        wait_until(lambda: _status(c)["devices"][role]["frames"]["ok"] >= ok_then + 2, 30, f"{role} ok again")
     done = c.call("scan.stop")
     with open_session(done["session"]) as s:
         st2 = s.rig("rig2").status_names
@@ -138,6 +142,10 @@ def test_tof_camera_drops_out_and_comes_back(make):
         msgs = [e["message"] for e in s.event_list() if e["source"] == "rig2.tof"]
         assert any("missing" in m or "Disconnected" in m or "reconnecting" in m for m in msgs)
         assert any(m.startswith("reconnected") for m in msgs)
+        dst = [int(x) for x in s.depthcam.status]  # 0 ok, 2 missing
+        first = dst.index(2)
+        assert 0 in dst[:first] and 0 in dst[first:]
+        assert any(e["source"] == "depthcam" and e["message"].startswith("reconnected") for e in s.event_list())
 
 
 @pytest.mark.parametrize("mode", ["time", "distance"])
