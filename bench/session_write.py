@@ -105,6 +105,10 @@ def main(argv=None) -> int:
             return 2
         print(f"{a.triggers} triggers x {a.rigs} rigs, payload {payload / 1e6:.0f} MB, dir {a.dir}",
               file=sys.stderr)
+        # Warm-up (not counted): the first big write after other work pays for page-cache
+        # reclaim (seen: 14 ms vs 2 ms per trigger); later runs reuse the pages freed by unlink.
+        dt0, _ = bench_raw(work, a.triggers, frames)
+        print(f"warm-up raw write: {payload / dt0 / 1e6:.0f} MB/s (not counted)", file=sys.stderr)
         best_w = best_r = 0.0
         for k in range(a.repeat):  # interleaved runs, best of each: the machine is shared and noisy
             dt_w, size, st, dropped, waits = bench_writer(work, a.triggers, a.rigs, a.flush_every, frames,

@@ -141,7 +141,9 @@ class SessionSpec:
     calibration_date: str | None = None  # default: the JSON's "date" / "created_utc"
 
 
-ROW_CHUNK = 256  # rows per chunk of the small per-trigger datasets
+# Rows per chunk of the small per-trigger datasets. The writer rewrites the
+# current chunk every trigger, so small chunks keep that cheap.
+ROW_CHUNK = 64
 
 
 def fixed_bytes(text: str, size: int) -> bytes:
@@ -231,8 +233,8 @@ def create_layout(f, spec: SessionSpec, *, session_id: str, started_utc: str, st
         tof = g.create_group("tof")
         _per_trigger(tof, "distance", tuple(r.tof_shape), "<f4", fill=np.nan, chunk_rows=1)
         _per_trigger(tof, "amplitude", tuple(r.tof_shape), "<f4", fill=np.nan, chunk_rows=1)
-        _per_trigger(tof, "header", (r.tof_header_len,), "<f4", fill=np.nan, chunk_rows=64)
-        _per_trigger(g, "status", (), sdt)
+        _per_trigger(tof, "header", (r.tof_header_len,), "<f4", fill=np.nan, chunk_rows=1)
+        _per_trigger(g, "status", (), sdt, fill=STATUS_CODES["missing"])
         _per_trigger(g, "t_ns", (), "<i8")
         _per_trigger(g, "flash_fired", (), "u1")
 
@@ -241,7 +243,7 @@ def create_layout(f, spec: SessionSpec, *, session_id: str, started_utc: str, st
         _per_trigger(d, "rgb", tuple(spec.depth_rgb_shape), "u1", fill=0, chunk_rows=1)
         _per_trigger(d, "depth_mm", tuple(spec.depth_shape), "<f4", fill=np.nan, chunk_rows=1)
         _per_trigger(d, "levels", tuple(spec.depth_shape), "u1", fill=0, chunk_rows=1)
-        _per_trigger(d, "status", (), sdt)
+        _per_trigger(d, "status", (), sdt, fill=STATUS_CODES["missing"])
         _per_trigger(d, "t_ns", (), "<i8")
         _per_trigger(d, "frame_id", (), "<i8")
         _per_trigger(d, "t_device_us", (), "<i8")

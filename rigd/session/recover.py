@@ -73,7 +73,7 @@ class RecoverReport:
         lines = [f"{self.path}: recovered {self.n_triggers} intact triggers, "
                  f"{self.n_events} events, {self.n_plants} plants"]
         if self.trimmed_rows:
-            lines.append(f"  dropped {self.trimmed_rows} partly written trigger row(s) after the last commit")
+            lines.append(f"  cut {self.trimmed_rows} row(s) past the last commit (pre-allocated or partly written)")
         if not self.was_open:
             lines.append("  the file was not left open; marked recovered anyway")
         if self.renamed_from is not None:

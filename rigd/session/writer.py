@@ -9,7 +9,9 @@ also never block; the writer thread drains them.
 Commit protocol per flush: data rows -> ``flush()`` -> ``/status.n_triggers``
 -> ``flush()`` (-> ``os.fsync`` every ``fsync_every`` triggers). So every row
 below the committed count was on disk before the count said so, and a reader
-or recovery after SIGKILL trusts exactly those rows.
+or recovery after SIGKILL trusts exactly those rows. Datasets grow in steps of
+``extend_step`` rows (fewer metadata writes per flush); rows past the
+committed count read as fill values and are cut off at close / recovery.
 """
 
 from __future__ import annotations
@@ -82,7 +84,8 @@ class SessionWriter:
     between free-space checks), ``before_write(trigger)`` (called in the writer
     thread before each trigger is written), ``on_commit(n)`` (called after each
     commit with the committed trigger count), ``session_id`` (explicit id),
-    ``event_buffer`` (size of the pending-event buffer).
+    ``event_buffer`` (size of the pending-event buffer), ``extend_step`` (rows
+    the datasets grow by at a time).
     """
 
     def __init__(self, directory, spec: L.SessionSpec, flush_every: int = 1, fsync_every: int = 0,
@@ -90,7 +93,8 @@ class SessionWriter:
                  free_bytes: Callable[[Path], int] | None = None, disk_check_every: int = 10,
                  before_write: Callable[[TriggerRecord], None] | None = None,
                  on_commit: Callable[[int], None] | None = None,
-                 session_id: str | None = None, event_buffer: int = 1024, poll_s: float = 0.05):
+                 session_id: str | None = None, event_buffer: int = 1024, poll_s: float = 0.05,
+                 extend_step: int = 16):
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
         if fsync_every < 0:
@@ -110,6 +114,8 @@ class SessionWriter:
         self._requested_id = session_id
         self._event_cap = int(event_buffer)
         self._poll_s = poll_s
+        self.extend_step = max(1, int(extend_step))
+        self._extent = 0
 
         self.session_id: str | None = None
         self.path: Path | None = None  # current name (.partial while writing)
@@ -138,7 +144,7 @@ class SessionWriter:
         self.events_lost = 0
         self.rejected = 0
         self._n = 0  # rows written (extent)
-        self._committed = 0
+        self._committed = 0  # rows vouched for by /status (on disk before the count was)
         self._n_events = 0
         self._n_plants = 0
         self._since_flush = 0
@@ -409,8 +415,10 @@ class SessionWriter:
             if self._n % self.disk_check_every == 0:
                 self._disk_check()
         n = self._n
-        for col in self._cols.values():
-            col.extend(n + 1)
+        if n + 1 > self._extent:  # grow in steps: fewer object-header writes per flush
+            self._extent = n + self.extend_step
+            for col in self._cols.values():
+                col.extend(self._extent)
         miss = L.STATUS_CODES["dropped" if dropped else "missing"]
         for name, (spec, colour, dist, amp, head, status, t_ns, flash) in self._rig_ds.items():
             fr = item.frames.get(name)
@@ -519,9 +527,9 @@ class SessionWriter:
             self._n_plants = int(self._ds_plants.shape[0])
         return bool(events or plants)
 
-    def _write_status(self, state: str = "writing") -> None:
+    def _write_status(self, state: str, n_triggers: int) -> None:
         s = self._status_row
-        s["n_triggers"] = self._n
+        s["n_triggers"] = n_triggers
         s["n_events"] = self._n_events
         s["n_plants"] = self._n_plants
         s["dropped"] = self.dropped
@@ -532,11 +540,12 @@ class SessionWriter:
         self._ds_status[0] = s[0]
 
     def _commit(self, state: str = "writing", fsync: bool = False) -> None:
+        """Rows to disk first, then the count that vouches for them (see module docstring)."""
         t0 = time.monotonic_ns()
         f = self._file
         f.flush()  # rows first ...
-        self._write_status(state)
-        f.flush()  # ... then the count that vouches for them
+        self._write_status(state, self._n)
+        f.flush()  # ... then the count (cheap: only /status is dirty now)
         if fsync or (self.fsync_every and self._since_fsync >= self.fsync_every):
             os.fsync(f.id.get_vfd_handle())
             self._since_fsync = 0
@@ -562,6 +571,8 @@ class SessionWriter:
                 a.modify("stopped_utc", np.bytes_(L.fixed_bytes(utc_iso(stop_ns), L.UTC_LEN)))
                 a.modify("stopped_reason", np.bytes_(L.fixed_bytes(self.stopped_reason, L.REASON_LEN)))
                 a.modify("n_triggers", np.int64(self._n))
+                for col in self._cols.values():  # cut the pre-allocated tail
+                    col.extend(self._n)
                 self._commit(state="closed", fsync=True)
                 f.close()
                 self._file = None
