@@ -153,9 +153,14 @@ def _fmt(v: Any, nd: int = 1, unit: str = "") -> str:
 def format_status(st: dict) -> str:
     lines = []
     head = f"state: {st['state']}"
-    if st.get("reason"):
-        head += f" ({st['reason']})"
+    reason = st.get("reason") or ""
+    parts = reason.split("; ") if reason.startswith("devices not answering: ") else [reason]
+    if reason:
+        head += f" ({parts[0]})" if len(parts) == 1 else f" ({parts[0].split(': ', 1)[0]}):"
     lines.append(head)
+    if len(parts) > 1:
+        parts[0] = parts[0].split(": ", 1)[1]
+        lines += [f"  {p}" for p in parts]
     if "row" in st:
         lines.append(f"row {st['row']}  {st['mode']} mode  {st['triggers']} triggers  "
                      f"{_fmt(st.get('rate_hz'))} Hz" + (f" of {_fmt(st['target_hz'])}" if st.get("target_hz") else "")

@@ -287,8 +287,9 @@ class Daemon:
                     self._up.add(role)
             except (DeviceError, OSError, ValueError) as exc:
                 safe_close(dev)
+                msg = str(exc)
                 with lock:
-                    problems.append(f"{role}: {exc}")
+                    problems.append(msg if msg.startswith(f"{role}: ") else f"{role}: {msg}")
 
         threads = [threading.Thread(target=one, args=(r, s, d), daemon=True, name=f"rigd-open-{r}")
                    for r, (s, d) in self.devices.items() if r not in self._up]
