@@ -34,8 +34,9 @@ def contact_sheet(path, out, triggers: int = 4, dpi: int = 100) -> Path:
         if not rigs:
             raise SessionError(f"{path}: session has no rigs to preview")
         trig = r.triggers
-        fig, axes = plt.subplots(len(rows), 2 * len(rigs), figsize=(4.2 * len(rigs), 1.9 * len(rows) + 0.6),
-                                 squeeze=False)
+        # colour frames are 8:3, ToF 64:50 (+ colour bar): give each its own width
+        fig, axes = plt.subplots(len(rows), 2 * len(rigs), figsize=(5.2 * len(rigs), 1.9 * len(rows) + 0.6),
+                                 squeeze=False, gridspec_kw={"width_ratios": [2.6, 1.6] * len(rigs)})
         for ri, i in enumerate(rows):
             for k, name in enumerate(rigs):
                 rig = r.rig(name)
