@@ -330,3 +330,38 @@ def test_rig_frame_from_driver_frames(tmp_path):
         np.testing.assert_array_equal(r.rig("rig1").tof_amplitude(0), a)
         assert not r.rig("rig1").colour(0).any() and r.rig("rig1").status_names == ["missing"]
         assert bool(r.rig("rig0").flash_fired[0])
+
+
+def test_writer_error_is_kept_and_file_recoverable(tmp_path, cli):
+    def before_write(t):
+        if t.index == 2:
+            raise OSError(5, "Input/output error")
+
+    w = writer(tmp_path, before_write=before_write)
+    partial = w.start()
+    for i in range(2):
+        w.submit(trig(i), frames(i))
+    assert w.wait_committed(2, 10)
+    w.submit(trig(2), frames(2))
+    assert w._done.wait(10)
+    assert w.stopped_reason == "write-error" and isinstance(w.error, OSError)
+    assert not w.submit(trig(3), frames(3))
+    assert w.close() == partial and partial.exists()  # not renamed: not a complete session
+    res = cli("session", "recover", str(partial))
+    assert res.returncode == 0 and "recovered 2 intact triggers" in res.stdout, res.stderr
+    with open_session(tmp_path / f"{w.session_id}.h5") as r:
+        np.testing.assert_array_equal(r.rig("rig3").colour(1), colour_of(1, 3))
+
+
+def test_long_utf8_text_cut_at_character_boundary(tmp_path):
+    from rigd.session.layout import MESSAGE_LEN, fixed_bytes
+
+    msg = "é" * 200  # 400 bytes of UTF-8
+    cut = fixed_bytes(msg, MESSAGE_LEN)
+    assert len(cut) <= MESSAGE_LEN and cut.decode("utf-8") == "é" * (MESSAGE_LEN // 2)
+    w = writer(tmp_path)
+    w.start()
+    w.event("error", "rig0.colour", msg)
+    path = w.close()
+    with open_session(path) as r:
+        assert r.event_list()[0]["message"] == "é" * (MESSAGE_LEN // 2)
