@@ -110,6 +110,7 @@ def main(argv=None) -> int:
         dt0, _ = bench_raw(work, a.triggers, frames)
         print(f"warm-up raw write: {payload / dt0 / 1e6:.0f} MB/s (not counted)", file=sys.stderr)
         best_w = best_r = 0.0
+        pairs = []
         for k in range(a.repeat):  # interleaved runs, best of each: the machine is shared and noisy
             dt_w, size, st, dropped, waits = bench_writer(work, a.triggers, a.rigs, a.flush_every, frames,
                                                           a.queue_size)
@@ -121,9 +122,11 @@ def main(argv=None) -> int:
             dt_r, total = bench_raw(work, a.triggers, frames)
             mbs_r = total / dt_r / 1e6
             best_r = max(best_r, mbs_r)
-            print(f"raw:    {total / 1e6:.0f} MB in {dt_r:.2f} s = {mbs_r:.0f} MB/s")
+            pairs.append(mbs_w / mbs_r)
+            print(f"raw:    {total / 1e6:.0f} MB in {dt_r:.2f} s = {mbs_r:.0f} MB/s  (pair ratio {pairs[-1]:.2f})")
         if a.repeat > 1:
-            print(f"best of {a.repeat}: writer {best_w:.0f} MB/s, raw {best_r:.0f} MB/s")
+            print(f"best of {a.repeat}: writer {best_w:.0f} MB/s, raw {best_r:.0f} MB/s; "
+                  f"median pair ratio {sorted(pairs)[len(pairs) // 2]:.2f}")
         print(f"ratio={best_w / best_r:.2f}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
