@@ -77,8 +77,7 @@ def _hdf5_lib():
     import ctypes
     import os
 
-    import h5py  # noqa: F401  (makes sure the library is mapped)
-
+    # Called after h5py is imported, so its libhdf5 is mapped into this process.
     with open("/proc/self/maps") as fh:
         libs = sorted({ln.split()[-1] for ln in fh if "libhdf5" in ln and "libhdf5_hl" not in ln
                        and ln.split()[-1].startswith("/")})
