@@ -239,10 +239,12 @@ class ColourCamera:
             raise DeviceDisconnected("not open (call open() or reconnect())", device=self.name)
         return self._cap
 
-    def _wait(self, job: _Job, timeout: float, what: str) -> Any:
+    def _wait(self, job: _Job, timeout: float, what: str, budget_s: float | None = None) -> Any:
+        """Wait ``timeout`` for ``job``; the error names ``budget_s``, the whole grab's timeout."""
         if not job.done.wait(timeout):
             self._stuck = job
-            raise DeviceTimeout(f"{what}: no frame within {timeout:.3g} s", device=self.name)
+            budget = timeout if budget_s is None else budget_s
+            raise DeviceTimeout(f"{what}: no frame within {budget:.3g} s", device=self.name)
         if isinstance(job.error, DeviceError):
             raise job.error
         if job.error is not None:  # cv2.error and the like from inside the capture backend
@@ -280,13 +282,13 @@ class ColourCamera:
                 self.stale_frames += 1
                 self._stuck = None
             job, self._latched = (self._latched or self._worker.submit(self._latch)), None
-            ok, t_ns = self._wait(job, max(0.0, deadline - time.monotonic()), "grab")
+            ok, t_ns = self._wait(job, max(0.0, deadline - time.monotonic()), "grab", timeout)
             if not ok:
                 raise DeviceDisconnected(f"{self._target!r} delivered no frame (unplugged, stream stopped"
                                          f"{' or end of the image sequence' if self.is_image_sequence else ''})",
                                          device=self.name)
             ok, img = self._wait(self._worker.submit(cap.retrieve), max(0.0, deadline - time.monotonic()),
-                                 "retrieve")
+                                 "retrieve", timeout)
             if not ok or img is None:
                 raise DeviceDisconnected(f"{self._target!r}: retrieve failed after a successful grab",
                                          device=self.name)

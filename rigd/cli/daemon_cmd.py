@@ -97,12 +97,15 @@ def scan_start(
     row: str = typer.Option(..., "--row", "-r", help="Row id, e.g. R12 (letters, digits, . _ -)."),
     operator: str = typer.Option("", "--operator", help="Who is pushing the trolley."),
     note: str = typer.Option("", "--note", help="Free text stored in the session."),
+    max_triggers: Optional[int] = typer.Option(None, "--max-triggers", min=1,
+                                               help="Stop by itself after this many triggers."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help=CONFIG_HELP),
     socket_path: Optional[Path] = typer.Option(None, "--socket", help=SOCKET_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the reply as JSON."),
 ) -> None:
     """Open a session for a row and start triggering (devices are checked first)."""
-    res = _scan("scan.start", config, socket_path, row=row, operator=operator, note=note)
+    extra = {"max_triggers": max_triggers} if max_triggers is not None else {}
+    res = _scan("scan.start", config, socket_path, row=row, operator=operator, note=note, **extra)
     if as_json:
         _print_json(res)
     else:

@@ -184,7 +184,8 @@ class Daemon:
         a = req.args
         if req.cmd == "scan.start":
             row = a.get("row")
-            return self.scan_start(row=row, operator=a.get("operator") or "", note=a.get("note") or "")
+            return self.scan_start(row=row, operator=a.get("operator") or "", note=a.get("note") or "",
+                                   max_triggers=a.get("max_triggers"))
         if req.cmd == "scan.stop":
             return self.scan_stop()
         if req.cmd == "scan.pause":
@@ -201,9 +202,13 @@ class Daemon:
             return {"pong": True, "pid": os.getpid()}
         raise CommandError(P.UNKNOWN_COMMAND, f"unknown command {req.cmd!r}")
 
-    def scan_start(self, row: Any, operator: str = "", note: str = "") -> dict[str, Any]:
+    def scan_start(self, row: Any, operator: str = "", note: str = "",
+                   max_triggers: Any = None) -> dict[str, Any]:
         if not isinstance(row, str) or not ROW_RE.match(row):
             raise CommandError(P.BAD_ARGS, f"row must be 1-64 letters, digits, '.', '_' or '-' (got {row!r})")
+        if max_triggers is not None and (isinstance(max_triggers, bool) or not isinstance(max_triggers, int)
+                                         or max_triggers < 1):
+            raise CommandError(P.BAD_ARGS, f"max_triggers must be a whole number >= 1 (got {max_triggers!r})")
         for name, v in (("operator", operator), ("note", note)):
             if not isinstance(v, str) or len(v) > 1000:
                 raise CommandError(P.BAD_ARGS, f"{name} must be a string of at most 1000 characters")
@@ -214,7 +219,7 @@ class Daemon:
                 self.sm.to(State.STARTING)
             except IllegalTransition as exc:
                 raise CommandError(P.ILLEGAL_STATE, exc.message) from None
-            scan = _Scan(self, row, operator, note)
+            scan = _Scan(self, row, operator, note, max_triggers=max_triggers)
             try:
                 scan.prepare()
             except CommandError as exc:
@@ -233,7 +238,7 @@ class Daemon:
             self.sm.to(State.SCANNING)
             scan.start()
         self.event("info", "daemon", f"scan of row {row} started: {scan.path}")
-        return {"row": row, "session": str(scan.path), "mode": scan.mode}
+        return {"row": row, "session": str(scan.path), "mode": scan.mode, "max_triggers": max_triggers}
 
     def scan_stop(self, timeout_s: float = 60.0) -> dict[str, Any]:
         with self._scan_lock:
@@ -357,8 +362,9 @@ class Daemon:
 class _Scan:
     """One scan: its writer, pipeline, trigger source and trigger thread."""
 
-    def __init__(self, d: Daemon, row: str, operator: str, note: str):
+    def __init__(self, d: Daemon, row: str, operator: str, note: str, max_triggers: int | None = None):
         self.d, self.row, self.operator, self.note = d, row, operator, note
+        self.max_triggers = max_triggers  # stop by itself after this many triggers (None = until told)
         cfg = d.cfg
         self.mode = cfg.trigger.mode
         self.index = 0
@@ -561,11 +567,23 @@ class _Scan:
                 if why:
                     fault = self._storage_reason(why)
                     break
+                if self.max_triggers is not None and self.index >= self.max_triggers:
+                    self._stop_at_limit()
+                    break
         except Exception as exc:  # noqa: BLE001
             log.exception("trigger loop crashed")
             fault = f"trigger loop: {type(exc).__name__}: {exc}"
         finally:
             self._finish(fault)
+
+    def _stop_at_limit(self) -> None:
+        """The scan asked for a fixed number of triggers and has them: stop like an operator stop."""
+        self.d.event("info", "daemon", f"scan reached its {self.max_triggers} triggers")
+        try:
+            self.d.sm.to(State.STOPPING, f"reached {self.max_triggers} triggers",
+                         expect={State.SCANNING, State.PAUSED})
+        except IllegalTransition:
+            pass  # an operator stop got there first
 
     def _storage_reason(self, why: str) -> str:
         s = self.d.cfg.storage

@@ -103,10 +103,8 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
         raise UserError(f"cannot create the output directory {out}: {exc.strerror}") from None
 
     t0 = time.monotonic()
-    # A couple of spare renders: the scan may take a trigger or two more while it is being stopped.
-    n_render = triggers + 2
-    bar = None if quiet else _progress(n_render, "rendering the row")
-    bank = FrameBank(seed, n_render, depthcam=depthcam, progress=(lambda i: bar.update(1)) if bar else None)
+    bar = None if quiet else _progress(triggers, "rendering the row")
+    bank = FrameBank(seed, triggers, depthcam=depthcam, progress=(lambda i: bar.update(1)) if bar else None)
     if bar:
         bar.close()
     render_s = time.monotonic() - t0
@@ -119,48 +117,42 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
         daemon.start()
         client = Client(out / "rigd.sock", timeout_s=60.0)
         t_scan = time.monotonic()
-        started = client.call("scan.start", row=row, operator="demo", note=f"simulated row, seed {seed}")
+        # The daemon stops the scan by itself after exactly `triggers` triggers.
+        started = client.call("scan.start", row=row, operator="demo", note=f"simulated row, seed {seed}",
+                              max_triggers=triggers)
         limit = timeout_s or max(60.0, triggers * 2.0)
         bar = None if quiet else _progress(triggers, "scanning")
         done = 0
         end = time.monotonic() + limit
         while True:
             st = client.call("status")
-            n = int(st.get("triggers") or 0)
+            n = int(st.get("triggers") or 0) if st.get("state") in ("scanning", "paused") else triggers
             if bar:
                 bar.update(max(0, min(n, triggers) - done))
             done = max(done, min(n, triggers))
-            if n >= triggers or st.get("state") not in ("scanning", "starting", "paused"):
+            if st.get("state") in ("idle", "fault"):
                 break
             if time.monotonic() > end:
-                problems.append(f"only {n} of {triggers} triggers within {limit:.0f} s")
+                problems.append(f"only {n} of {triggers} triggers within {limit:.0f} s; stopping")
+                client.call("scan.stop")
+                st = client.call("status")
                 break
-            time.sleep(0.05)  # polling interval of the status display, not synchronisation
+            time.sleep(0.05)  # refresh interval of the progress display, not synchronisation
         if bar:
             bar.close()
-        stopped = client.call("scan.stop") if st.get("state") in ("scanning", "paused") else {}
         scan_s = time.monotonic() - t_scan
         if st.get("state") == "fault":
             problems.append(f"daemon fault: {st.get('reason')}")
+        last = st.get("last_scan") or {}
     finally:
         daemon.stop()
         trolley.stop()
-    session = Path((stopped or {}).get("session") or started.get("session", ""))
-    if not session.exists():
-        # the writer renames <id>.h5.partial to <id>.h5 at close
-        finals = sorted((out / "sessions").glob("*.h5"))
-        if finals:
-            session = finals[-1]
+    session = Path(last.get("session") or started.get("session", ""))
     summary = summarise(session, bank, scan_s=scan_s, render_s=render_s, problems=problems)
     if preview:
-        try:
-            from rigd.session.preview import write_preview
+        from rigd.session.preview import contact_sheet
 
-            p = out / "preview.png"
-            write_preview(session, p)
-            summary.preview = p
-        except ImportError:
-            pass
+        summary.preview = contact_sheet(session, out / "preview.png")
     return summary
 
 

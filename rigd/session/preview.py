@@ -45,10 +45,14 @@ def contact_sheet(path, out, triggers: int = 4, dpi: int = 100) -> Path:
                 ax_c.imshow(rig.colour(i))
                 ax_c.set_title(f"{name} colour  #{int(trig['index'][i])}  {status}", fontsize=7)
                 dist = rig.tof_distance(i)[: rig.valid_tof_rows]
-                finite = dist[np.isfinite(dist)]
+                # The O3D201 marks invalid pixels with a negative distance: grey, outside the colour scale.
+                valid = np.isfinite(dist) & (dist > 0)
+                finite = dist[valid]
                 if finite.size:
                     lo, hi = np.percentile(finite, [2, 98])
-                    im = ax_t.imshow(dist, cmap="viridis", vmin=lo, vmax=max(hi, lo + 1e-3))
+                    cmap = matplotlib.colormaps["viridis_r"].with_extremes(bad="0.35")
+                    im = ax_t.imshow(np.ma.masked_where(~valid, dist), cmap=cmap, vmin=lo,
+                                     vmax=max(hi, lo + 1e-3))
                     cb = fig.colorbar(im, ax=ax_t, fraction=0.046, pad=0.02)
                     cb.ax.tick_params(labelsize=5)
                     cb.formatter.set_useOffset(False)
