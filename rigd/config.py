@@ -168,6 +168,8 @@ class CaptureConfig(_Model):
 
 class TrolleyConfig(_Model):
     trolley: str = "spy-see"
+    calibration: Path | None = Field(
+        None, description="calibration JSON in force (from `rigd calibrate solve`); copied into each session")
     rigs: list[RigConfig] = Field(..., min_length=1, max_length=4)
     depthcam: DepthCamConfig | None = None
     controller: ControllerConfig = ControllerConfig()

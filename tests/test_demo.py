@@ -39,3 +39,37 @@ def test_demo_cli_json(cli, tmp_path):
     assert all(c["ok"] == 3 for c in out["rigs"].values())
     assert (tmp_path / "preview.png").stat().st_size > 10_000
     assert "Traceback" not in r.stderr
+
+
+def test_calibration_in_force_is_copied_into_the_session_and_a_bad_one_refused(tmp_path):
+    from rigd.daemon.client import Client, ClientError
+    from rigd.daemon.service import Daemon
+    from rigd.demo.bank import FrameBank
+    from rigd.demo.trolley import FakeTrolley
+
+    bank = FrameBank(4, 2, depthcam=False, n_plants=1)
+    trolley = FakeTrolley(bank, tmp_path, depthcam=False).start()
+    try:
+        d = Daemon(trolley.cfg, device_factory=trolley.factory, session_dir=tmp_path / "s",
+                   socket_path=tmp_path / "sock", qr=False)
+        d.start()
+        c = Client(tmp_path / "sock", timeout_s=30)
+        c.call("scan.start", row="CAL", max_triggers=2)
+        assert d.sm.wait_for({d.sm.state.__class__.IDLE}, 30)
+        session = d.status()["last_scan"]["session"]
+        with open_session(session) as r:
+            cal = r.calibration
+        truth = bank.trolley.rigs[2].camera
+        assert cal["rigs"]["rig2"]["f"] == truth.f and cal["rigs"]["rig2"]["x0_cm"] == truth.x0
+        # A corrupt calibration file refuses the scan with a message naming it; nothing is scanned.
+        bad = tmp_path / "bad.json"
+        bad.write_text("{not json")
+        d.cfg.calibration = bad
+        try:
+            c.call("scan.start", row="CAL2")
+            raise AssertionError("scan start with a corrupt calibration must be refused")
+        except ClientError as exc:
+            assert "bad.json" in str(exc) and "not valid JSON" in str(exc)
+        d.stop()
+    finally:
+        trolley.stop()

@@ -377,7 +377,7 @@ class _Scan:
         self.lateness = Series()
         self.controller_errors = 0
         self.controller_consecutive = 0
-        self.plants: dict[str, dict[str, Any]] = {}
+        self.plants: dict[int, dict[str, Any]] = {}  # slot -> plant row
         self.qr: QRWorker | None = None
         self.tracker: Any = None
         self._stop = threading.Event()
@@ -461,6 +461,24 @@ class _Scan:
             except Exception:  # noqa: BLE001
                 log.exception("closing the aborted session failed")
 
+    def _calibration_json(self) -> str | None:
+        """The calibration in force (config ``calibration``), validated, for the session's /calibration."""
+        path = self.d.cfg.calibration
+        if path is None:
+            return None
+        from calibration.calib import load_calibration
+        from calibration.errors import CalibrationError
+
+        try:
+            cal = load_calibration(path)
+        except CalibrationError as exc:
+            raise CommandError(P.BAD_ARGS, f"calibration: {exc} (fix `calibration` in the config, or "
+                                           "run `rigd calibrate solve` again)") from None
+        missing = [r.name for r in self.d.cfg.rigs if r.name not in cal.rigs]
+        if missing:
+            raise CommandError(P.BAD_ARGS, f"calibration {path} has no parameters for {', '.join(missing)}")
+        return cal.to_json()
+
     def _make_writer(self, controller_identity: dict[str, Any]) -> Any:
         import json
 
@@ -476,7 +494,8 @@ class _Scan:
                                 modulation_frequency=rig.tof.modulation_frequency))
         interval = cfg.trigger.interval_s if isinstance(cfg.trigger, TimeTrigger) else cfg.trigger.interval_mm
         spec = SessionSpec(row_id=self.row, operator=self.operator, note=self.note,
-                           config_json=cfg.snapshot_json(), calibration_json=None, trigger_mode=self.mode,
+                           config_json=cfg.snapshot_json(), calibration_json=self._calibration_json(),
+                           trigger_mode=self.mode,
                            interval=interval, rigs=rigs, depthcam=cfg.depthcam is not None)
         s = cfg.storage
         factory = d._writer_factory or SessionWriter
@@ -509,7 +528,11 @@ class _Scan:
         for ev in events:
             self.d.event(*ev)
         for slot, row in self.tracker.take_changed():
-            self.plants[row.plant_id] = {"slot": slot, **row.__dict__}
+            # Keyed by slot: an unknown-N plant folded back into its neighbour comes back blank.
+            if row.plant_id:
+                self.plants[slot] = {"slot": slot, **row.__dict__}
+            else:
+                self.plants.pop(slot, None)
             try:
                 self.writer.set_plant(slot, row.plant_id, row.rig, row.first_trigger, row.last_trigger,
                                       row.decode_count, row.quality)
