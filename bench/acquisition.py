@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Acquisition benchmark on the built-in fake trolley (real daemon, real drivers, real writer).
 
-Phase 1, "as fast as it will go": time mode with a 1 ms interval, so the trigger loop
-fires as soon as the previous trigger is handed on; the sustained rate is triggers /
-span of their monotonic times. A run counts only if the writer dropped nothing and
-every frame of every rig arrived: otherwise it is repeated at 85 % of the rate at
-which frames did arrive, until a run is clean (the rate reported is that run's).
+Phase 1, "as fast as it will go": the fastest time-mode rate at which a run is *clean*
+(the writer dropped nothing and every frame of every rig and the depth camera arrived).
+Short probe runs climb from 8 Hz in steps of 1.25x until a run is not clean, one more
+probe splits the last step, then a full-length run at the best clean rate confirms it
+(stepping down 10 % if it is not clean). The rate reported is the confirmed run's
+triggers / span of their monotonic times.
 
 Phase 2: time mode at 10 Hz; trigger lateness against the absolute monotonic grid,
 p50 / p99 / max in ms, from the session's /triggers table.
@@ -83,18 +84,39 @@ def main() -> int:
     try:
         print("rendering 8 simulated triggers for the fakes to serve …", file=sys.stderr)
         bank = FrameBank(1, 8, depthcam=True)
-        interval = 0.001
-        for attempt in range(8):
-            r = run(bank, work / f"fast{attempt}", interval, args.seconds)
-            print(f"fast run {attempt}: interval {interval * 1e3:.1f} ms -> {r['rate_hz']:.2f} Hz sustained over "
-                  f"{r['triggers']} triggers, drops {r['drops']}, frames not ok {r['missing']}")
-            shutil.rmtree(work / f"fast{attempt}", ignore_errors=True)
-            worst = max(r["missing"].values()) if r["missing"] else 0
-            if r["drops"] == 0 and worst == 0:
+        runs = 0
+
+        def attempt(hz: float, seconds: float) -> tuple[bool, dict]:
+            nonlocal runs
+            runs += 1
+            r = run(bank, work / f"fast{runs}", 1.0 / hz, seconds)
+            shutil.rmtree(work / f"fast{runs}", ignore_errors=True)
+            clean = r["drops"] == 0 and not any(r["missing"].values())
+            print(f"{'probe' if seconds < args.seconds else 'run'} at {hz:5.1f} Hz for {seconds:g} s: "
+                  f"{r['rate_hz']:.2f} Hz achieved over {r['triggers']} triggers, drops {r['drops']}, "
+                  f"frames not ok {r['missing']} -> {'clean' if clean else 'NOT clean'}")
+            return clean, r
+
+        probe_s = min(5.0, args.seconds)
+        good, bad = None, None
+        hz = 8.0
+        while hz < 400:
+            clean, _ = attempt(hz, probe_s)
+            if not clean:
+                bad = hz
                 break
-            complete = r["rate_hz"] * (1 - worst / max(1, r["triggers"]))
-            interval = 1.0 / (0.85 * max(complete, 0.5))
-        fast = r
+            good, hz = hz, hz * 1.25
+        if good is None:
+            good = 1.0
+        if bad is not None:
+            mid = (good * bad) ** 0.5
+            if attempt(mid, probe_s)[0]:
+                good = mid
+        for _ in range(4):
+            clean, fast = attempt(good, args.seconds)
+            if clean:
+                break
+            good *= 0.9
         t = run(bank, work / "timed", 1.0 / args.hz, args.seconds)
         lat = t["late_ms"]
         p50, p99, mx = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99)), float(lat.max())) \
@@ -102,6 +124,8 @@ def main() -> int:
         print(f"time mode {args.hz:g} Hz: {t['triggers']} triggers at {t['rate_hz']:.3f} Hz, drops {t['drops']}, "
               f"lateness p50 {p50:.2f} ms  p99 {p99:.2f} ms  max {mx:.2f} ms, frames not ok {t['missing']}")
         print(f"rate_hz={fast['rate_hz']:.2f} drops={fast['drops']} p99_ms={p99:.2f}")
+        if not clean:
+            print("warning: no full-length run was clean; the rate above had losses", file=sys.stderr)
     finally:
         if args.out is None:
             shutil.rmtree(work, ignore_errors=True)
