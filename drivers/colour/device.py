@@ -23,6 +23,7 @@ import numpy as np
 
 from drivers.backoff import Backoff, retry
 from drivers.errors import DeviceDisconnected, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
+from drivers.base import DeviceContext
 from drivers.frames import ColourFrame, Identity
 
 # OpenCV constants (same values as cv2.*; kept here so the fake path needs no cv2 import)
@@ -101,7 +102,7 @@ class _Worker:
         self._q.put(None)
 
 
-class ColourCamera:
+class ColourCamera(DeviceContext):
     """See ``docs/ARCHITECTURE.md`` ("Device API") and ``drivers/colour/README.md``."""
 
     kind = "colour"
@@ -350,12 +351,6 @@ class ColourCamera:
     @property
     def is_open(self) -> bool:
         return self._cap is not None
-
-    def __enter__(self) -> ColourCamera:
-        return self.open()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"ColourCamera({self.device!r}, {self.width}x{self.height} {self.pixel_format}, name={self.name!r})"

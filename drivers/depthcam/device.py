@@ -20,6 +20,7 @@ from drivers.backoff import Backoff, retry
 from drivers.depthcam import protocol as P
 from drivers.errors import (DeviceDisconnected, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
                             ProtocolError)
+from drivers.base import DeviceContext
 from drivers.frames import DepthFrame, Identity
 
 RGB_SHAPE = (960, 1280, 3)
@@ -36,7 +37,7 @@ def levels_to_mm(levels: np.ndarray, offset_mm: float, mm_per_level: float) -> n
     return mm
 
 
-class DepthCamera:
+class DepthCamera(DeviceContext):
     """See ``docs/ARCHITECTURE.md`` ("Device API"). Thread-safe for one grabbing thread plus
     ``trigger()``/``close()`` from others."""
 
@@ -335,12 +336,6 @@ class DepthCamera:
     @property
     def is_open(self) -> bool:
         return self._dev is not None
-
-    def __enter__(self) -> DepthCamera:
-        return self.open()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"DepthCamera({self._where()}, name={self.name!r})"

@@ -10,6 +10,7 @@ from drivers.backoff import Backoff, retry
 from drivers.errors import DeviceDisconnected, DeviceError, DeviceRefused, DeviceTimeout, ProtocolError
 from drivers.frames import Identity, ToFFrame
 from drivers.o3d201 import protocol as p
+from drivers.base import DeviceContext
 from drivers.o3d201.transport import ImageChannel, XmlRpcLink
 
 _SETTINGS = ("modulation_frequency", "integration_time_us", "integration_time2_us", "trigger_mode",
@@ -29,7 +30,7 @@ def local_ip_towards(host: str, port: int) -> str:
             return "0.0.0.0"
 
 
-class O3D201Camera:
+class O3D201Camera(DeviceContext):
     """One ifm O3D201 on Ethernet.
 
     ``data_port=None`` asks the camera for its image port (``MDAXMLGetTCPPortCP``).
@@ -137,12 +138,9 @@ class O3D201Camera:
 
         retry(attempt, attempts=self.reconnect_attempts, backoff=Backoff(initial_s=0.05, max_s=1.0))
 
-    def __enter__(self) -> O3D201Camera:
-        self.open()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+    @property
+    def is_open(self) -> bool:
+        return self._rpc is not None
 
     # ------------------------------------------------------------ identity and settings
 

@@ -6,6 +6,7 @@ from drivers.backoff import Backoff, retry
 from drivers.errors import DeviceError, ProtocolError
 from drivers.frames import Identity, TriggerEvent
 from drivers.trigger import protocol as P
+from drivers.base import DeviceContext
 from drivers.trigger.transport import Received, SerialTransport, Tap
 
 MAX_INTERVAL_US = 60_000_000
@@ -14,7 +15,7 @@ MAX_INTERVAL_TICKS = 1_000_000
 MAX_PULSE_US = 10_000
 
 
-class TriggerController:
+class TriggerController(DeviceContext):
     """Driver for the serial trigger/flash controller (protocol in ``PROTOCOL.md``).
 
     ``next_event`` yields the controller's own ``TRIG`` lines (time or distance mode);
@@ -48,11 +49,9 @@ class TriggerController:
         if self._t is not None:
             self._t.close()
 
-    def __enter__(self) -> TriggerController:
-        return self.open() if self._t is None or not self._t.is_open else self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    @property
+    def is_open(self) -> bool:
+        return self._t is not None and self._t.is_open
 
     def reconnect(self, attempts: int = 5, backoff: Backoff | None = None) -> None:
         """Close, then open again with bounded backoff; re-applies mode and flash settings (not ARM).
