@@ -152,21 +152,16 @@ def test_real_other_uid_refused_by_peercred_and_by_mode():
         shutil.rmtree(d, ignore_errors=True)
 
 
-def _client_as_nobody(path) -> str:
-    """The message rigd's own client gives a user outside the group."""
+def _run_as_nobody(fn) -> str:
+    """Fork a child that drops to uid/gid 65534, runs ``fn() -> str`` and sends back what it returned."""
     r, w = os.pipe()
     pid = os.fork()
-    if pid == 0:
+    if pid == 0:  # child: no Python-level cleanup, only raw calls
         try:
             os.setgroups([])
             os.setgid(65534)
             os.setuid(65534)
-            try:
-                Client(path, timeout_s=5).call("status")
-                out = "served"
-            except ClientError as exc:
-                out = exc.message
-            os.write(w, out.encode())
+            os.write(w, fn().encode())
         finally:
             os._exit(0)
     os.close(w)
@@ -178,37 +173,33 @@ def _client_as_nobody(path) -> str:
     return data.decode()
 
 
-def _as_nobody(path):
-    """Fork a child that drops to uid/gid 65534 and connects; returns what it saw."""
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # child: no Python-level cleanup, only raw calls
+def _client_as_nobody(path) -> str:
+    """The message rigd's own client gives a user outside the group."""
+    def attempt() -> str:
         try:
-            os.setgroups([])
-            os.setgid(65534)
-            os.setuid(65534)
-            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            s.settimeout(5)
+            Client(path, timeout_s=5).call("status")
+            return "served"
+        except ClientError as exc:
+            return exc.message
+    return _run_as_nobody(attempt)
+
+
+def _as_nobody(path):
+    """A raw socket client as uid 65534: ("reply", error code) or ("error", exception name)."""
+    def attempt() -> str:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(5)
+        try:
+            s.connect(str(path))
             try:
-                s.connect(str(path))
-                try:
-                    s.sendall(P.request(1, "status"))
-                except BrokenPipeError:
-                    pass  # refused and hung up already; its reply is still queued for us
-                data = s.recv(65536)
-                out = json.dumps(["reply", json.loads(data)["error"]["code"]])
-            except OSError as exc:
-                out = json.dumps(["error", type(exc).__name__])
-            os.write(w, out.encode())
-        finally:
-            os._exit(0)
-    os.close(w)
-    data = b""
-    while chunk := os.read(r, 4096):
-        data += chunk
-    os.close(r)
-    os.waitpid(pid, 0)
-    return tuple(json.loads(data))
+                s.sendall(P.request(1, "status"))
+            except BrokenPipeError:
+                pass  # refused and hung up already; its reply is still queued for us
+            data = s.recv(65536)
+            return json.dumps(["reply", json.loads(data)["error"]["code"]])
+        except OSError as exc:
+            return json.dumps(["error", type(exc).__name__])
+    return tuple(json.loads(_run_as_nobody(attempt)))
 
 
 # -- state machine ------------------------------------------------------------------------------
