@@ -200,6 +200,29 @@ def test_sigkill_leaves_readable_session(tmp_path):
                 assert tagging.decode_tof(rig.tof_amplitude(i)) == (i, r)
 
 
+def test_sigterm_mid_scan_finishes_the_trigger_and_closes_the_session(tmp_path, cli):
+    p, c = _spawn_trolley_daemon(tmp_path)
+    try:
+        partial = c.call("scan.start", row="R21")["session"]
+        wait_until(lambda: c.call("status")["writer"]["committed"] >= 4, 30, "4 committed triggers")
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=30) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=10)
+    final = Path(partial.removesuffix(".partial"))
+    assert final.exists() and not Path(partial).exists()  # renamed on a clean close
+    r = cli("session", "check", str(final))
+    assert r.returncode == 0, r.stdout + r.stderr
+    with open_session(final) as s:
+        n = s.n_triggers
+        assert n >= 4 and s.info.stopped_utc  # closed with its stop time
+        for r_ in range(4):
+            st = s.rig(f"rig{r_}").status_names
+            assert st.count("ok") == n, (r_, st)  # the trigger in flight was finished, not cut off
+
+
 class _StubDevice:
     """In-memory device for the watchdog test (the point is the daemon's loop, not device I/O)."""
 
