@@ -346,8 +346,9 @@ class FakeController:
         seq = self.trig_seq
         self.trig_seq = (self.trig_seq + 1) % P.TRIG_SEQ_MOD
         ev = P.TrigEvent(self._lseq, seq, t_us, ticks, self._flash_mask())
-        self._send("TRIG", seq, t_us, ticks, ev.flash_mask)
+        # Truth first: a driver may act on the line before this thread runs again.
         self.sent_events.append(ev)
+        self._send("TRIG", seq, t_us, ticks, ev.flash_mask)
         f = self.faults
         if f.drop_after_events is not None and self.events_sent >= f.drop_after_events:
             self._drain_then_close()  # cable pulled: the driver's read() fails
