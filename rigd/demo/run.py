@@ -126,11 +126,12 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
         end = time.monotonic() + limit
         while True:
             st = client.call("status")
-            n = int(st.get("triggers") or 0) if st.get("state") in ("scanning", "paused") else triggers
+            state = st.get("state")
+            n = triggers if state in ("idle", "fault") else int(st.get("triggers") or 0)
             if bar:
                 bar.update(max(0, min(n, triggers) - done))
             done = max(done, min(n, triggers))
-            if st.get("state") in ("idle", "fault"):
+            if state in ("idle", "fault"):
                 break
             if time.monotonic() > end:
                 problems.append(f"only {n} of {triggers} triggers within {limit:.0f} s; stopping")
