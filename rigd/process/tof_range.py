@@ -1,0 +1,71 @@
+"""ToF image -> per-colour-pixel disparity search range [d_min, d_max] (seed 000 section 4.2).
+
+Each valid ToF pixel is a patch (its pixel square) carried to the colour image through
+eqs. 7-8 backwards and eqs. 1-2 forwards at its measured depth; where several land on one
+colour pixel the nearest (smallest Z) wins. The range of a colour pixel comes from the
+min/max Z over the (2r+1)^2 patch around it (eq. 13), converted with eqs. 14-15 and widened
+by k px. Pixels with no ToF depth in their patch get NaN (no range).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from calibration.models import ColourModel, ToFModel
+
+R_PATCH = 10  # r of eq. 13, colour px
+K_PAD = 1  # k of eqs. 14-15, px
+
+
+@dataclass
+class DisparityRange:
+    z_tof: np.ndarray  # (H, W) float32 cm, ToF depth splatted into the colour image, NaN = none
+    d_min: np.ndarray  # (H, W) float32 px, NaN = no range
+    d_max: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.isfinite(self.d_min)
+
+
+def tof_to_colour_depth(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel) -> np.ndarray:
+    """Splat each valid ToF pixel's square into the colour image as Z (cm); min Z where they overlap."""
+    z = np.full((cm.height, cm.width), np.inf, np.float32)
+    d = np.asarray(dist_m, float)[: tm.valid_rows]
+    yy, xx = np.nonzero(np.isfinite(d) & (d > 0))
+    if yy.size:
+        Z = tm.z_from_tof(d[yy, xx])
+        # The ToF pixel square's corners, through world coordinates, into the colour image.
+        X0, Y0 = tm.backproject(xx - 0.5, yy - 0.5, Z)
+        X1, Y1 = tm.backproject(xx + 0.5, yy + 0.5, Z)
+        u0, v0 = cm.project(X0, Y0, Z)
+        u1, v1 = cm.project(X1, Y1, Z)
+        c0 = np.clip(np.ceil(np.minimum(u0, u1) - 0.5), 0, cm.width).astype(int)
+        c1 = np.clip(np.ceil(np.maximum(u0, u1) - 0.5), 0, cm.width).astype(int)
+        r0 = np.clip(np.ceil(np.minimum(v0, v1) - 0.5), 0, cm.height).astype(int)
+        r1 = np.clip(np.ceil(np.maximum(v0, v1) - 0.5), 0, cm.height).astype(int)
+        # Far first, so nearer patches overwrite: the nearest measurement wins (section 4.2).
+        for i in np.argsort(-Z):
+            if c1[i] > c0[i] and r1[i] > r0[i]:
+                z[r0[i]:r1[i], c0[i]:c1[i]] = Z[i]
+    z[~np.isfinite(z)] = np.nan
+    return z
+
+
+def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_cm: float,
+                    r: int = R_PATCH, k: float = K_PAD) -> DisparityRange:
+    """Eqs. 13-15 for every colour pixel; ``baseline_cm`` is |s| of the stereo pair."""
+    z = tof_to_colour_depth(dist_m, cm, tm)
+    ok = np.isfinite(z)
+    kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
+    zmin = cv2.erode(np.where(ok, z, np.float32(1e9)).astype(np.float32), kernel)
+    zmax = cv2.dilate(np.where(ok, z, np.float32(0)).astype(np.float32), kernel)
+    have = zmax > 0
+    s = abs(float(baseline_cm))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d_min = np.where(have, s * cm.f / zmax - k, np.nan).astype(np.float32)
+        d_max = np.where(have, s * cm.f / zmin + k, np.nan).astype(np.float32)
+    return DisparityRange(z_tof=z, d_min=d_min, d_max=d_max)
