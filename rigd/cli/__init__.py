@@ -49,6 +49,7 @@ def _register_all() -> None:
         demo_cmd,
         devices_cmd,
         fake_cmd,
+        process_cmd,
         qr_cmd,
         session_cmd,
         sim_cmd,
@@ -64,6 +65,7 @@ def _register_all() -> None:
         calibrate_cmd,
         daemon_cmd,
         demo_cmd,
+        process_cmd,
     ):
         mod.register(app)
 

@@ -1,0 +1,117 @@
+"""Per-leaf 3-D surface area from a depth map (seed 000 section 6).
+
+Mesh: one vertex at every pixel *corner* of the leaf, at the world point (eqs. 1-2
+inverted, camera-local) of that corner with Z the mean of the leaf's (smoothed) depths
+of the up-to-4 pixels sharing the corner; each leaf pixel is a quad of two triangles.
+On a flat leaf facing the camera this gives exactly pixel count x pixel footprint;
+on a tilted or curved leaf the triangles stretch with the depth slope.
+
+Smoothing: a linear local regression (LOESS-like, as the paper) of Z over the leaf's own
+pixels with Gaussian weights of fixed width ``SMOOTH_SIGMA`` px, instead of the paper's
+span beta chosen by its histogram stopping rule (eq. 20). It removes the 'rice terrace'
+steps and pixel noise of the stereo depth, which would otherwise inflate the area, and
+keeps the slope of tilted leaves.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from calibration.models import ColourModel
+
+SMOOTH_SIGMA = 8.0  # px (bench/process.py: 2-12 tried, 8 gives the smallest bias and median error)
+OUTLIER_CM = 1.0  # a depth this far from its 5x5 median is left out of the fit (stereo mismatches)
+
+
+def smooth_depth(z: np.ndarray, mask: np.ndarray, sigma: float = SMOOTH_SIGMA,
+                 fit: np.ndarray | None = None) -> np.ndarray:
+    """Local *linear* regression of Z over ``mask`` (Gaussian weights, sigma px); NaN outside.
+
+    Each pixel gets the value at itself of the plane ``Z = a + b dx + c dy`` fitted by
+    weighted least squares to the leaf's pixels around it, so slopes survive (a plain
+    Gaussian would flatten a tilted leaf near its outline) while steps and noise go.
+    """
+    inside = mask & np.isfinite(z)
+    m = (inside if fit is None else inside & fit).astype(np.float64)
+    if sigma <= 0:
+        return np.where(m > 0, z, np.nan).astype(np.float32)
+    h, w = m.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    xx -= w / 2.0
+    yy -= h / 2.0
+    zz = np.where(m > 0, z, 0.0).astype(np.float64)
+    k = int(2 * round(3 * sigma) + 1)
+
+    def g(a):
+        return cv2.GaussianBlur(a, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+
+    S = g(m)
+    Sx, Sy = g(m * xx), g(m * yy)
+    Sxx, Sxy, Syy = g(m * xx * xx), g(m * xx * yy), g(m * yy * yy)
+    Sz, Sxz, Syz = g(zz), g(zz * xx), g(zz * yy)
+    A = np.stack([np.stack([S, Sx, Sy], -1), np.stack([Sx, Sxx, Sxy], -1),
+                  np.stack([Sy, Sxy, Syy], -1)], -2)
+    B = np.stack([Sz, Sxz, Syz], -1)
+    out = np.full((h, w), np.nan)
+    Ai, Bi = A[inside], B[inside]
+    det = np.linalg.det(Ai)
+    good = np.abs(det) > 1e-9 * np.maximum(np.abs(Ai[:, 0, 0]) ** 3, 1e-30)
+    coef = np.zeros((Ai.shape[0], 3))
+    coef[good] = np.linalg.solve(Ai[good], Bi[good][..., None])[..., 0]
+    vals = coef[:, 0] + coef[:, 1] * xx[inside] + coef[:, 2] * yy[inside]
+    # Too few neighbours for a plane (thin slivers): fall back to the weighted mean.
+    mean = Sz[inside] / np.maximum(S[inside], 1e-12)
+    vals[~good] = mean[~good]
+    # No fit pixel within reach at all: keep the pixel's own depth.
+    lonely = S[inside] < 1e-6
+    vals[lonely] = np.asarray(z, np.float64)[inside][lonely]
+    out[inside] = vals
+    return out.astype(np.float32)
+
+
+def _tri_area(a, b, c):
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=-1)
+
+
+def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: bool = True,
+                  sigma: float = SMOOTH_SIGMA) -> float:
+    """Surface area (cm²) of the leaf ``mask`` given per-pixel depth ``z`` (cm)."""
+    mask = mask & np.isfinite(z) & (z > 0)
+    if not mask.any():
+        return 0.0
+    ys, xs = np.nonzero(mask)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    pad = int(3 * sigma) + 2
+    y0, x0 = max(y0 - pad, 0), max(x0 - pad, 0)
+    y1, x1 = min(y1 + pad, z.shape[0]), min(x1 + pad, z.shape[1])
+    m = mask[y0:y1, x0:x1]
+    zs = z[y0:y1, x0:x1]
+    if smooth:
+        # Stereo mismatches are spikes: fit the plane only to depths near their 5x5 median.
+        med = cv2.medianBlur(np.where(m, zs, 0).astype(np.float32), 5)
+        zc = smooth_depth(zs, m, sigma, fit=np.abs(zs - med) <= OUTLIER_CM)
+    else:
+        zc = np.where(m, zs, np.nan)
+    # Corner depth: mean of the leaf pixels around each corner (corner (i, j) is between
+    # pixel rows i-1, i and columns j-1, j).
+    h, w = m.shape
+    zp = np.zeros((h + 2, w + 2), np.float64)
+    mp = np.zeros((h + 2, w + 2), np.float64)
+    zp[1:-1, 1:-1] = np.where(m, zc, 0)
+    mp[1:-1, 1:-1] = m
+    s = zp[:-1, :-1] + zp[1:, :-1] + zp[:-1, 1:] + zp[1:, 1:]
+    n = mp[:-1, :-1] + mp[1:, :-1] + mp[:-1, 1:] + mp[1:, 1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        Zc = s / n  # (h+1, w+1)
+    # Corner image coordinates: pixel centres are integers, so corners sit at -0.5 offsets.
+    cy, cx = np.mgrid[0:h + 1, 0:w + 1].astype(np.float64)
+    cx += x0 - 0.5
+    cy += y0 - 0.5
+    X, Y = cm.backproject(cx, cy, Zc)
+    P = np.stack([X, Y, Zc], axis=-1)
+    py, px = np.nonzero(m)
+    a, b = P[py, px], P[py, px + 1]
+    c, d = P[py + 1, px], P[py + 1, px + 1]
+    area = _tri_area(a, b, d) + _tri_area(a, d, c)
+    return float(np.nansum(area))

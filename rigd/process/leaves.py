@@ -1,0 +1,111 @@
+"""Leaf segmentation from a colour image and its disparity (seed 000 section 5).
+
+1. Plant mask: excess green ``2g - r - b > EXG_T`` on chromaticities (r = R/(R+G+B) ...),
+   brightness > ``MIN_GREY`` (the flash-lit plants against the dark background) and a
+   stereo disparity.
+2. Combined edges (eq. 19): ``M = gamma M(I) + (1 - gamma) M(d)``, gamma = 0.4, with
+   M(I) the Sobel magnitude summed over CIELAB channels and M(d) that of the (3x3-median)
+   disparity, each scaled to [0, 1] by ``EDGE_I`` / ``EDGE_D`` and clipped (the paper's
+   Canny magnitudes are unnormalised; scaling makes T_c mean the same in every image).
+3. Region growing: the plant pixels with ``M < T_c`` (T_c = 0.5) form the leaf interiors;
+   an opening with a disk of radius ``OPEN_R`` cuts off stems and petioles (green too);
+   4-connected interiors of at least ``MIN_PX`` pixels are leaves, visited nearest first
+   (largest median disparity, as Table 1 visits the nearest plane first), and each grows
+   back over the edge pixels of the plant mask up to ``GROW_PX`` px from its interior.
+   A colour edge alone (at most gamma = 0.4) never splits a leaf; a depth step does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+EXG_T = 0.10
+MIN_GREY = 5.0  # flash-lit leaves are dark (median ~25 grey levels), the background ~3
+GAMMA = 0.4
+T_C = 0.5
+EDGE_I = 120.0  # Lab Sobel magnitude (summed over L, a, b) that counts as a full edge
+EDGE_D = 1.5  # disparity px per px that counts as a full depth edge
+MIN_PX = 300
+OPEN_R = 8  # px: opening radius that removes stems and petioles (~14 px wide) from the interiors
+GROW_PX = 8
+
+
+@dataclass
+class Leaf:
+    label: int  # 1.. in the label image
+    mask: np.ndarray  # (H, W) bool
+    pixels: int
+    median_disparity: float
+    bbox: tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive)
+
+
+def excess_green(rgb: np.ndarray) -> np.ndarray:
+    c = rgb.astype(np.float32)
+    s = c.sum(axis=2) + 1e-6
+    r, g, b = c[..., 0] / s, c[..., 1] / s, c[..., 2] / s
+    return 2 * g - r - b
+
+
+def _sobel_mag(a: np.ndarray) -> np.ndarray:
+    gx = cv2.Sobel(a, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(a, cv2.CV_32F, 0, 1, ksize=3)
+    return np.sqrt(gx * gx + gy * gy) / 4.0  # Sobel's 3x3 gain is 4: per-pixel units
+
+
+def combined_edges(rgb: np.ndarray, disp: np.ndarray, gamma: float = GAMMA) -> np.ndarray:
+    """Eq. 19 with both magnitudes scaled to [0, 1]."""
+    lab = cv2.cvtColor(cv2.GaussianBlur(rgb, (5, 5), 1.0), cv2.COLOR_RGB2LAB).astype(np.float32)
+    mi = sum(_sobel_mag(lab[..., c]) for c in range(3))
+    d = np.where(np.isfinite(disp), disp, 0).astype(np.float32)
+    d = cv2.medianBlur(d, 3)
+    md = _sobel_mag(d)
+    return gamma * np.minimum(mi / EDGE_I, 1) + (1 - gamma) * np.minimum(md / EDGE_D, 1)
+
+
+def plant_mask(rgb: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    grey = rgb.astype(np.float32).mean(axis=2)
+    return (excess_green(rgb) > EXG_T) & (grey > MIN_GREY) & np.isfinite(disp)
+
+
+def segment(rgb: np.ndarray, disp: np.ndarray, *, gamma: float = GAMMA, t_c: float = T_C,
+            min_px: int = MIN_PX, grow_px: int = GROW_PX, open_r: int = OPEN_R) -> tuple[np.ndarray, list[Leaf]]:
+    """Label image (int32, 0 = no leaf) and the leaves, nearest first."""
+    plant = plant_mask(rgb, disp)
+    edges = combined_edges(rgb, disp, gamma)
+    interior = (plant & (edges < t_c)).astype(np.uint8)
+    if open_r > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_r + 1, 2 * open_r + 1))
+        interior = cv2.morphologyEx(interior, cv2.MORPH_OPEN, k)
+    n, lab = cv2.connectedComponents(interior, connectivity=4)
+    counts = np.bincount(lab.ravel(), minlength=n)
+    keep = [i for i in range(1, n) if counts[i] >= min_px]
+    seeds = np.zeros(lab.shape, np.int32)
+    med = {}
+    for i in keep:
+        m = lab == i
+        med[i] = float(np.median(disp[m]))
+    order = sorted(keep, key=lambda i: -med[i])
+    for new, i in enumerate(order, 1):
+        seeds[lab == i] = new
+    # Grow: every plant pixel not in an interior joins the nearest interior within grow_px.
+    labels = seeds.copy()
+    if order:
+        free = (seeds == 0).astype(np.uint8)
+        dist, idx = cv2.distanceTransformWithLabels(free, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+        ys, xs = np.nonzero(seeds == 0)
+        # Map each Voronoi pixel label back to the seed's leaf label.
+        zy, zx = np.nonzero(seeds > 0)
+        lut = np.zeros(idx.max() + 1, np.int32)
+        lut[idx[zy, zx]] = seeds[zy, zx]
+        grow = plant & (seeds == 0) & (dist <= grow_px)
+        labels[grow] = lut[idx[grow]]
+    leaves = []
+    for new, i in enumerate(order, 1):
+        m = labels == new
+        ys, xs = np.nonzero(m)
+        leaves.append(Leaf(label=new, mask=m, pixels=int(m.sum()), median_disparity=med[i],
+                           bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
+    return labels, leaves

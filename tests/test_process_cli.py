@@ -1,0 +1,77 @@
+"""`rigd process` end to end on a small demo session: results file, overlays, bad input."""
+
+import json
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+
+from rigd.demo.run import run_demo
+from rigd.process.results import read_results
+from rigd.session import open_session
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("procdemo")
+    s = run_demo(out, triggers=3, quiet=True, preview=False, depthcam=False)
+    return out, s.session if hasattr(s, "session") else next((out / "sessions").glob("*.h5"))
+
+
+def _one_line_error(r):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    return r.stderr
+
+
+def test_process_writes_results_and_overlays(cli, demo, tmp_path):
+    _, session = demo
+    res, ov = tmp_path / "res.h5", tmp_path / "ov"
+    r = cli("process", str(session), "-o", str(res), "--rig", "rig1", "--triggers", "1:3",
+            "--overlay", str(ov), "--json", timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    got = read_results(res)
+    assert got["attrs"]["format_version"] == 1
+    im = got["images"]
+    assert [int(x) for x in im["trigger"]] == [1, 2] and (im["status"] == b"ok").all()
+    # Baselines are the measured travel: trigger 2 is the last, matched backwards with 1.
+    with open_session(session) as rd:
+        pos = rd.triggers["position_mm"].astype(float)
+    assert im["baseline_cm"][0] == pytest.approx((pos[2] - pos[1]) / 10, abs=1e-4)
+    assert im["baseline_cm"][1] == pytest.approx((pos[1] - pos[2]) / 10, abs=1e-4)
+    lv = got["leaves"]
+    assert len(lv) == s["leaves"] == s["rigs"]["rig1"]["leaves"] > 0
+    assert (lv["rig"] == b"rig1").all() and (lv["area_cm2"] > 0).all()
+    # Every leaf of the simulated row lies at Z = 55-120 cm.
+    assert np.median(lv["mean_z_cm"]) == pytest.approx(87, abs=33)
+    assert s["total_area_cm2"] == pytest.approx(float(lv["area_cm2"].sum()), rel=1e-4)
+    pngs = sorted(p.name for p in ov.glob("*.png"))
+    assert pngs == ["rig1_t0001.png", "rig1_t0002.png"]
+    assert (ov / pngs[0]).stat().st_size > 10_000
+
+
+def test_bad_inputs_exit_2(cli, demo, tmp_path):
+    out, session = demo
+    res = str(tmp_path / "r.h5")
+    junk = tmp_path / "junk.h5"
+    junk.write_text("not hdf5")
+    assert "session" in _one_line_error(cli("process", str(junk), "-o", res))
+    assert "no such file" in _one_line_error(cli("process", str(tmp_path / "nope.h5"), "-o", res))
+    err = _one_line_error(cli("process", str(session), "-o", res, "--triggers", "2:9"))
+    assert "out of range" in err and "0..2" in err
+    assert "rig7" in _one_line_error(cli("process", str(session), "-o", res, "--rig", "rig7"))
+    # A session without calibration: say how to give one; --calibration FILE then works.
+    nocal = tmp_path / "nocal.h5"
+    shutil.copy(session, nocal)
+    with h5py.File(nocal, "r+") as f:
+        f["calibration"].attrs["present"] = 0
+    err = _one_line_error(cli("process", str(nocal), "-o", res, "--rig", "rig0", "--triggers", "0"))
+    assert "--calibration" in err and "calibration" in err
+    r = cli("process", str(nocal), "-o", res, "--rig", "rig0", "--triggers", "0",
+            "--calibration", str(out / "calibration.json"), timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "rig0" in r.stdout and "leaves" in r.stdout
+    assert not (tmp_path / "r.h5.tmp").exists()
