@@ -84,9 +84,7 @@ def test_sd_notify_ready_status_watchdog_then_sigterm_stopping(tmp_path):
         assert p.returncode == 0, err
         assert not (tmp_path / "rigd.sock").exists()  # removed on the way out
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate(timeout=10)
+        _reap(p)
         ns.close()
 
 
@@ -120,6 +118,13 @@ d = Daemon(tr.cfg, device_factory=tr.factory)
 signal.signal(signal.SIGTERM, lambda *a: d.request_stop())
 sys.exit(d.run())
 """
+
+
+def _reap(p: subprocess.Popen) -> None:
+    """A daemon subprocess a test is done with: killed if still running, its pipes drained."""
+    if p.poll() is None:
+        p.kill()
+        p.communicate(timeout=10)
 
 
 def _spawn_trolley_daemon(tmp: Path):
@@ -171,9 +176,7 @@ def test_cli_against_running_daemon_and_second_start_refused(tmp_path, cli):
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=30) == 0
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate(timeout=10)
+        _reap(p)
 
 
 def test_sigkill_leaves_readable_session(tmp_path):
@@ -185,8 +188,7 @@ def test_sigkill_leaves_readable_session(tmp_path):
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=10)
     finally:
-        if p.poll() is None:
-            p.kill()
+        _reap(p)
     assert path.endswith(".partial") and Path(path).exists()
     with open_session(path) as s:
         n = s.n_triggers
@@ -208,9 +210,7 @@ def test_sigterm_mid_scan_finishes_the_trigger_and_closes_the_session(tmp_path, 
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=30) == 0
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate(timeout=10)
+        _reap(p)
     final = Path(partial.removesuffix(".partial"))
     assert final.exists() and not Path(partial).exists()  # renamed on a clean close
     r = cli("session", "check", str(final))
