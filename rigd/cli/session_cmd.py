@@ -37,9 +37,7 @@ def summary(path: Path) -> dict:
             calibration=(r.file["calibration"].attrs.get("id", "") or None) if r.calibration else None,
         )
         if r.depthcam is not None:
-            st = r.depthcam.status
-            out["depthcam"] = {"frames": int(st.size), "ok": int((st == 0).sum()),
-                               "missing": int((st == 2).sum())}
+            out["depthcam"] = r.depthcam.counts()
         levels: dict[str, int] = {}
         for e in r.event_list():
             levels[e["level"]] = levels.get(e["level"], 0) + 1

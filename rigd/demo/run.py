@@ -159,15 +159,12 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
 
 def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, problems: list[str]) -> DemoSummary:
     from rigd.session import open_session
-    from rigd.session.layout import STATUS_NAMES
 
     with open_session(session) as r:
         n = r.n_triggers
-        rigs = {name: _count(r.rig(name).status, STATUS_NAMES) for name in bank.rig_names}
-        depth = _count(r.depthcam.status, STATUS_NAMES) if r.depthcam is not None else None
-        plants = [{"plant_id": _text(p["plant_id"]), "rig": _text(p["rig"]),
-                   "first_trigger": int(p["first_trigger"]), "last_trigger": int(p["last_trigger"]),
-                   "decode_count": int(p["decode_count"])} for p in r.plants]
+        rigs = {name: r.rig(name).counts() for name in bank.rig_names}
+        depth = r.depthcam.counts() if r.depthcam is not None else None
+        plants = r.plant_list()
         plants.sort(key=lambda p: p["first_trigger"])
         events: dict[str, int] = {}
         for e in r.event_list():
@@ -177,14 +174,3 @@ def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, probl
                        plants_truth=bank.plants_seen(n), events=events, positions_mm=positions,
                        scan_s=scan_s, render_s=render_s, problems=problems)
 
-
-def _text(v: Any) -> str:
-    return v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v)
-
-
-def _count(status, names: dict[int, str]) -> dict[str, int]:
-    c = {"ok": 0, "late": 0, "missing": 0, "corrupt": 0}
-    for code in status:
-        key = names.get(int(code), f"code{int(code)}")
-        c[key] = c.get(key, 0) + 1
-    return c

@@ -241,11 +241,15 @@ class RigReader:
         return self._col("flash_fired").astype(bool)
 
     def counts(self) -> dict[str, int]:
-        st = self.status
-        out = {"frames": int(st.size)}
-        for name, code in L.STATUS_CODES.items():
-            out[name] = int(np.count_nonzero(st == code))
-        return out
+        return status_counts(self.status)
+
+
+def status_counts(st: np.ndarray) -> dict[str, int]:
+    """``{"frames": N, "ok": …, "late": …, "missing": …, "corrupt": …, "dropped": …}`` of a status column."""
+    out = {"frames": int(st.size)}
+    for name, code in L.STATUS_CODES.items():
+        out[name] = int(np.count_nonzero(st == code))
+    return out
 
 
 class DepthReader:
@@ -275,6 +279,9 @@ class DepthReader:
     @property
     def frame_id(self):
         return self._ds["frame_id"][: self._s.n_triggers]
+
+    def counts(self) -> dict[str, int]:
+        return status_counts(self.status)
 
 
 class SessionReader:
@@ -370,6 +377,12 @@ class SessionReader:
         return [dict(t_utc_ns=int(e["t_utc_ns"]), t_monotonic_ns=int(e["t_monotonic_ns"]),
                      level=L.LEVEL_NAMES.get(int(e["level"]), "?"), source=_text(e["source"]),
                      message=_text(e["message"])) for e in self.events]
+
+    def plant_list(self) -> list[dict]:
+        """Used plant rows as dicts with text fields decoded, in slot order."""
+        return [dict(slot=int(p["slot"]), plant_id=_text(p["plant_id"]), rig=_text(p["rig"]),
+                     first_trigger=int(p["first_trigger"]), last_trigger=int(p["last_trigger"]),
+                     decode_count=int(p["decode_count"]), quality=float(p["quality"])) for p in self.plants]
 
     @property
     def plants(self) -> np.ndarray:
