@@ -31,7 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rigd.daemon.client import Client  # noqa: E402
-from rigd.daemon.service import Daemon  # noqa: E402
 from rigd.demo.bank import FrameBank  # noqa: E402
 from rigd.demo.trolley import FakeTrolley  # noqa: E402
 from rigd.session import open_session  # noqa: E402
@@ -41,11 +40,10 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
     workdir.mkdir(parents=True, exist_ok=True)
     trolley = FakeTrolley(bank, workdir, depthcam=True, queue_size=queue_size,
                           trigger={"mode": "time", "interval_s": interval_s}).start()
-    daemon = Daemon(trolley.cfg, device_factory=trolley.factory, session_dir=workdir / "sessions",
-                    socket_path=workdir / "rigd.sock", qr=True)
+    daemon = trolley.daemon(qr=True)
     try:
         daemon.start()
-        c = Client(workdir / "rigd.sock", timeout_s=60)
+        c = Client(trolley.cfg.control.socket, timeout_s=60)
         c.call("scan.start", row="BENCH", operator="bench")
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:

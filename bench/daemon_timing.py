@@ -21,10 +21,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import multiprocessing as mp  # noqa: E402
 
-from daemon_trolley import Trolley, build, config_dict, wait_until  # noqa: E402
+from daemon_trolley import build, config_dict, wait_until  # noqa: E402
 from drivers.colour.fake import FakeCaptureFactory  # noqa: E402
 from rigd.config import parse_config  # noqa: E402
-from rigd.daemon.service import Daemon  # noqa: E402
+from rigd.demo.trolley import FakeTrolley  # noqa: E402
 
 
 def _serve_fakes(conn) -> None:
@@ -54,7 +54,8 @@ def _external_trolley(tmp: Path, interval: float, clock: str = "host"):
     port, ports = parent.recv()
     cfg = parse_config(config_dict(tmp, port, [_Ports(*p) for p in ports], interval_s=interval,
                                    frame_deadline_s=1.0, time_clock=clock))
-    tr = Trolley(None, [], [FakeCaptureFactory(rig=i) for i in range(4)], None, cfg, tmp)
+    # The controller and ToF fakes live in the child; only the colour cameras are in this process.
+    tr = FakeTrolley(None, tmp, depthcam=False, cfg=cfg, colours=[FakeCaptureFactory(rig=i) for i in range(4)])
 
     def stop():
         parent.send("stop")
@@ -72,7 +73,7 @@ def run(n: int, interval: float, qr: bool, switch: float, in_process: bool, qr_t
             stop_fakes = tr.stop
         else:
             tr, stop_fakes = _external_trolley(Path(tmp), interval, clock)
-        d = Daemon(tr.cfg, device_factory=tr.factory, socket_path=False, qr=qr, qr_in_process=qr_thread)
+        d = tr.daemon(socket_path=False, qr=qr, qr_in_process=qr_thread)
         d.start()
         try:
             d.scan_start(row="BENCH")

@@ -12,7 +12,6 @@ import pytest
 from daemon_trolley import TICKS_PER_MM, build, wait_until
 from drivers import tagging
 from rigd.daemon.client import Client, ClientError
-from rigd.daemon.service import Daemon
 from rigd.session import open_session
 
 RIGS = ["rig0", "rig1", "rig2", "rig3"]
@@ -25,7 +24,7 @@ def make(tmp_path):
     def _make(daemon_kw=None, **trolley_kw):
         tr = build(tmp_path, **trolley_kw)
         kw = {"qr": False, **(daemon_kw or {})}  # the QR worker process only where a test looks at plants
-        d = Daemon(tr.cfg, device_factory=tr.factory, **kw)
+        d = tr.daemon(**kw)
         made.append((tr, d))
         d.start()
         return tr, d, Client(tr.cfg.control.socket, timeout_s=30)

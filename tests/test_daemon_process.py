@@ -111,10 +111,9 @@ DAEMON_SCRIPT = """
 import sys, signal
 from pathlib import Path
 import daemon_trolley as T
-from rigd.daemon.service import Daemon
 tmp = Path(sys.argv[1])
 tr = T.build(tmp, interval_s=0.1, frame_deadline_s=1.5)
-d = Daemon(tr.cfg, device_factory=tr.factory)
+d = tr.daemon()
 signal.signal(signal.SIGTERM, lambda *a: d.request_stop())
 sys.exit(d.run())
 """

@@ -43,17 +43,15 @@ def test_demo_cli_json(cli, tmp_path):
 
 def test_calibration_in_force_is_copied_into_the_session_and_a_bad_one_refused(tmp_path):
     from rigd.daemon.client import Client, ClientError
-    from rigd.daemon.service import Daemon
     from rigd.demo.bank import FrameBank
     from rigd.demo.trolley import FakeTrolley
 
     bank = FrameBank(4, 2, depthcam=False, n_plants=1)
     trolley = FakeTrolley(bank, tmp_path, depthcam=False).start()
     try:
-        d = Daemon(trolley.cfg, device_factory=trolley.factory, session_dir=tmp_path / "s",
-                   socket_path=tmp_path / "sock", qr=False)
+        d = trolley.daemon(qr=False)
         d.start()
-        c = Client(tmp_path / "sock", timeout_s=30)
+        c = Client(trolley.cfg.control.socket, timeout_s=30)
         c.call("scan.start", row="CAL", max_triggers=2)
         assert d.sm.wait_for({d.sm.state.__class__.IDLE}, 30)
         session = d.status()["last_scan"]["session"]

@@ -86,7 +86,6 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
              depthcam: bool = True, row: str = "DEMO-R1", preview: bool = True,
              timeout_s: float | None = None, quiet: bool = False) -> DemoSummary:
     from rigd.daemon.client import Client
-    from rigd.daemon.service import Daemon
     from rigd.demo.bank import FrameBank
     from rigd.demo.trolley import FakeTrolley
 
@@ -110,12 +109,11 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
     render_s = time.monotonic() - t0
 
     trolley = FakeTrolley(bank, out, speed_mm_s=speed_mm_s, depthcam=depthcam).start()
-    daemon = Daemon(trolley.cfg, device_factory=trolley.factory, session_dir=out / "sessions",
-                    socket_path=out / "rigd.sock")
+    daemon = trolley.daemon()
     problems: list[str] = []
     try:
         daemon.start()
-        client = Client(out / "rigd.sock", timeout_s=60.0)
+        client = Client(trolley.cfg.control.socket, timeout_s=60.0)
         t_scan = time.monotonic()
         # The daemon stops the scan by itself after exactly `triggers` triggers.
         started = client.call("scan.start", row=row, operator="demo", note=f"simulated row, seed {seed}",

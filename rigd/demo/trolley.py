@@ -20,6 +20,7 @@ from drivers.o3d201.fake import FakeO3D201
 from drivers.trigger.fake import FakeController
 from rigd.config import TrolleyConfig, parse_config
 from rigd.daemon.rigs import DeviceSpec, default_factory
+from rigd.daemon.service import Daemon
 from rigd.demo.bank import FrameBank
 from rigd.sim.params import TrolleyParams
 
@@ -108,6 +109,10 @@ class FakeTrolley:
                                             overrides=self.overrides),
                                 source="fake trolley")
         return self
+
+    def daemon(self, **kw: Any) -> Daemon:
+        """The real daemon wired to this trolley (sessions and socket as the config says, in workdir)."""
+        return Daemon(self.cfg, device_factory=self.factory, **kw)
 
     def factory(self, spec: DeviceSpec) -> Any:
         """Real drivers; the colour cameras and the depth camera get the fakes' endpoints."""
