@@ -17,7 +17,6 @@ with nothing to send waits up to the host's timeout, then raises
 
 from __future__ import annotations
 
-import errno
 import struct
 import threading
 import time
@@ -32,29 +31,14 @@ import usb.core
 
 from drivers import tagging
 from drivers.depthcam import protocol as P
+from drivers.depthcam.fixture import load_recording
+from drivers.depthcam.usb_errors import no_device_error, pipe_error, timeout_error
 
 RGB_SHAPE = (960, 1280, 3)
 DEPTH_SHAPE = (235, 237)
 Source = Callable[[int], tuple[np.ndarray, np.ndarray]]
 
-# libusb error codes (what the real backend puts in backend_error_code)
-LIBUSB_ERROR_IO = -1
-LIBUSB_ERROR_NO_DEVICE = -4
-LIBUSB_ERROR_TIMEOUT = -7
-LIBUSB_ERROR_PIPE = -9
 ZERO_TIMEOUT_CAP_S = 30.0  # libusb treats timeout 0 as "forever"; the fake caps it so nothing hangs
-
-
-def no_device_error() -> usb.core.USBError:
-    return usb.core.USBError("No such device (it may have been disconnected)", LIBUSB_ERROR_NO_DEVICE, errno.ENODEV)
-
-
-def timeout_error() -> usb.core.USBTimeoutError:
-    return usb.core.USBTimeoutError("Operation timed out", LIBUSB_ERROR_TIMEOUT, errno.ETIMEDOUT)
-
-
-def pipe_error() -> usb.core.USBError:
-    return usb.core.USBError("Pipe error", LIBUSB_ERROR_PIPE, errno.EPIPE)
 
 
 @dataclass
@@ -154,8 +138,6 @@ class FakeDepthCamBackend(usb.backend.IBackend):
                            RGB_SHAPE[0], DEPTH_SHAPE[1], DEPTH_SHAPE[0], 600, 800, max_transfer)
         self._replay = None
         if fixture is not None:
-            from drivers.depthcam.record import load_recording
-
             self._replay = load_recording(fixture)
             d = self._replay.device
             self.vid, self.pid = d["idVendor"], d["idProduct"]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import select
 import socket
-import socketserver
 import struct
 import threading
 import time
@@ -20,13 +19,14 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from xmlrpc.server import SimpleXMLRPCRequestHandler, SimpleXMLRPCServer
 
 import numpy as np
 
 from drivers import tagging
 from drivers.clock import Clock
 from drivers.o3d201 import protocol as p
+from drivers.o3d201.fixture import load_fixture
+from drivers.o3d201.rpcserver import XmlRpcServer, serve_xmlrpc
 
 Source = Callable[[int], tuple[np.ndarray, np.ndarray]]
 
@@ -51,18 +51,6 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python d
 TRUNCATE_AT = 200
 
 
-class _Handler(SimpleXMLRPCRequestHandler):
-    rpc_paths = ("/RPC2",)
-
-    def log_message(self, *args) -> None:  # keep test output clean
-        pass
-
-
-class _RPCServer(socketserver.ThreadingMixIn, SimpleXMLRPCServer):
-    daemon_threads = True
-    allow_reuse_address = True
-
-
 class FakeO3D201:
     def __init__(self, source: Source | None = None, fixture: str | Path | None = None, host: str = "127.0.0.1",
                  xmlrpc_port: int = 0, data_port: int = 0, faults: Faults | None = None, clock: Clock | None = None,
@@ -71,8 +59,6 @@ class FakeO3D201:
         if source is not None and fixture is not None:
             raise ValueError("give source or fixture, not both")
         if fixture is not None:
-            from drivers.o3d201.record import load_fixture
-
             fx = load_fixture(fixture)
             source = fx.source
             firmware, device_type = fx.firmware or firmware, fx.device_type or device_type
@@ -116,7 +102,7 @@ class FakeO3D201:
         self.client_dropped = threading.Event()
         # servers
         self._stop = threading.Event()
-        self._rpc: _RPCServer | None = None
+        self._rpc: XmlRpcServer | None = None
         self._listener: socket.socket | None = None
         self._threads: list[threading.Thread] = []
         self._conns: set[socket.socket] = set()
@@ -127,9 +113,7 @@ class FakeO3D201:
     def start(self) -> FakeO3D201:
         """Bind and serve. After ``stop()``, ``start()`` again binds the same ports (camera back on the network)."""
         self._stop = threading.Event()
-        self._rpc = _RPCServer((self.host, self.xmlrpc_port), requestHandler=_Handler, allow_none=True,
-                               logRequests=False)
-        self._rpc.register_instance(_Dispatcher(self))
+        self._rpc = serve_xmlrpc(self.host, self.xmlrpc_port, _Dispatcher(self))
         self.xmlrpc_port = self._rpc.server_address[1]
         lst = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         lst.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -18,7 +18,7 @@ from drivers.errors import DeviceDisconnected, DeviceError, DeviceNotFound, Devi
 from drivers.o3d201 import protocol as p
 
 
-class _TimeoutTransport(xmlrpc.client.Transport):
+class TimeoutTransport(xmlrpc.client.Transport):
     """An xmlrpc Transport whose HTTP connection has a socket timeout."""
 
     def __init__(self, timeout_s: float):
@@ -49,7 +49,7 @@ class XmlRpcLink:
         self.timeout_s = timeout_s
         self.device = device
         self._lock = threading.Lock()
-        self._proxy = xmlrpc.client.ServerProxy(self.url, transport=_TimeoutTransport(timeout_s), allow_none=True)
+        self._proxy = xmlrpc.client.ServerProxy(self.url, transport=TimeoutTransport(timeout_s), allow_none=True)
 
     def call(self, method: str, *params) -> list:
         """Call and check the status; returns the reply array (status first)."""

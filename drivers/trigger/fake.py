@@ -5,7 +5,7 @@ a trolley's wheel encoder (``speed_mm_s`` × ``ticks_per_mm``, optional speed ji
 scheduled stops), fires ``TRIG`` lines in time or distance mode on its own µs clock, and
 confirms flashes per channel. With a :class:`~drivers.clock.VirtualClock` its time moves only
 when the test advances it, so trigger times and ticks are exact. It can also replay a
-recorded fixture (:mod:`drivers.trigger.record`). Fault knobs live in :class:`Faults` and
+recorded fixture (:mod:`drivers.trigger.replay`). Fault knobs live in :class:`Faults` and
 may be changed while it runs.
 """
 
@@ -29,6 +29,7 @@ from pathlib import Path
 from drivers.clock import REAL_CLOCK, Clock, VirtualClock
 from drivers.errors import ProtocolError
 from drivers.trigger import protocol as P
+from drivers.trigger.replay import Replay
 
 BOOT_US = 1_000_000  # controller clock at the fake's start (a real one counts from power-up)
 TX_BUFFER_MAX = 64 * 1024  # bytes the fake holds for a reader that is not reading; beyond: drop lines
@@ -115,10 +116,8 @@ class FakeController:
         self.link_path = Path(link_path) if link_path else None
         self.name = name
         self.port_path: str | None = None
-        self.replay = None
+        self.replay: Replay | None = None
         if fixture is not None:
-            from drivers.trigger.record import Replay
-
             self.replay = Replay.load(fixture)
         # Truth, for tests: every TRIG line the fake emitted, and the raw lines it received.
         self.sent_events: list[P.TrigEvent] = []
@@ -242,6 +241,16 @@ class FakeController:
         """Send an unsolicited ``EVT <code> <text>`` line now (e.g. ``P.V_ENCODER``, ``P.V_BOOT``)."""
         self._send("EVT", code, *text)
 
+    # --- the replay's interface (drivers.trigger.replay.ReplayHost) -------------------------------
+    def emit_trig(self, event: P.TrigEvent) -> None:
+        """Send ``event`` as a TRIG line now (its recorded sequence, time, ticks and flashes)."""
+        self.sent_events.append(event)  # truth first, as in _trigger
+        self._send("TRIG", event.trig_seq, event.t_us, event.ticks, event.flash_mask)
+
+    def schedule(self, lines: list[tuple[int, int]]) -> None:
+        """Replace the replay's pending lines: ``(t_us, recorded line index)``, in time order."""
+        self._scheduled = list(lines)
+
     def inject(self, raw: bytes) -> None:
         """Send raw bytes as they are (tests: a hand-made bad line)."""
         with self._lock:
@@ -280,7 +289,7 @@ class FakeController:
                 self._emit_due()
                 if isinstance(item, ProtocolError):
                     if not self._stalled():
-                        self._reply_err(None, P.E_TOOLONG, "toolong")
+                        self.reply_err(None, P.E_TOOLONG, "toolong")
                     continue
                 self.received.append(item)
                 self._handle(item)
@@ -310,7 +319,7 @@ class FakeController:
         if self.replay is not None:
             while self._scheduled and self._scheduled[0][0] <= now and self._master >= 0:
                 _, index = self._scheduled.pop(0)
-                self.replay._emit(self, index)
+                self.replay.emit(self, index)
             return
         missed = 0
         while self.armed and self._next_due is not None and self._next_due <= now and self._master >= 0:
@@ -365,81 +374,81 @@ class FakeController:
             seq = int(head) if head.isdigit() and int(head) < P.SEQ_MOD else None
             text = str(exc).split(" (")[0]
             code = P.E_CHECKSUM if "checksum mismatch" in text else (P.E_UNKNOWN if "unknown command" in text else P.E_SYNTAX)
-            self._reply_err(seq, code, P.ERROR_NAMES[code])
+            self.reply_err(seq, code, P.ERROR_NAMES[code])
             return
         if self.faults.slow_s:
             time.sleep(self.faults.slow_s)  # the fake's own latency, not a test's synchronisation
         if cmd.verb in self.faults.refuse:
-            self._reply_err(cmd.seq, self.faults.refuse_code, "refused by fault knob")
+            self.reply_err(cmd.seq, self.faults.refuse_code, "refused by fault knob")
             return
         if self.replay is not None:
             self.replay.answer(self, cmd)
             return
         getattr(self, "_cmd_" + cmd.verb.rstrip("?").lower())(cmd)
 
-    def _ok(self, cmd: P.Command, *args: object) -> None:
+    def reply_ok(self, cmd: P.Command, *args: object) -> None:
         self._send("OK", cmd.seq, *args)
 
-    def _reply_err(self, seq: int | None, code: int, text: str) -> None:
+    def reply_err(self, seq: int | None, code: int, text: str) -> None:
         self._send("ERR", "-" if seq is None else seq, code, text)
 
     def _cmd_id(self, cmd: P.Command) -> None:
-        self._ok(cmd, *P.encode_identity(self.identity))
+        self.reply_ok(cmd, *P.encode_identity(self.identity))
 
     def _cmd_ping(self, cmd: P.Command) -> None:
-        self._ok(cmd, self.now_us())
+        self.reply_ok(cmd, self.now_us())
 
     def _cmd_pos(self, cmd: P.Command) -> None:
         now = self.now_us()
-        self._ok(cmd, self.ticks_at_us(now), now)
+        self.reply_ok(cmd, self.ticks_at_us(now), now)
 
     def _cmd_mode(self, cmd: P.Command) -> None:
         kind, n = cmd.args
         limits = {"TIME": (1_000, 60_000_000), "DIST": (1, 1_000_000)}
         if kind not in limits:
-            return self._reply_err(cmd.seq, P.E_SYNTAX, "mode must be TIME or DIST")
+            return self.reply_err(cmd.seq, P.E_SYNTAX, "mode must be TIME or DIST")
         if not n.isdigit() or not limits[kind][0] <= int(n) <= limits[kind][1]:
-            return self._reply_err(cmd.seq, P.E_RANGE, f"interval must be {limits[kind][0]}..{limits[kind][1]}")
+            return self.reply_err(cmd.seq, P.E_RANGE, f"interval must be {limits[kind][0]}..{limits[kind][1]}")
         if self.armed:
-            return self._reply_err(cmd.seq, P.E_STATE, "disarm first")
+            return self.reply_err(cmd.seq, P.E_STATE, "disarm first")
         self.mode = (kind, int(n))
-        self._ok(cmd)
+        self.reply_ok(cmd)
 
     def _cmd_flash(self, cmd: P.Command) -> None:
         ch, us = cmd.args
         if not ch.isdigit() or int(ch) >= P.N_FLASHES:
-            return self._reply_err(cmd.seq, P.E_RANGE, f"channel must be 0..{P.N_FLASHES - 1}")
+            return self.reply_err(cmd.seq, P.E_RANGE, f"channel must be 0..{P.N_FLASHES - 1}")
         if not us.isdigit() or int(us) > 10_000:
-            return self._reply_err(cmd.seq, P.E_RANGE, "pulse must be 0..10000 us")
+            return self.reply_err(cmd.seq, P.E_RANGE, "pulse must be 0..10000 us")
         self.pulse_us[int(ch)] = int(us)
-        self._ok(cmd)
+        self.reply_ok(cmd)
 
     def _cmd_arm(self, cmd: P.Command) -> None:
         if self.mode is None:
-            return self._reply_err(cmd.seq, P.E_STATE, "no mode set")
+            return self.reply_err(cmd.seq, P.E_STATE, "no mode set")
         if not self.armed:
             self.armed = True
             self._arm_us = self.now_us()
             self._arm_ticks = self.ticks_at_us(self._arm_us)
             self._k = 1
             self._schedule_next()
-        self._ok(cmd)
+        self.reply_ok(cmd)
 
     def _cmd_disarm(self, cmd: P.Command) -> None:
         self.armed = False
         self._next_due = None
-        self._ok(cmd)
+        self.reply_ok(cmd)
 
     def _cmd_fire(self, cmd: P.Command) -> None:
         now = self.now_us()
-        self._ok(cmd, self.trig_seq)
+        self.reply_ok(cmd, self.trig_seq)
         self._trigger(now, self.ticks_at_us(now))
 
     def _cmd_reset(self, cmd: P.Command) -> None:
         self.mode, self.armed, self._next_due = None, False, None
         self.pulse_us = [500] * P.N_FLASHES
         self.trig_seq = 0
-        self._ok(cmd)
+        self.reply_ok(cmd)
 
     # --- output ----------------------------------------------------------------------------------
     def _send(self, verb: str, *args: object) -> None:
