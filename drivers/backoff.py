@@ -30,22 +30,28 @@ class Backoff:
         self._next = self.initial_s
 
 
-def retry(op: Callable[[], T], *, attempts: int, backoff: Backoff | None = None,
-          stop: threading.Event | None = None, retry_on: tuple[type[BaseException], ...] = (DeviceError,)) -> T:
-    """Call ``op`` up to ``attempts`` times, sleeping a backoff delay between failures.
+def retry(op: Callable[[], T], *, attempts: int | None, backoff: Backoff | None = None,
+          stop: threading.Event | None = None, retry_on: tuple[type[BaseException], ...] = (DeviceError,),
+          on_error: Callable[[BaseException], None] | None = None) -> T:
+    """Call ``op`` up to ``attempts`` times (None: until it succeeds or ``stop`` is set), sleeping a
+    backoff delay between failures; ``on_error(exc)`` sees each failure.
 
     Re-raises the last error when attempts run out or ``stop`` is set.
     """
     backoff = backoff or Backoff()
+    waiter = stop or threading.Event()
     last: BaseException | None = None
-    for i in range(attempts):
+    i = 0
+    while attempts is None or i < attempts:
+        i += 1
         try:
             return op()
         except retry_on as exc:  # noqa: PERF203 - clarity over micro-speed
             last = exc
-            if i == attempts - 1:
+            if on_error is not None:
+                on_error(exc)
+            if i == attempts:
                 break
-            waiter = stop or threading.Event()
             if waiter.wait(backoff.next_delay()):
                 break
     assert last is not None

@@ -39,15 +39,29 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_default=True)
 
 
+def _tcp_url(v: str) -> str:
+    """A device URL of the fake trolley's form (``tcp://HOST:PORT``; drivers.wire says what is valid)."""
+    from drivers.wire import parse_url
+
+    parse_url(v)
+    return v
+
+
 class ColourCameraConfig(_Model):
     """A V4L2 colour camera read through OpenCV."""
 
-    device: str = Field("/dev/video0", description="V4L2 device path or index")
+    device: str = Field("/dev/video0", description="V4L2 device path or index, or tcp://HOST:PORT for a "
+                                                    "frame server such as `rigd fake trolley`")
     width: int = Field(1280, gt=0)
     height: int = Field(480, gt=0)
     pixel_format: str = Field("YUYV", min_length=4, max_length=4, description="FourCC")
     exposure_us: int = Field(2000, gt=0, le=1_000_000)
     gain: float = Field(1.0, ge=0)
+
+    @field_validator("device")
+    @classmethod
+    def _stream_url_ok(cls, v: str) -> str:
+        return _tcp_url(v) if v.startswith("tcp:") else v
 
 
 class ToFConfig(_Model):
@@ -93,6 +107,8 @@ class DepthCamConfig(_Model):
     vid: int = Field(0x04B4, ge=0, le=0xFFFF)
     pid: int = Field(0x1003, ge=0, le=0xFFFF)
     serial: str | None = None
+    url: str | None = Field(None, description="tcp://HOST:PORT: the camera's USB forwarded from another "
+                                              "process (`rigd fake trolley`); unset = the local USB bus")
     # Grey level -> mm mapping: depth_mm = offset_mm + level * mm_per_level (a calibrated value).
     depth_offset_mm: float = 600.0
     depth_mm_per_level: float = Field(0.78125, gt=0)
@@ -107,6 +123,11 @@ class DepthCamConfig(_Model):
             except ValueError:
                 raise ValueError("is not a USB id (write 0x04b4 or 1204)") from None
         return v
+
+    @field_validator("url")
+    @classmethod
+    def _url_ok(cls, v: str | None) -> str | None:
+        return _tcp_url(v) if v is not None else v
 
 
 class ControllerConfig(_Model):

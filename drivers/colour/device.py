@@ -21,14 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from drivers.backoff import Backoff, retry
 from drivers.errors import DeviceDisconnected, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
+from drivers import wire
 from drivers.base import DeviceContext
 from drivers.frames import ColourFrame, Identity
 
 # OpenCV constants (same values as cv2.*; kept here so the fake path needs no cv2 import)
 CAP_V4L2 = 200
 CAP_IMAGES = 2000
+CAP_STREAM = -2  # not OpenCV's: a ``tcp://`` frame server (drivers.colour.stream)
 PROP_FRAME_WIDTH = 3
 PROP_FRAME_HEIGHT = 4
 PROP_FOURCC = 6
@@ -58,6 +59,8 @@ def classify_device(device: int | str) -> tuple[int | str, int]:
     if isinstance(device, int):
         return device, CAP_V4L2
     s = str(device)
+    if wire.is_url(s):
+        return s, CAP_STREAM
     if "%" in s:
         return s, CAP_IMAGES
     if s.isdigit():
@@ -141,6 +144,10 @@ class ColourCamera(DeviceContext):
     def _new_capture(self):
         if self.capture_factory is not None:
             return self.capture_factory(self._target, self._api)
+        if self._api == CAP_STREAM:
+            from drivers.colour.stream import socket_capture_factory
+
+            return socket_capture_factory(self._target, self._api)
         import cv2
 
         return cv2.VideoCapture(self._target, self._api)
@@ -159,6 +166,7 @@ class ColourCamera(DeviceContext):
                 except Exception:  # noqa: BLE001 - nothing more to release
                     pass
                 what = "image sequence (must start at index 0 or 1)" if self.is_image_sequence else \
+                    "frame server (is `rigd fake trolley` running at that address?)" if self._api == CAP_STREAM else \
                     "V4L2 device (is it plugged in, is /dev/videoN right, is the user in group 'video'?)"
                 raise DeviceNotFound(f"cannot open {self._target!r} as {what}", device=self.name)
             self._cap = cap
@@ -309,18 +317,15 @@ class ColourCamera(DeviceContext):
         return np.ascontiguousarray(img[..., ::-1])  # OpenCV hands BGR
 
     # --- reconnect / close -----------------------------------------------------------------------
-    def reconnect(self, attempts: int = 5, backoff: Backoff | None = None,
-                  stop: threading.Event | None = None) -> None:
+    def _reopen(self) -> Callable[[], None]:
         was_armed = self._armed
-        self.close()
 
         def attempt() -> None:
             self.open()
             if was_armed:
                 self.arm()
 
-        retry(attempt, attempts=attempts, backoff=backoff or Backoff(initial_s=0.05, max_s=1.0), stop=stop,
-              retry_on=(DeviceError,))
+        return attempt
 
     def _release(self) -> None:
         cap, self._cap = self._cap, None

@@ -183,6 +183,18 @@ class FakeCaptureFactory:
         self.opens: list[FakeColourCapture] = []
         self.fail_opens = fail_opens  # the next N opens fail (device not there yet)
 
+    # In process, nothing to serve: start/stop exist so every fake plugs in the same way
+    # (``drivers.contract.FakeEndpoint``); ``drivers.colour.stream.CaptureServer`` serves it on a socket.
+    def start(self) -> FakeCaptureFactory:
+        return self
+
+    def stop(self) -> None:
+        pass
+
+    def endpoint(self) -> dict[str, object]:
+        """``ColourCamera`` keyword arguments that put this fake behind it (in process)."""
+        return {"capture_factory": self}
+
     @property
     def last(self) -> FakeColourCapture | None:
         return self.opens[-1] if self.opens else None

@@ -16,7 +16,8 @@ import numpy as np
 import usb.core
 import usb.util
 
-from drivers.backoff import Backoff, retry
+from collections.abc import Callable
+
 from drivers.depthcam import protocol as P
 from drivers.errors import (DeviceDisconnected, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
                             ProtocolError)
@@ -46,8 +47,15 @@ class DepthCamera(DeviceContext):
     def __init__(self, vid: int = P.DEFAULT_VID, pid: int = P.DEFAULT_PID, serial: str | None = None,
                  backend=None, depth_offset_mm: float = 600.0, depth_mm_per_level: float = 0.78125,
                  timeout_s: float = 2.0, name: str = "depthcam", *, trigger_mode: str = "free",
-                 transfer_size: int = P.DEFAULT_TRANSFER):
+                 transfer_size: int = P.DEFAULT_TRANSFER, url: str | None = None):
         self.vid, self.pid, self.serial = vid, pid, serial
+        if url is not None and backend is None:
+            # The camera's USB forwarded from another process (``rigd fake trolley``): the pyusb
+            # code below runs unchanged on a backend that forwards each transfer.
+            from drivers.depthcam.remote import RemoteBackend
+
+            backend = RemoteBackend(url)
+        self.url = url
         self.backend = backend
         self.timeout_s = float(timeout_s)
         self.name = name
@@ -291,22 +299,16 @@ class DepthCamera(DeviceContext):
                           depth_mm=levels_to_mm(levels, self.depth_offset_mm, self.depth_mm_per_level),
                           frame_id=rgb.header.frame_id, t_device_us=depth.header.t_device_us, t_host_ns=t_host)
 
-    def reconnect(self, attempts: int = 5, backoff: Backoff | None = None,
-                  stop: threading.Event | None = None) -> None:
-        """Close and open again with bounded backoff; re-arms if it was armed. Raises the last error."""
+    def _reopen(self) -> Callable[[], None]:
+        """A reconnect re-arms the camera if it was armed."""
         was_armed = self._armed
-        self.close()
 
         def attempt() -> None:
             self.open()
             if was_armed:
-                try:
-                    self.arm()
-                except DeviceError:
-                    self.close()
-                    raise
+                self.arm()
 
-        retry(attempt, attempts=attempts, backoff=backoff or Backoff(initial_s=0.05, max_s=1.0), stop=stop)
+        return attempt
 
     def _dispose(self) -> None:
         dev, self._dev = self._dev, None

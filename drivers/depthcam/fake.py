@@ -160,6 +160,18 @@ class FakeDepthCamBackend(usb.backend.IBackend):
         self.control_log: list[tuple[str, int]] = []  # (request name, wValue), for tests and `rigd fake`
 
     # --- knobs ---------------------------------------------------------------------------------
+    # In process, nothing to serve: start/stop exist so every fake plugs in the same way
+    # (``drivers.contract.FakeEndpoint``); ``drivers.depthcam.remote.BackendServer`` serves it on a socket.
+    def start(self) -> FakeDepthCamBackend:
+        return self
+
+    def stop(self) -> None:
+        pass
+
+    def endpoint(self) -> dict[str, object]:
+        """``DepthCamera`` keyword arguments that put this fake behind it (in process)."""
+        return {"backend": self}
+
     def unplug(self) -> None:
         with self._cond:
             self._present = False

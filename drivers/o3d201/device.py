@@ -6,7 +6,8 @@ import socket
 import threading
 import time
 
-from drivers.backoff import Backoff, retry
+from collections.abc import Callable
+
 from drivers.errors import DeviceDisconnected, DeviceError, DeviceRefused, DeviceTimeout, ProtocolError
 from drivers.frames import Identity, ToFFrame
 from drivers.o3d201 import protocol as p
@@ -120,23 +121,18 @@ class O3D201Camera(DeviceContext):
             self._rpc = None
         self._posted = False
 
-    def reconnect(self) -> None:
-        """Close, then open with bounded backoff; re-applies settings and re-arms. Raises the last DeviceError."""
+    def _reopen(self) -> Callable[[], None]:
+        """A reconnect re-applies the settings and re-arms, as they were."""
         armed, configured = self._armed, self._configured
-        self.close()
 
         def attempt() -> None:
-            try:
-                self.open()
-                if configured:
-                    self._apply(self.settings)
-                if armed:
-                    self.arm()
-            except DeviceError:
-                self.close()
-                raise
+            self.open()
+            if configured:
+                self._apply(self.settings)
+            if armed:
+                self.arm()
 
-        retry(attempt, attempts=self.reconnect_attempts, backoff=Backoff(initial_s=0.05, max_s=1.0))
+        return attempt
 
     @property
     def is_open(self) -> bool:

@@ -157,6 +157,10 @@ class FakeO3D201:
             self.client = None
             self.working_mode = 0
 
+    def endpoint(self) -> dict[str, object]:
+        """``O3D201Camera`` keyword arguments that reach this camera (``drivers.contract.FakeEndpoint``)."""
+        return {"host": self.host, "xmlrpc_port": self.xmlrpc_port, "data_port": self.data_port}
+
     def __enter__(self) -> FakeO3D201:
         return self.start()
 

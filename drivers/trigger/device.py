@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from drivers.backoff import Backoff, retry
+from collections.abc import Callable
+
 from drivers.errors import DeviceError, ProtocolError
 from drivers.frames import Identity, TriggerEvent
 from drivers.trigger import protocol as P
@@ -53,22 +54,23 @@ class TriggerController(DeviceContext):
     def is_open(self) -> bool:
         return self._t is not None and self._t.is_open
 
-    def reconnect(self, attempts: int = 5, backoff: Backoff | None = None) -> None:
-        """Close, then open again with bounded backoff; re-applies mode and flash settings (not ARM).
+    def _reopen(self) -> Callable[[], None]:
+        """A reconnect re-applies mode and flash settings (not ARM)."""
+        saved = dict(self._settings)
 
-        Raises the last :class:`DeviceError` when every attempt failed.
-        """
-        self.close()
-        retry(self.open, attempts=attempts, backoff=backoff or Backoff(initial_s=0.05, max_s=1.0))
-        saved, self._settings = self._settings, {}
-        for key, value in saved.items():
-            if key == "mode":
-                kind, n = value  # type: ignore[misc]
-                self._request("MODE", kind, n)
-            elif key.startswith("flash"):
-                ch, us = value  # type: ignore[misc]
-                self._request("FLASH", ch, us)
-            self._settings[key] = value
+        def attempt() -> None:
+            self.open()
+            self._settings = {}
+            for key, value in saved.items():
+                if key == "mode":
+                    kind, n = value  # type: ignore[misc]
+                    self._request("MODE", kind, n)
+                elif key.startswith("flash"):
+                    ch, us = value  # type: ignore[misc]
+                    self._request("FLASH", ch, us)
+                self._settings[key] = value
+
+        return attempt
 
     # --- commands --------------------------------------------------------------------------------
     def _transport(self) -> SerialTransport:

@@ -164,6 +164,11 @@ class FakeController:
         if self.link_path is not None and self.link_path.is_symlink():
             self.link_path.unlink(missing_ok=True)
 
+    def endpoint(self) -> dict[str, object]:
+        """``TriggerController`` keyword arguments that reach this controller (``drivers.contract.FakeEndpoint``):
+        the stable link if there is one, else the pty."""
+        return {"port": str(self.link_path) if self.link_path is not None else self.port_path}
+
     def restart(self) -> str:
         """Power-cycle: stop, then start on a fresh pty (the link, if any, follows)."""
         self.stop()

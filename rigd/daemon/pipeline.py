@@ -30,8 +30,9 @@ from typing import Any
 
 from drivers.backoff import Backoff
 from drivers.clock import REAL_CLOCK, Clock
+from drivers.contract import Camera, reconnect
 from drivers.errors import DeviceError, DeviceTimeout, ProtocolError
-from rigd.daemon.rigs import DeviceSpec, bring_up, safe_close
+from rigd.daemon.rigs import DeviceSpec, bring_up
 from rigd.daemon.scheduler import Fired
 from rigd.daemon.stats import IntervalStats
 
@@ -63,7 +64,7 @@ class Result:
 class DeviceWorker:
     """One camera: a job queue, a grab thread, a background reconnect."""
 
-    def __init__(self, spec: DeviceSpec, device: Any, post: Callable[[Result], None], event: EventSink,
+    def __init__(self, spec: DeviceSpec, device: Camera, post: Callable[[Result], None], event: EventSink,
                  clock: Clock = REAL_CLOCK, reconnect_max_s: float = 10.0, queue_size: int = 4):
         self.spec, self.device, self.post, self.event, self.clock = spec, device, post, event, clock
         self.role = spec.role
@@ -170,22 +171,17 @@ class DeviceWorker:
         if not self._reconnecting.acquire(blocking=False):
             return
         try:
-            backoff = Backoff(initial_s=0.05, max_s=self.reconnect_max_s)
-            attempt = 0
-            while not self._stop.is_set():
-                attempt += 1
-                safe_close(self.device)
-                try:
-                    bring_up(self.spec, self.device)
-                except DeviceError as exc:
-                    self.last_error = str(exc)
-                    if self._stop.wait(backoff.next_delay()):
-                        return
-                    continue
-                self.counts["reconnects"] += 1
-                self.event("info", self.role, f"reconnected after {attempt} attempt(s)")
-                self.mark_up()
-                return
+            # The drivers' own reconnect template, with the daemon's bring-up (open, configure from
+            # the config, arm) as each attempt, until it works or the worker stops.
+            try:
+                attempts = reconnect(self.device, lambda: bring_up(self.spec, self.device), attempts=None,
+                                     backoff=Backoff(initial_s=0.05, max_s=self.reconnect_max_s), stop=self._stop,
+                                     on_error=lambda exc: setattr(self, "last_error", str(exc)))
+            except DeviceError:
+                return  # stopped while the device was still away
+            self.counts["reconnects"] += 1
+            self.event("info", self.role, f"reconnected after {attempts} attempt(s)")
+            self.mark_up()
         finally:
             self._reconnecting.release()
 
@@ -348,7 +344,7 @@ class QRWorker:
 class Pipeline:
     """Workers + assembler + record building for one set of devices (lives as long as the daemon)."""
 
-    def __init__(self, cameras: dict[str, tuple[DeviceSpec, Any]], rigs: list[Any], *, frame_deadline_s: float,
+    def __init__(self, cameras: dict[str, tuple[DeviceSpec, Camera]], rigs: list[Any], *, frame_deadline_s: float,
                  late_grace_s: float | None = None, reconnect_max_s: float = 10.0, ticks_per_mm: float = 1.0,
                  event: EventSink, submit: Callable[..., bool], qr: QRWorker | None = None,
                  qr_rig: str | None = None, clock: Clock = REAL_CLOCK):

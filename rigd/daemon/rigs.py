@@ -19,6 +19,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from drivers.contract import Device
 from rigd.config import TrolleyConfig
 
 
@@ -53,37 +54,39 @@ def device_specs(cfg: TrolleyConfig) -> list[DeviceSpec]:
     return specs
 
 
-def default_factory(spec: DeviceSpec, timeout_s: float | None = None, **extra: Any) -> Any:
+def default_factory(spec: DeviceSpec, timeout_s: float | None = None, **extra: Any) -> Device:
     """The real driver for ``spec`` (imports the driver package only when needed).
 
-    ``extra`` goes to the driver's constructor: ``capture_factory=`` for a colour camera,
-    ``backend=`` for the depth camera — how the demo and tests put fakes behind real drivers.
+    ``extra`` goes to the driver's constructor and wins over what the config says: pass a fake's
+    ``endpoint()`` (``drivers.contract.FakeEndpoint``) to point the real driver at that fake.
     """
     c = spec.config
     if spec.kind == "controller":
         from drivers.trigger import TriggerController
 
-        return TriggerController(c.port, baud=c.baud, timeout_s=timeout_s or c.timeout_s, name=spec.role, **extra)
+        return TriggerController(**{"port": c.port, "baud": c.baud, "timeout_s": timeout_s or c.timeout_s,
+                                    "name": spec.role, **extra})
     if spec.kind == "tof":
         from drivers.o3d201 import O3D201Camera
 
-        return O3D201Camera(c.host, xmlrpc_port=c.xmlrpc_port, data_port=c.data_port,
-                            timeout_s=timeout_s or c.timeout_s, name=spec.role, **extra)
+        return O3D201Camera(**{"host": c.host, "xmlrpc_port": c.xmlrpc_port, "data_port": c.data_port,
+                               "timeout_s": timeout_s or c.timeout_s, "name": spec.role, **extra})
     if spec.kind == "colour":
         from drivers.colour import ColourCamera
 
-        return ColourCamera(c.device, width=c.width, height=c.height, pixel_format=c.pixel_format,
-                            exposure_us=c.exposure_us, timeout_s=timeout_s or 1.0, name=spec.role, **extra)
+        return ColourCamera(**{"device": c.device, "width": c.width, "height": c.height,
+                               "pixel_format": c.pixel_format, "exposure_us": c.exposure_us,
+                               "timeout_s": timeout_s or 1.0, "name": spec.role, **extra})
     if spec.kind == "depthcam":
         from drivers.depthcam import DepthCamera
 
-        return DepthCamera(vid=c.vid, pid=c.pid, serial=c.serial, depth_offset_mm=c.depth_offset_mm,
-                           depth_mm_per_level=c.depth_mm_per_level, timeout_s=timeout_s or c.timeout_s,
-                           name=spec.role, **extra)
+        return DepthCamera(**{"vid": c.vid, "pid": c.pid, "serial": c.serial, "url": c.url,
+                              "depth_offset_mm": c.depth_offset_mm, "depth_mm_per_level": c.depth_mm_per_level,
+                              "timeout_s": timeout_s or c.timeout_s, "name": spec.role, **extra})
     raise ValueError(f"unknown device kind {spec.kind!r}")
 
 
-DeviceFactory = Callable[[DeviceSpec], Any]
+DeviceFactory = Callable[[DeviceSpec], Device]
 
 
 def build_devices(cfg: TrolleyConfig, factory: DeviceFactory | None = None,
@@ -94,7 +97,7 @@ def build_devices(cfg: TrolleyConfig, factory: DeviceFactory | None = None,
     return {s.role: (s, devices[s.role] if s.role in devices else factory(s)) for s in device_specs(cfg)}
 
 
-def bring_up(spec: DeviceSpec, dev: Any) -> None:
+def bring_up(spec: DeviceSpec, dev: Device) -> None:
     """open → configure → arm, the sequence used at scan start and after a reconnect."""
     dev.open()
     if spec.settings:

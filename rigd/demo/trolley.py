@@ -32,8 +32,10 @@ TOF_CHANNELS = [(0, 0), (1, 0), (2, 0), (0, 1)]
 def config_dict(workdir: Path, controller_port: str, tofs: list[Any], *, heights: list[float] | None = None,
                 trigger: dict[str, Any] | None = None, depthcam: bool = True, queue_size: int = 64,
                 calibration: Path | None = None, tof_timeout_s: float = 2.0,
-                overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """A trolley config pointing at fakes: ``tofs`` need ``xmlrpc_port``/``data_port``.
+                overrides: dict[str, Any] | None = None, colour_devices: list[str] | None = None,
+                depthcam_url: str | None = None) -> dict[str, Any]:
+    """A trolley config pointing at fakes: ``tofs`` need ``xmlrpc_port``/``data_port``; ``colour_devices``
+    and ``depthcam_url`` are the served colour cameras' and depth camera's ``tcp://`` URLs, if served.
 
     ``overrides`` is merged section by section (e.g. ``{"capture": {"frame_deadline_s": 0.5}}``).
     """
@@ -43,7 +45,7 @@ def config_dict(workdir: Path, controller_port: str, tofs: list[Any], *, heights
         freq, slot = TOF_CHANNELS[i % len(TOF_CHANNELS)]
         rigs.append({
             "name": f"rig{i}", "height_cm": h,
-            "colour": {"device": f"/dev/video{2 * i}"},
+            "colour": {"device": colour_devices[i] if colour_devices else f"/dev/video{2 * i}"},
             "tof": {"host": "127.0.0.1", "xmlrpc_port": tof.xmlrpc_port, "data_port": tof.data_port,
                     "modulation_frequency": freq, "exposure_slot": slot, "timeout_s": tof_timeout_s},
             "flash": {"channel": i, "pulse_us": 500},
@@ -60,7 +62,7 @@ def config_dict(workdir: Path, controller_port: str, tofs: list[Any], *, heights
     if calibration is not None:
         d["calibration"] = str(calibration)
     if depthcam:
-        d["depthcam"] = {"timeout_s": 2.0}
+        d["depthcam"] = {"timeout_s": 2.0, **({"url": depthcam_url} if depthcam_url else {})}
     for section, values in (overrides or {}).items():
         if isinstance(values, dict) and isinstance(d.get(section), dict):
             d[section] = {**d[section], **values}
@@ -88,6 +90,11 @@ class FakeTrolley:
     colours: list[FakeCaptureFactory] = field(default_factory=list)
     depth: FakeDepthCamBackend | None = None
     cfg: TrolleyConfig | None = None
+    # True: the colour and depth cameras are served on loopback sockets too (drivers.colour.stream,
+    # drivers.depthcam.remote), so the config alone reaches every fake, from any process
+    # (`rigd fake trolley`). False: they are plugged into the drivers in process.
+    serve: bool = False
+    servers: list[Any] = field(default_factory=list)
 
     def start(self) -> "FakeTrolley":
         bank = self.bank
@@ -99,6 +106,16 @@ class FakeTrolley:
                         for i in range(n)]
         if self.depthcam:
             self.depth = FakeDepthCamBackend(source=bank.depth_source()) if bank else FakeDepthCamBackend()
+        colour_urls, depth_url = None, None
+        if self.serve:
+            from drivers.colour.stream import CaptureServer
+            from drivers.depthcam.remote import BackendServer
+
+            self.servers = [CaptureServer(c, name=f"fake-colour{i}").start() for i, c in enumerate(self.colours)]
+            colour_urls = [s.url for s in self.servers]
+            if self.depth is not None:
+                self.servers.append(BackendServer(self.depth, name="fake-depthcam").start())
+                depth_url = self.servers[-1].url
         if self.calibration is None and bank is not None:
             self.workdir.mkdir(parents=True, exist_ok=True)
             self.calibration = truth_calibration(bank.trolley).save(self.workdir / "calibration.json")
@@ -106,7 +123,8 @@ class FakeTrolley:
         self.cfg = parse_config(config_dict(self.workdir, port, self.tofs, heights=heights, trigger=self.trigger,
                                             depthcam=self.depthcam, queue_size=self.queue_size,
                                             calibration=self.calibration, tof_timeout_s=self.tof_timeout_s,
-                                            overrides=self.overrides),
+                                            overrides=self.overrides, colour_devices=colour_urls,
+                                            depthcam_url=depth_url),
                                 source="fake trolley")
         return self
 
@@ -115,14 +133,17 @@ class FakeTrolley:
         return Daemon(self.cfg, device_factory=self.factory, **kw)
 
     def factory(self, spec: DeviceSpec) -> Any:
-        """Real drivers; the colour cameras and the depth camera get the fakes' endpoints."""
-        if spec.kind == "colour":
-            return default_factory(spec, capture_factory=self.colours[spec.rig_index])
-        if spec.kind == "depthcam":
-            return default_factory(spec, backend=self.depth)
+        """Real drivers, as the config says; in process, the colour and depth cameras get the fakes
+        plugged in (``fake.endpoint()``, the one plug-in point every fake has)."""
+        if not self.serve and spec.kind == "colour":
+            return default_factory(spec, **self.colours[spec.rig_index].endpoint())
+        if not self.serve and spec.kind == "depthcam":
+            return default_factory(spec, **self.depth.endpoint())
         return default_factory(spec)
 
     def stop(self) -> None:
+        for s in self.servers:
+            s.stop()
         for f in self.tofs:
             f.stop()
         if self.controller is not None:
