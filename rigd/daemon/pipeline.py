@@ -199,14 +199,54 @@ class _Pending:
     results: dict[str, Result] = field(default_factory=dict)
 
 
+class DeadlineBook:
+    """The deadline logic, pure (no threads, no clock of its own): triggers waiting for their frames.
+
+    A result for a trigger still pending is kept — ``ok`` turns ``late`` when its frame time is past
+    the trigger's soft deadline; a result for a trigger already finalised is refused (the caller
+    discards it). :meth:`take_ready` hands out, in index order, the triggers that have every
+    expected result or whose hard deadline has passed at ``now_ns`` (absent results = missing).
+    """
+
+    def __init__(self) -> None:
+        self._pending: dict[int, _Pending] = {}
+        self._order: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def add(self, p: _Pending) -> None:
+        self._pending[p.index] = p
+        self._order.append(p.index)
+
+    def post(self, r: Result) -> bool:
+        p = self._pending.get(r.index)
+        if p is None:
+            return False
+        if r.status == "ok" and r.t_ns > p.soft_ns:
+            r.status = "late"
+        p.results[r.role] = r
+        return True
+
+    def take_ready(self, now_ns: int) -> list[_Pending]:
+        ready: list[_Pending] = []
+        while self._order:
+            p = self._pending[self._order[0]]
+            if not (p.expect <= p.results.keys() or now_ns >= p.hard_ns):
+                break  # later triggers wait for this one: records go out in index order
+            self._order.pop(0)
+            del self._pending[p.index]
+            ready.append(p)
+        return ready
+
+
 class Assembler:
-    """Collects per-device results per trigger; finalises triggers in index order."""
+    """Collects per-device results per trigger (a :class:`DeadlineBook`); finalises triggers in index
+    order on its own thread, or on the caller's with :meth:`poll` (tests, on a virtual clock)."""
 
     def __init__(self, finalise: Callable[[_Pending], None], event: EventSink, clock: Clock = REAL_CLOCK):
         self.finalise, self.event, self.clock = finalise, event, clock
-        self._pending: dict[int, _Pending] = {}
-        self._order: list[int] = []
-        self._done_upto = -1
+        self._book = DeadlineBook()
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -219,34 +259,28 @@ class Assembler:
 
     def add(self, p: _Pending) -> None:
         with self._cond:
-            self._pending[p.index] = p
-            self._order.append(p.index)
+            self._book.add(p)
             self._cond.notify_all()
 
     def post(self, r: Result) -> None:
         with self._cond:
-            p = self._pending.get(r.index)
-            if p is None:
-                self.discarded += 1
-                late = True
-            else:
-                if r.status == "ok" and r.t_ns > p.soft_ns:
-                    r.status = "late"
-                p.results[r.role] = r
-                late = False
+            kept = self._book.post(r)
+            if kept:
                 self._cond.notify_all()
-        if late:
+            else:
+                self.discarded += 1
+        if not kept:
             self.event("warning", r.role, f"frame of trigger {r.index} arrived after its deadline; discarded")
 
     def pending(self) -> int:
         with self._cond:
-            return len(self._order)
+            return len(self._book)
 
     def drain(self, timeout_s: float) -> bool:
         """Wait until everything added so far is finalised."""
         end = time.monotonic() + timeout_s
         with self._cond:
-            while self._order:
+            while len(self._book):
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
@@ -260,32 +294,29 @@ class Assembler:
         if self._thread:
             self._thread.join(timeout_s)
 
-    def _run(self) -> None:
-        while True:
-            ready: list[_Pending] = []
-            with self._cond:
-                while self._order:
-                    p = self._pending[self._order[0]]
-                    now = self.clock.monotonic_ns()
-                    if p.expect <= p.results.keys() or now >= p.hard_ns:
-                        self._order.pop(0)
-                        del self._pending[p.index]
-                        ready.append(p)
-                    else:
-                        break
-                if not ready:
-                    if self._stop.is_set() and not self._order:
-                        return
-                    self._cond.wait(0.01 if self._order else 0.2)
-                    continue
-            for p in ready:
-                try:
-                    self.finalise(p)
-                except Exception:  # noqa: BLE001 - one bad trigger must not stop the scan
-                    log.exception("finalising trigger %d failed", p.index)
-                    self.event("error", "pipeline", f"trigger {p.index}: could not be assembled (bug; see log)")
+    def poll(self) -> int:
+        """Finalise every trigger that is ready at the clock's now; how many were."""
+        with self._cond:
+            ready = self._book.take_ready(self.clock.monotonic_ns())
+        for p in ready:
+            try:
+                self.finalise(p)
+            except Exception:  # noqa: BLE001 - one bad trigger must not stop the scan
+                log.exception("finalising trigger %d failed", p.index)
+                self.event("error", "pipeline", f"trigger {p.index}: could not be assembled (bug; see log)")
+        if ready:
             with self._cond:
                 self._cond.notify_all()
+        return len(ready)
+
+    def _run(self) -> None:
+        while True:
+            if self.poll():
+                continue
+            with self._cond:
+                if self._stop.is_set() and not len(self._book):
+                    return
+                self._cond.wait(0.01 if len(self._book) else 0.2)
 
 
 class QRWorker:
