@@ -1,4 +1,4 @@
-"""`rigd fake DEVICE`: run one fake device in the foreground until interrupted."""
+"""`rigd fake DEVICE`: run one fake device (or the whole trolley) in the foreground until interrupted."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ fake_app = typer.Typer(help="Serve a fake device on a real endpoint (loopback TC
 
 
 def register(app: typer.Typer) -> None:
-    from rigd.cli import dev_depthcam, dev_o3d201, dev_trigger
+    from rigd.cli import dev_depthcam, dev_o3d201, dev_trigger, fake_trolley
 
-    for mod in (dev_o3d201, dev_trigger, dev_depthcam):
+    for mod in (dev_o3d201, dev_trigger, dev_depthcam, fake_trolley):
         mod.register_fake(fake_app)
     app.add_typer(fake_app, name="fake")

@@ -95,6 +95,7 @@ class FakeTrolley:
     # (`rigd fake trolley`). False: they are plugged into the drivers in process.
     serve: bool = False
     servers: list[Any] = field(default_factory=list)
+    config_data: dict[str, Any] = field(default_factory=dict)  # what cfg was parsed from (TOML-able)
 
     def start(self) -> "FakeTrolley":
         bank = self.bank
@@ -120,12 +121,12 @@ class FakeTrolley:
             self.workdir.mkdir(parents=True, exist_ok=True)
             self.calibration = truth_calibration(bank.trolley).save(self.workdir / "calibration.json")
         heights = [r.height_cm for r in bank.trolley.rigs] if bank else None
-        self.cfg = parse_config(config_dict(self.workdir, port, self.tofs, heights=heights, trigger=self.trigger,
-                                            depthcam=self.depthcam, queue_size=self.queue_size,
-                                            calibration=self.calibration, tof_timeout_s=self.tof_timeout_s,
-                                            overrides=self.overrides, colour_devices=colour_urls,
-                                            depthcam_url=depth_url),
-                                source="fake trolley")
+        self.config_data = config_dict(self.workdir, port, self.tofs, heights=heights, trigger=self.trigger,
+                                        depthcam=self.depthcam, queue_size=self.queue_size,
+                                        calibration=self.calibration, tof_timeout_s=self.tof_timeout_s,
+                                        overrides=self.overrides, colour_devices=colour_urls,
+                                        depthcam_url=depth_url)
+        self.cfg = parse_config(self.config_data, source="fake trolley")
         return self
 
     def daemon(self, **kw: Any) -> Daemon:
