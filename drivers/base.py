@@ -34,6 +34,11 @@ class DeviceContext:
     def reconnect(self, attempts: int | None = None, backoff: Backoff | None = None,
                   stop: threading.Event | None = None) -> int:
         """Close, then open again with bounded backoff, restoring what the driver restores; the number
-        of attempts it took. Raises the last DeviceError when every attempt failed."""
-        return contract.reconnect(self, self._reopen(), backoff=backoff, stop=stop,  # type: ignore[arg-type]
-                                  attempts=self.reconnect_attempts if attempts is None else attempts)
+        of attempts it took. Raises the last DeviceError when every attempt failed; the next
+        reconnect then still restores the state from before the first one."""
+        steps = getattr(self, "_unfinished_reopen", None) or self._reopen()
+        self._unfinished_reopen = steps
+        n = contract.reconnect(self, steps, backoff=backoff, stop=stop,  # type: ignore[arg-type]
+                               attempts=self.reconnect_attempts if attempts is None else attempts)
+        self._unfinished_reopen = None
+        return n

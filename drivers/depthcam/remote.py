@@ -28,7 +28,7 @@ from drivers.errors import ProtocolError
 
 # IBackend methods forwarded as they are (arguments are ints, refs, or None)
 _PLAIN = ("get_parent", "get_device_descriptor", "get_configuration_descriptor", "get_interface_descriptor",
-          "get_endpoint_descriptor", "open_device", "close_device", "set_configuration", "get_configuration",
+          "get_endpoint_descriptor", "open_device", "set_configuration", "get_configuration",
           "set_interface_altsetting", "claim_interface", "release_interface", "clear_halt", "reset_device",
           "is_kernel_driver_active", "detach_kernel_driver", "attach_kernel_driver")
 _ERRORS = {"USBTimeoutError": usb.core.USBTimeoutError, "USBError": usb.core.USBError}
@@ -122,6 +122,12 @@ class RemoteBackend(usb.backend.IBackend):
         call.__name__ = name
         return call
 
+    def close_device(self, dev_handle):
+        try:
+            self._call("close_device", dev_handle)
+        except usb.core.USBError:
+            pass  # closing a handle of a device that is gone succeeds, as with libusb
+
     def enumerate_devices(self):
         try:
             refs = self._call("enumerate_devices")[0]
@@ -196,7 +202,7 @@ class _BackendSession:
             if name == "bulk_write":
                 handle, ep, intf, _, timeout = args
                 return {"value": be.bulk_write(handle, ep, intf, array.array("B", payload), timeout)}, b""
-            if name in _PLAIN:
+            if name in _PLAIN or name == "close_device":
                 value = getattr(be, name)(*args)
                 return {"value": _encode(value) if value is not None else None}, b""
             return {"raise": {"type": "NotImplementedError", "message": f"no such call {name!r}"}}, b""
@@ -221,6 +227,21 @@ class BackendServer(wire.Server):
         ids, lock = itertools.count(1), threading.Lock()
         super().__init__(lambda: _BackendSession(backend, refs, ids, lock), host, port, name)
         self.backend = backend
+        self._unplugged = False
 
     def endpoint(self) -> dict[str, Any]:
         return {"url": self.url}
+
+    # The server going away is the cable pulled: a fake that models unplugging is unplugged too,
+    # and plugged back in (a new device address, old handles dead) when the server comes back.
+    def start(self) -> BackendServer:
+        if self._unplugged and hasattr(self.backend, "replug"):
+            self.backend.replug()
+        self._unplugged = False
+        return super().start()
+
+    def stop(self) -> None:
+        super().stop()
+        if hasattr(self.backend, "unplug"):
+            self.backend.unplug()
+        self._unplugged = True
