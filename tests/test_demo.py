@@ -1,6 +1,7 @@
 """The embedded default: `rigd demo` scans a simulated row through the real daemon and drivers."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 
@@ -71,3 +72,17 @@ def test_calibration_in_force_is_copied_into_the_session_and_a_bad_one_refused(t
         d.stop()
     finally:
         trolley.stop()
+
+
+def test_demo_says_where_it_wrote_and_removes_its_temporary_directory(cli, tmp_path):
+    env = {"TMPDIR": str(tmp_path)}
+    r = cli("demo", "--triggers", "2", "--no-depthcam", "--json", env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    session = Path(json.loads(r.stdout)["session"])
+    assert session.parent.parent.parent == tmp_path.resolve() and session.parent.parent.name.startswith("rigd-demo-")
+    assert f"to {session.parent.parent} and removed it" in r.stderr
+    assert list(tmp_path.iterdir()) == []  # nothing left behind
+    r = cli("demo", "--triggers", "2", "--no-depthcam", "--json", "--keep", env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    session = Path(json.loads(r.stdout)["session"])
+    assert session.is_file() and f"are in {session.parent.parent}" in r.stderr

@@ -9,8 +9,10 @@ import typer
 
 
 def demo(
-    out: Path = typer.Option(None, "--out", "-o", help="Where the session, socket and preview go "
-                                                        "(default: a new temporary directory)."),
+    out: Path = typer.Option(None, "--out", "-o", metavar="DIR",
+                             help="Where the session, socket and preview go and stay "
+                                  "(default: a temporary directory, removed at the end unless --keep)."),
+    keep: bool = typer.Option(False, "--keep", help="Keep the temporary directory (it holds ~10 MB per trigger)."),
     triggers: int = typer.Option(20, "--triggers", "-n", min=2, max=2000, help="Triggers to scan (5 cm apart)."),
     seed: int = typer.Option(1, "--seed", help="Simulator seed: the same seed gives the same row."),
     speed: float = typer.Option(250.0, "--speed-mm-s", min=10.0, max=5000.0, help="Simulated trolley speed."),
@@ -23,10 +25,24 @@ def demo(
     backend) fed by the simulator. Exit 0 when every frame arrived and the plants
     decoded match the simulator's truth, 1 otherwise.
     """
+    import shutil
+    import tempfile
+
     from rigd.demo.run import run_demo
 
-    s = run_demo(out, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam)
-    typer.echo(json.dumps(s.as_dict(), indent=2) if json_out else s.text())
+    temporary = out is None
+    workdir = Path(tempfile.mkdtemp(prefix="rigd-demo-")) if temporary else out
+    try:
+        s = run_demo(workdir, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam)
+        typer.echo(json.dumps(s.as_dict(), indent=2) if json_out else s.text())
+    finally:
+        size_mb = sum(p.stat().st_size for p in workdir.rglob("*") if p.is_file()) / 1e6 if workdir.exists() else 0
+        if temporary and not keep:
+            shutil.rmtree(workdir, ignore_errors=True)
+            typer.echo(f"rigd demo: wrote {size_mb:.0f} MB to {workdir} and removed it "
+                       f"(--keep or --out DIR keeps the session and preview)", err=True)
+        else:
+            typer.echo(f"rigd demo: the session and preview are in {workdir} ({size_mb:.0f} MB)", err=True)
     bad = s.problems or any(c["ok"] != s.triggers for c in s.rigs.values())
     bad = bad or sorted(s.plant_ids) != sorted(s.plants_truth)
     if bad:
