@@ -54,6 +54,23 @@ def decode_u8(img: np.ndarray) -> tuple[int, int] | None:
     return value, rig
 
 
+def tag_region(img: np.ndarray) -> tuple[slice, slice]:
+    """(rows, cols) of ``img`` an 8-bit tag occupies."""
+    return slice(0, BLOCK), slice(0, N_BLOCKS * BLOCK)
+
+
+def hide_u8(img: np.ndarray) -> np.ndarray:
+    """For what people look at (previews, overlays): a copy of ``img`` with a fake's tag, if it
+    carries one, painted over with the image row just below it; an image without a tag is
+    returned as it is. The stored frame keeps its tag (tests read it)."""
+    if decode_u8(img) is None:
+        return img
+    rows, cols = tag_region(img)
+    out = img.copy()
+    out[rows, cols] = img[rows.stop:rows.stop + 1, cols]
+    return out
+
+
 def encode_tof(amplitude: np.ndarray, index: int, rig: int = 0) -> np.ndarray:
     amplitude[TOF_ROW, 0] = TOF_MAGIC
     amplitude[TOF_ROW, 1] = float(index)

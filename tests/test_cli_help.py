@@ -31,3 +31,17 @@ def test_every_command_has_help():
 def test_version(cli):
     r = cli("--version")
     assert r.returncode == 0 and r.stdout.startswith("rigd ")
+
+
+def test_help_shows_no_bool_type_for_flags_and_reflows_paragraphs():
+    from typer.testing import CliRunner
+
+    runner = CliRunner()
+    root = typer.main.get_command(app)
+    for path, _ in _walk(root):
+        out = runner.invoke(app, [*path, "--help"], env={"COLUMNS": "200"}).output
+        assert "<bool>" not in out, path  # a flag takes no value
+    out = runner.invoke(app, ["demo", "--help"], env={"COLUMNS": "200"}).output
+    # The docstring's second paragraph has hard line breaks at ~85 columns; at 200 it is one line.
+    assert "(loopback TCP, a pseudo-terminal, a pyusb backend) fed by the simulator." in out
+    assert "--json" in out and "--keep" in out

@@ -154,3 +154,13 @@ def test_cap_images_16_bit_is_a_protocol_error(tmp_path):
 def test_cap_images_missing_sequence_not_found(tmp_path):
     with pytest.raises(DeviceNotFound, match="image sequence"):
         ColourCamera(str(tmp_path / "%04d.png")).open()
+
+
+def test_devices_list_keeps_opencv_warnings_out(cli, tmp_path):
+    cfg = tmp_path / "t.toml"
+    cfg.write_text('[controller]\nport = "/nonexistent/tty"\n[[rigs]]\nheight_cm = 35\n'
+                   '[rigs.colour]\ndevice = "/dev/video99"\n[rigs.tof]\nhost = "127.0.0.1"\nxmlrpc_port = 9\n')
+    r = cli("devices", "list", "--config", str(cfg), "--timeout", "0.5")
+    assert r.returncode == 1
+    assert "rig0.colour" in r.stdout and "cannot open '/dev/video99'" in r.stdout  # our message, on the row
+    assert "WARN" not in r.stderr and "VIDEOIO" not in r.stderr, r.stderr

@@ -110,7 +110,13 @@ def test_three_terminal_walk_through(tmp_path):
         hz = json.loads(_rigd("hz", "--config", str(cfg), "--json").stdout)
         assert hz["trigger_hz"] > 0 and set(hz["devices"]) >= {"rig0.colour", "rig3.tof", "depthcam"}
         jit = _rigd("jitter", "--config", str(cfg)).stdout
-        assert "trigger interval" in jit and "rig skew" in jit
+        rows = [line for line in jit.splitlines() if " p50 " in line]
+        assert len(rows) >= 4 + 9 and all(line.endswith(" ms") for line in rows)  # one unit throughout
+        skew = next(line for line in rows if line.startswith("rig skew")).split()
+        skew_json = json.loads(_rigd("jitter", "--config", str(cfg), "--json").stdout)["skew_us"]
+        # µs in the data, ms on screen (the scan goes on between the two calls: same order of size)
+        assert skew_json["n"] >= int(skew[3]) > 0
+        assert float(skew[5]) == pytest.approx(skew_json["p50"] / 1000, rel=0.5, abs=0.05)
         stopped = json.loads(_rigd("scan", "stop", "--config", str(cfg), "--json").stdout)
         n = stopped["triggers"]
         assert n >= TRIGGERS and stopped["dropped"] == 0

@@ -68,6 +68,16 @@ def classify_device(device: int | str) -> tuple[int | str, int]:
     return s, CAP_V4L2
 
 
+def _quiet_opencv(cv2) -> None:
+    """OpenCV prints its own warnings for a device it cannot open ("[ WARN:0@0.06] … VIDEOIO(V4L2):
+    backend … can't be used"), straight to stderr; this driver raises a typed error that says what to
+    check, so only OpenCV's errors stay on — unless the user chose a level with OPENCV_LOG_LEVEL."""
+    import os
+
+    if "OPENCV_LOG_LEVEL" not in os.environ:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+
+
 class _Job:
     def __init__(self, fn: Callable[[], Any]):
         self.fn = fn
@@ -150,6 +160,7 @@ class ColourCamera(DeviceContext):
             return socket_capture_factory(self._target, self._api)
         import cv2
 
+        _quiet_opencv(cv2)
         return cv2.VideoCapture(self._target, self._api)
 
     def open(self) -> ColourCamera:

@@ -14,7 +14,10 @@ import sys
 import typer
 
 from rigd import __version__
+from rigd.cli import help_format
 from rigd.errors import UserError
+
+help_format.apply()
 
 app = typer.Typer(
     name="rigd",

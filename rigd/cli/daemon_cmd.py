@@ -277,7 +277,9 @@ def jitter(
     typer.echo(row("trigger lateness", res["lateness_ms"], "ms"))
     typer.echo(row("trigger interval", res["trigger_interval_ms"], "ms"))
     typer.echo(row("controller interval", res["controller_interval_ms"], "ms"))
-    typer.echo(row("rig skew", res["skew_us"], "us"))
+    # One unit on screen: the skew is measured in µs (and stays so in --json), shown in ms like the rest.
+    skew_ms = {k: (v / 1000.0 if isinstance(v, (int, float)) and k != "n" else v) for k, v in res["skew_us"].items()}
+    typer.echo(row("rig skew", skew_ms, "ms"))
     for role, s in res.get("frame_interval_ms", {}).items():
         typer.echo(row(f"{role} interval", s, "ms"))
     typer.echo(f"skipped time slots: {res.get('skipped_slots', 0)}")

@@ -7,6 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drivers import tagging
+
 
 def _colour(k: int) -> tuple[int, int, int]:
     hue = (k * 47) % 180
@@ -15,7 +17,7 @@ def _colour(k: int) -> tuple[int, int, int]:
 
 
 def write_overlay(path: Path, rgb: np.ndarray, labels: np.ndarray, leaves: list[dict]) -> Path:
-    img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    img = cv2.cvtColor(tagging.hide_u8(rgb), cv2.COLOR_RGB2BGR)  # a fake's trigger tag is for tests, not people
     # The plants are dark under the flash; brighten so people can see them.
     img = cv2.convertScaleAbs(img, alpha=3.0)
     for lf in leaves:

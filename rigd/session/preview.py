@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers import tagging
 from rigd.session import layout as L
 from rigd.session.errors import SessionError
 from rigd.session.reader import SessionReader
@@ -42,7 +43,7 @@ def contact_sheet(path, out, triggers: int = 4, dpi: int = 100) -> Path:
                 rig = r.rig(name)
                 status = L.STATUS_NAMES.get(int(rig.status[i]), "?")
                 ax_c, ax_t = axes[ri, 2 * k], axes[ri, 2 * k + 1]
-                ax_c.imshow(rig.colour(i))
+                ax_c.imshow(tagging.hide_u8(rig.colour(i)))  # a fake's trigger tag is for tests, not people
                 ax_c.set_title(f"{name} colour  #{int(trig['index'][i])}  {status}", fontsize=7)
                 dist = rig.tof_distance(i)[: rig.valid_tof_rows]
                 # The O3D201 marks invalid pixels with a negative distance: grey, outside the colour scale.
