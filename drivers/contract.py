@@ -92,6 +92,17 @@ class FakeEndpoint(Protocol):
     def endpoint(self) -> dict[str, Any]: ...  # the driver constructor's keyword arguments that reach it
 
 
+class InProcessFake:
+    """Base of a fake that plugs into its driver in process (``capture_factory=``, ``backend=``): there is
+    nothing to serve, so ``start()`` / ``stop()`` only make it a ``FakeEndpoint`` like the others."""
+
+    def start(self) -> Any:
+        return self
+
+    def stop(self) -> None:
+        pass
+
+
 def _quiet_close(dev: Device) -> None:
     try:
         dev.close()

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers import tagging
+from drivers.contract import InProcessFake
 from drivers.colour.device import (PROP_AUTO_EXPOSURE, PROP_BUFFERSIZE, PROP_EXPOSURE, PROP_FOURCC,
                                    PROP_FRAME_HEIGHT, PROP_FRAME_WIDTH, PROP_GAIN, fourcc_code)
 
@@ -168,7 +169,7 @@ def load_png_frames(directory: str | Path) -> list[np.ndarray]:
     return out
 
 
-class FakeCaptureFactory:
+class FakeCaptureFactory(InProcessFake):
     """``capture_factory`` for :class:`drivers.colour.ColourCamera`: each open makes a new
     :class:`FakeColourCapture` with the current ``faults`` (change them between reconnects); the
     trigger index keeps counting across reconnects. ``last`` is the capture opened most recently."""
@@ -183,14 +184,7 @@ class FakeCaptureFactory:
         self.opens: list[FakeColourCapture] = []
         self.fail_opens = fail_opens  # the next N opens fail (device not there yet)
 
-    # In process, nothing to serve: start/stop exist so every fake plugs in the same way
-    # (``drivers.contract.FakeEndpoint``); ``drivers.colour.stream.CaptureServer`` serves it on a socket.
-    def start(self) -> FakeCaptureFactory:
-        return self
-
-    def stop(self) -> None:
-        pass
-
+    # In process (``InProcessFake``); ``drivers.colour.stream.CaptureServer`` serves it on a socket.
     def endpoint(self) -> dict[str, object]:
         """``ColourCamera`` keyword arguments that put this fake behind it (in process)."""
         return {"capture_factory": self}

@@ -30,6 +30,7 @@ import usb.backend
 import usb.core
 
 from drivers import tagging
+from drivers.contract import InProcessFake
 from drivers.depthcam import protocol as P
 from drivers.depthcam.fixture import load_recording
 from drivers.depthcam.usb_errors import no_device_error, pipe_error, timeout_error
@@ -121,7 +122,7 @@ class _DevRef:
     generation: int
 
 
-class FakeDepthCamBackend(usb.backend.IBackend):
+class FakeDepthCamBackend(InProcessFake, usb.backend.IBackend):
     """See the module docstring. Knobs: ``faults``; :meth:`unplug`, :meth:`replug`, :meth:`fire`."""
 
     def __init__(self, source: Source | None = None, fixture: str | None = None, faults: Faults | None = None, *,
@@ -160,14 +161,7 @@ class FakeDepthCamBackend(usb.backend.IBackend):
         self.control_log: list[tuple[str, int]] = []  # (request name, wValue), for tests and `rigd fake`
 
     # --- knobs ---------------------------------------------------------------------------------
-    # In process, nothing to serve: start/stop exist so every fake plugs in the same way
-    # (``drivers.contract.FakeEndpoint``); ``drivers.depthcam.remote.BackendServer`` serves it on a socket.
-    def start(self) -> FakeDepthCamBackend:
-        return self
-
-    def stop(self) -> None:
-        pass
-
+    # In process (``InProcessFake``); ``drivers.depthcam.remote.BackendServer`` serves it on a socket.
     def endpoint(self) -> dict[str, object]:
         """``DepthCamera`` keyword arguments that put this fake behind it (in process)."""
         return {"backend": self}
