@@ -6,8 +6,10 @@ read once with OpenCV) or ``source(index) -> RGB uint8 (480, 1280, 3)`` (the
 simulator feeds it in the demo). Like OpenCV it hands out **BGR** frames. Each
 served frame carries its trigger index (``drivers.tagging.encode_u8``).
 
-This is the one fake that is not on a kernel endpoint: these machines have no
-V4L2 device, and v4l2loopback is a kernel module we cannot load. The real
+This fake is not on a kernel endpoint: these machines have no V4L2 device, and
+v4l2loopback is a kernel module we cannot load. In process it is the driver's
+``capture_factory``; for another process ``drivers.colour.stream.CaptureServer``
+serves it on a loopback socket (``docs/protocols/fake-endpoints.md``). The real
 OpenCV path is still exercised by image-sequence fixtures opened with
 ``cv2.CAP_IMAGES`` (see ``fixtures/colour/``).
 

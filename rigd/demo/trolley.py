@@ -3,7 +3,9 @@ cameras behind the OpenCV capture interface and a pyusb depth-camera backend —
 :class:`~rigd.demo.bank.FrameBank` (or, without one, the fakes' own synthetic scenes) —
 plus the `TrolleyConfig` that points the real drivers at them.
 
-Used by `rigd demo`, `bench/acquisition.py` and the daemon's end-to-end tests.
+Used by `rigd demo`, `bench/acquisition.py` and the daemon's end-to-end tests; with
+``serve=True`` the colour and depth cameras are served on loopback sockets too, so the config
+alone reaches every fake from another process (`rigd fake trolley`).
 """
 
 from __future__ import annotations
