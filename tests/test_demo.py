@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from rigd.demo.run import run_demo
 from rigd.session import open_session
@@ -74,6 +75,7 @@ def test_calibration_in_force_is_copied_into_the_session_and_a_bad_one_refused(t
         trolley.stop()
 
 
+@pytest.mark.slow  # two short demo runs (~10 s each): the default and --keep, as an operator runs them
 def test_demo_says_where_it_wrote_and_removes_its_temporary_directory(cli, tmp_path):
     env = {"TMPDIR": str(tmp_path)}
     r = cli("demo", "--triggers", "2", "--no-depthcam", "--json", env=env, timeout=120)
