@@ -117,3 +117,17 @@ def test_every_drivers_module_imports_alone():
                 failed.append(f"{m}: {err.strip().splitlines()[-1] if err.strip() else p.returncode}")
     assert failed == []
     assert len(procs) == len(names)
+
+
+def test_recorders_and_replays_touch_no_private_attribute_of_another_object():
+    # `fake._ok(...)`, `fake._scheduled = ...`: what the trigger replay did before it had ReplayHost.
+    bad = []
+    for mod, path in MODULES.items():
+        if mod.rsplit(".", 1)[-1] not in ("record", "replay", "fixture"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+                owner = node.value.id if isinstance(node.value, ast.Name) else None
+                if owner not in ("self", "cls"):
+                    bad.append(f"{mod}:{node.lineno} .{node.attr}")
+    assert bad == []
