@@ -6,8 +6,10 @@ read once with OpenCV) or ``source(index) -> RGB uint8 (480, 1280, 3)`` (the
 simulator feeds it in the demo). Like OpenCV it hands out **BGR** frames. Each
 served frame carries its trigger index (``drivers.tagging.encode_u8``).
 
-This is the one fake that is not on a kernel endpoint: these machines have no
-V4L2 device, and v4l2loopback is a kernel module we cannot load. The real
+This fake is not on a kernel endpoint: these machines have no V4L2 device, and
+v4l2loopback is a kernel module we cannot load. In process it is the driver's
+``capture_factory``; for another process ``drivers.colour.stream.CaptureServer``
+serves it on a loopback socket (``docs/protocols/fake-endpoints.md``). The real
 OpenCV path is still exercised by image-sequence fixtures opened with
 ``cv2.CAP_IMAGES`` (see ``fixtures/colour/``).
 
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers import tagging
+from drivers.contract import InProcessFake
 from drivers.colour.device import (PROP_AUTO_EXPOSURE, PROP_BUFFERSIZE, PROP_EXPOSURE, PROP_FOURCC,
                                    PROP_FRAME_HEIGHT, PROP_FRAME_WIDTH, PROP_GAIN, fourcc_code)
 
@@ -168,7 +171,7 @@ def load_png_frames(directory: str | Path) -> list[np.ndarray]:
     return out
 
 
-class FakeCaptureFactory:
+class FakeCaptureFactory(InProcessFake):
     """``capture_factory`` for :class:`drivers.colour.ColourCamera`: each open makes a new
     :class:`FakeColourCapture` with the current ``faults`` (change them between reconnects); the
     trigger index keeps counting across reconnects. ``last`` is the capture opened most recently."""
@@ -182,6 +185,11 @@ class FakeCaptureFactory:
         self.counter = [0]
         self.opens: list[FakeColourCapture] = []
         self.fail_opens = fail_opens  # the next N opens fail (device not there yet)
+
+    # In process (``InProcessFake``); ``drivers.colour.stream.CaptureServer`` serves it on a socket.
+    def endpoint(self) -> dict[str, object]:
+        """``ColourCamera`` keyword arguments that put this fake behind it (in process)."""
+        return {"capture_factory": self}
 
     @property
     def last(self) -> FakeColourCapture | None:
