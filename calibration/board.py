@@ -57,16 +57,32 @@ def _grid(cols: int, rows: int, pitch: float) -> np.ndarray:
     return np.stack([uu.ravel(), vv.ravel()], axis=1)
 
 
+# A board capture is placed by hand, position by position: a few dozen is a thorough one.
+MAX_POSITIONS = 200
+
+
 def parse_z_range(text: str) -> list[float]:
-    """'40:120:5' -> [40, 45, ..., 120]; '60' -> [60]; '40,60,80' -> those."""
+    """'40:120:5' -> [40, 45, ..., 120]; '60' -> [60]; '40,60,80' -> those (at most MAX_POSITIONS)."""
     text = text.strip()
     try:
         if ":" in text:
             parts = [float(p) for p in text.split(":")]
-            if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
+            if len(parts) != 3 or not np.all(np.isfinite(parts)) or parts[2] <= 0 or parts[1] < parts[0]:
                 raise ValueError
-            n = int(round((parts[1] - parts[0]) / parts[2]))
-            return [round(parts[0] + i * parts[2], 6) for i in range(n + 1)]
-        return [float(p) for p in text.split(",") if p.strip()]
+            n = int(round((parts[1] - parts[0]) / parts[2])) + 1
+            zs = None
+        else:
+            zs = [float(p) for p in text.split(",") if p.strip()]
+            if not np.all(np.isfinite(zs)):
+                raise ValueError
+            n = len(zs)
     except ValueError:
         raise ValueError(f"bad Z range {text!r}: expected START:STOP:STEP in cm, e.g. 40:120:5") from None
+    _check_count(text, n)  # before building the list: a tiny STEP must not eat the memory
+    return zs if zs is not None else [round(parts[0] + i * parts[2], 6) for i in range(n)]
+
+
+def _check_count(text: str, n: int) -> None:
+    if n > MAX_POSITIONS:
+        raise ValueError(f"Z range {text!r} gives {n} board positions, at most {MAX_POSITIONS} "
+                         f"(use a larger STEP)")

@@ -99,11 +99,30 @@ class Calibration(_M):
     def to_json(self) -> str:
         return self.model_dump_json(indent=1)
 
+    @property
+    def id(self) -> str:
+        """A stable id of this calibration: the first 16 hex digits of the SHA-256 of its JSON."""
+        import hashlib
+
+        return hashlib.sha256(self.to_json().encode()).hexdigest()[:16]
+
+    @property
+    def date(self) -> str:
+        """When it was solved (UTC, ISO 8601)."""
+        return self.provenance.created_utc
+
     def save(self, path: str | Path) -> Path:
+        """Write atomically (temporary file + rename); a failed write leaves nothing behind."""
         p = Path(path)
+        if p.is_dir():
+            raise CalibrationError(f"output {p} is a directory", hint="give a file name, e.g. calib.json")
         tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(self.to_json())
-        tmp.replace(p)
+        try:
+            tmp.write_text(self.to_json())
+            tmp.replace(p)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise CalibrationError(f"output {p}: cannot write: {exc.strerror or exc}") from None
         return p
 
     def summary(self) -> dict:

@@ -108,6 +108,12 @@ def _read_tof(path: Path) -> np.ndarray:
         raise CalibrationError(f"{path}: wrong resolution {a.shape}, expected ({TOF_ROWS}, {TOF_WIDTH}) rows x cols")
     if not np.issubdtype(a.dtype, np.floating):
         raise CalibrationError(f"{path}: expected float32 values, got {a.dtype}")
+    bad = ~np.isfinite(a)
+    if bad.any():  # invalid pixels are stored as <= 0; NaN/inf means the frame itself is broken
+        r, c = (int(v) for v in np.argwhere(bad)[0])
+        raise CalibrationError(f"{path}: {int(bad.sum())} of {a.size} pixels are NaN or infinite "
+                               f"(first at row {r}, col {c}); invalid pixels must be <= 0",
+                               hint="re-capture this board position")
     return a.astype(np.float32)
 
 

@@ -19,4 +19,4 @@ class CalibrationError(ValueError):
         self.hint = hint
 
     def __str__(self) -> str:
-        return f"{self.message}\n  hint: {self.hint}" if self.hint else self.message
+        return f"{self.message} (hint: {self.hint})" if self.hint else self.message

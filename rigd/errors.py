@@ -19,8 +19,9 @@ class UserError(Exception):
             self.exit_code = exit_code
 
     def __str__(self) -> str:
+        # one line on stderr: the hint (what to do next) follows the message on the same line
         if self.hint:
-            return f"{self.message}\n  hint: {self.hint}"
+            return f"{self.message} (hint: {self.hint})"
         return self.message
 
 

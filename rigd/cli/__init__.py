@@ -75,10 +75,24 @@ _register_all()
 
 def main(argv: list[str] | None = None) -> None:
     try:
-        app(args=argv, prog_name="rigd")
+        rc = app(args=argv, prog_name="rigd", standalone_mode=False)
     except UserError as exc:
-        typer.echo(f"rigd: error: {exc}", err=True)
-        sys.exit(exc.exit_code)
+        _fail(str(exc), exc.exit_code)
     except KeyboardInterrupt:
-        typer.echo("rigd: interrupted", err=True)
-        sys.exit(130)
+        _fail("interrupted", 130)
+    except Exception as exc:
+        # click's usage errors (typer may vendor click, so matched by their API, not by class):
+        # one line naming the option, not the usage block
+        if hasattr(exc, "format_message") and isinstance(getattr(exc, "exit_code", None), int):
+            ctx = getattr(exc, "ctx", None)
+            where = f" (see `{ctx.command_path} --help`)" if ctx is not None and exc.exit_code == 2 else ""
+            _fail(" ".join(exc.format_message().split()) + where, exc.exit_code)
+        if type(exc).__name__ == "Abort":  # end of input at a prompt
+            _fail("interrupted", 130)
+        raise
+    sys.exit(rc if isinstance(rc, int) else 0)
+
+
+def _fail(message: str, code: int) -> None:
+    typer.echo(f"rigd: error: {message}", err=True)
+    sys.exit(code)

@@ -45,6 +45,9 @@ def solve(
                                           help="LDA training labels for a real board (NAME.png + NAME.mask.png)"),
 ) -> None:
     """Fit f, f', X0, Y0 and the z'->Z line per rig from board captures; print a table (or --json)."""
+    from rigd.cli.outputs import check_output_file
+
+    check_output_file(output, "-o")
     with user_errors():
         _solve(captures, output, json_out, labels)
 
@@ -99,11 +102,18 @@ def report(
     output: Path = typer.Option(..., "-o", "--output", help="PNG to write"),
 ) -> None:
     """Plot d against Z with the fit (colour and ToF), residuals and the depth line, as a PNG."""
+    from rigd.cli.outputs import check_output_file, write_failed
+
+    check_output_file(output, "-o")
     with user_errors():
         from calibration.calib import load_calibration
         from calibration.report import plot_report
 
-        plot_report(load_calibration(calibration), output)
+        cal = load_calibration(calibration)
+        try:
+            plot_report(cal, output)
+        except OSError as exc:
+            raise write_failed(output, "-o", exc) from None
     typer.echo(f"wrote {output}", err=True)
 
 

@@ -12,7 +12,7 @@ def demo(
     out: Path = typer.Option(None, "--out", "-o", help="Where the session, socket and preview go "
                                                         "(default: a new temporary directory)."),
     triggers: int = typer.Option(20, "--triggers", "-n", min=2, max=2000, help="Triggers to scan (5 cm apart)."),
-    seed: int = typer.Option(1, "--seed", help="Simulator seed: the same seed gives the same row."),
+    seed: int = typer.Option(1, "--seed", min=0, help="Simulator seed (>= 0): the same seed gives the same row."),
     speed: float = typer.Option(250.0, "--speed-mm-s", min=10.0, max=5000.0, help="Simulated trolley speed."),
     depthcam: bool = typer.Option(True, "--depthcam/--no-depthcam", help="Include the USB RGB-D camera."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),

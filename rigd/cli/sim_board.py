@@ -46,23 +46,20 @@ def _board(out, seed, overrides, baseline, z, rig, noise, labels_out) -> None:
     from calibration.captures import CaptureWriter
     from calibration.errors import CalibrationError
     from rigd.sim.board import board_centre, render_shot, write_label_pairs
-    from rigd.sim.params import TrolleyParams
+    from rigd.sim import validate
 
     try:
         zs = parse_z_range(z)
     except ValueError as exc:
         raise CalibrationError(f"--z: {exc}") from None
-    if not zs or min(zs) <= 0:
-        raise CalibrationError("--z: board distances must be positive cm")
-    params = TrolleyParams(baseline_cm=baseline)
+    cam = validate.camera(**overrides)
+    params = validate.trolley(cam, baseline_cm=baseline)
+    board = BoardGeometry()
+    validate.board_distances(zs, cam, board)
     names = [r.name for r in params.rigs]
     if rig != "all" and rig not in names:
         raise CalibrationError(f"--rig: unknown rig {rig!r} (have {', '.join(names)}, all)")
-    set_ = {k: v for k, v in overrides.items() if v is not None}
-    for r in params.rigs:
-        r.camera = r.camera.model_copy(update=set_)
     rigs = [r for r in params.rigs if rig in ("all", r.name)]
-    board = BoardGeometry()
     writer = CaptureWriter(out, board, baseline, source="sim", planned_z_cm=zs)
     truth = {"format": "rigd-board-truth", "seed": seed, "trolley": params.model_dump(),
              "board": board.model_dump(), "baseline_cm": baseline, "rigs": {}}

@@ -9,41 +9,11 @@ import typer
 
 from rigd.errors import UserError
 
-# model field -> CLI option, so a validation message names the option the user typed
-_CAMERA_OPTIONS = {"f": "--f", "tof_f": "--tof-f", "x0": "--x0", "y0": "--y0", "tof_gain": "--tof-gain",
-                   "tof_offset_cm": "--tof-offset"}
-
-
 def _build_params(plants, f, tof_f, x0, y0, baseline, tof_gain, tof_offset, sunlight):
-    from pydantic import ValidationError
+    from rigd.sim import validate
 
-    from rigd.sim.params import CameraParams, RigParams, SceneParams, TrolleyParams
-
-    cam_updates = {k: v for k, v in dict(f=f, tof_f=tof_f, x0=x0, y0=y0, tof_gain=tof_gain,
-                                         tof_offset_cm=tof_offset).items() if v is not None}
-    try:
-        cam = CameraParams(**cam_updates)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        field = str(err["loc"][0]) if err["loc"] else "?"
-        raise UserError(f"{_CAMERA_OPTIONS.get(field, field)}: {err['msg']}") from None
-    base = TrolleyParams()
-    rigs = [RigParams(name=r.name, height_cm=r.height_cm, camera=cam) for r in base.rigs]
-    try:
-        trolley = TrolleyParams(
-            baseline_cm=base.baseline_cm if baseline is None else baseline,
-            sunlight=base.sunlight if sunlight is None else sunlight,
-            rigs=rigs,
-        )
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        field = {"baseline_cm": "--baseline", "sunlight": "--sunlight"}.get(str(err["loc"][0]), str(err["loc"][0]))
-        raise UserError(f"{field}: {err['msg']}") from None
-    try:
-        scene_params = SceneParams() if plants is None else SceneParams(n_plants=plants)
-    except ValidationError as exc:
-        raise UserError(f"--plants: {exc.errors()[0]['msg']}") from None
-    return trolley, scene_params
+    cam = validate.camera(f=f, tof_f=tof_f, x0=x0, y0=y0, tof_gain=tof_gain, tof_offset_cm=tof_offset)
+    return validate.trolley(cam, baseline_cm=baseline, sunlight=sunlight), validate.scene(plants)
 
 
 def _prepare_out(out: Path) -> None:

@@ -12,7 +12,8 @@ from calibration.models import ColourModel, ToFModel
 
 
 class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # NaN/inf render silently broken images (every ToF pixel invalid): refused for every parameter
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class CameraParams(_M):
