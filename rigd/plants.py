@@ -28,12 +28,33 @@ worker, writes :meth:`PlantTracker.take_changed` rows into the session's
 
 from __future__ import annotations
 
+import re
 import threading
 from dataclasses import dataclass, field, replace
 from typing import Iterable, Literal, Sequence
 
+from rigd.session.layout import PLANT_ID_LEN
+
 Event = tuple[str, str, str]  # (level, source, message), for the session's /events
 UNKNOWN_PREFIX = "unknown-"
+
+# The plant-label format: a plant id is the text of its pot's QR label. One rule for the labels
+# the QR path accepts and the ids typed at `rigd session label`: letters, digits and . _ - : / +,
+# starting with a letter or digit, at most PLANT_ID_MAX bytes (a /plants slot of the session).
+PLANT_ID_MAX = PLANT_ID_LEN
+_PLANT_ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:/+-]*")
+
+
+def plant_id_problem(text: str) -> str | None:
+    """None for a valid plant id, else what is wrong with it."""
+    if not text:
+        return "empty plant id"
+    if len(text.encode("utf-8")) > PLANT_ID_MAX:
+        return f"plant id is {len(text.encode('utf-8'))} bytes, at most {PLANT_ID_MAX}"
+    if not _PLANT_ID_RE.fullmatch(text):
+        return (f"plant id {text!r} is not a plant label: use letters, digits and . _ - : / + "
+                f"(starting with a letter or digit), e.g. SPICY-G017-P03")
+    return None
 
 
 @dataclass(frozen=True)
@@ -103,6 +124,7 @@ class PlantTracker:
     _changed: set[int] = field(default_factory=set)
     _unknown_prev: dict[int, int | None] = field(default_factory=dict)  # unknown slot -> plant before it
     _dropped: set[int] = field(default_factory=set)  # merged-back unknown slots (written as blank rows)
+    _foreign: set[str] = field(default_factory=set)  # QR texts that are not plant labels (warned once)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     # -- feeding -------------------------------------------------------------
@@ -159,6 +181,12 @@ class PlantTracker:
         events: list[Event] = []
         seen: dict[str, SeenCode] = {}
         for c in lab.codes:
+            if plant_id_problem(c.text):  # some other QR code in view (a sticker, a poster)
+                if c.text not in self._foreign:
+                    self._foreign.add(c.text)
+                    events.append(("warning", self.source,
+                                   f"trigger {t}: ignored a QR code that is not a plant label: {c.text[:40]!r}"))
+                continue
             seen.setdefault(c.text, c)
         if seen:
             self._unread_run.clear()

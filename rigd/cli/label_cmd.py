@@ -37,11 +37,20 @@ def apply_relabel(path: Path, trigger: int, plant_id: str, split: bool = False, 
     import numpy as np
 
     from rigd.errors import UserError
-    from rigd.plants import PlantRow, relabel
+    from rigd.plants import PlantRow, plant_id_problem, relabel
     from rigd.session import layout as L
     from rigd.session.errors import SessionError
     from rigd.session.reader import _text, check_format, open_h5
+    from rigd.session.recover import check
 
+    problem = plant_id_problem(plant_id)
+    if problem:
+        raise UserError(f"--plant: {problem}")
+    # Never edit a damaged file: the same verdict as `rigd session check` (which names the damage).
+    rep = check(path, read_data=True)
+    if not rep.ok:
+        raise SessionError(f"{path}: damaged: {rep.problems[0]}; not editing it",
+                           hint=f"`rigd session check {path}` lists what is wrong", exit_code=1)
     f = open_h5(path, "r" if dry_run else "r+")
     try:
         check_format(f, path)
@@ -61,9 +70,6 @@ def apply_relabel(path: Path, trigger: int, plant_id: str, split: bool = False, 
         used = [r for r in old if r["plant_id"] != b""]
         rows = [PlantRow(_text(r["plant_id"]), _text(r["rig"]), int(r["first_trigger"]), int(r["last_trigger"]),
                          int(r["decode_count"]), float(r["quality"])) for r in used]
-        if len(plant_id.encode("utf-8")) > L.PLANT_ID_LEN:
-            raise UserError(f"--plant: id is {len(plant_id.encode())} bytes, the session stores at most "
-                            f"{L.PLANT_ID_LEN}")
         try:
             new_rows, what = relabel(rows, trigger, plant_id, split=split)
         except ValueError as exc:

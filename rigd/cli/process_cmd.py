@@ -28,6 +28,8 @@ def process(
 
     from rigd.process.run import process_session
 
+    check_results_target(session, out)
+
     bar = tqdm(total=0, desc="processing", unit="image", file=sys.stderr, leave=False, disable=None)
 
     def progress(done: int, total: int) -> None:
@@ -50,6 +52,61 @@ def process(
         typer.echo(f"  skipped {k['rig']} trigger {k['trigger']}: {k['status']}")
     if s["overlays"]:
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
+
+
+def check_results_target(session: Path, out: Path) -> None:
+    """Refuse ``-o`` unless it is a new file or a results file of this very session (exit 2).
+
+    The raw session must never be written: not by name, not through a symlink or hard link
+    (same inode), and no other rigd session either. A damaged input session is reported
+    here the way `rigd session info` reports it (exit 1).
+    """
+    import os
+
+    from rigd.cli.outputs import check_output_file
+    from rigd.cli.session_cmd import _damaged
+    from rigd.errors import UserError
+    from rigd.session import open_session
+    from rigd.session.errors import SessionError
+
+    if session.exists() and out.exists() and os.path.samefile(session, out):
+        raise UserError(f"-o {out}: is the session itself; give a new file for the results")
+    check_output_file(out, "-o")
+    if not session.exists():
+        return  # process_session names the missing input
+    try:
+        with open_session(session) as r:
+            session_id = r.info.session_id
+    except SessionError:
+        return  # not a session / damaged: process_session's own message (same exit code)
+    except (OSError, RuntimeError) as exc:
+        raise _damaged(session, exc) from None
+    if not out.exists():
+        return
+    what = _what_is(out, session_id)
+    if what:
+        raise UserError(f"-o {out}: exists and {what}; not overwriting it (remove it or give a new file)")
+
+
+def _what_is(path: Path, session_id: str) -> str:
+    """'' when ``path`` is a results file of session ``session_id``, else what it is instead."""
+    import h5py
+
+    from rigd.process.results import FORMAT
+    from rigd.session import layout as L
+    from rigd.session.reader import _text
+
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            fmt = _text(f.attrs.get("format", ""))
+            sid = _text(f.attrs.get("session_id", ""))
+    except (OSError, RuntimeError):
+        return "is not a rigd results file"
+    if fmt == L.FORMAT:
+        return "is a rigd session"
+    if fmt != FORMAT:
+        return "is not a rigd results file"
+    return "" if sid == session_id else f"holds the results of another session ({sid or 'unknown'})"
 
 
 def register(app: typer.Typer) -> None:
