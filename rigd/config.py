@@ -149,7 +149,7 @@ class StorageConfig(_Model):
     flush: Literal["per-trigger", "every-n"] = "per-trigger"
     flush_every: int = Field(1, ge=1, le=1000, description="triggers per flush when flush='every-n'")
     fsync_every: int = Field(
-        0, ge=0, description="fsync after this many triggers (0 = only at close); power-loss durability"
+        0, ge=0, le=1_000_000, description="fsync after this many triggers (0 = only at close); power-loss durability"
     )
     min_free_mb: int = Field(2048, ge=0, description="refuse to start / stop cleanly below this")
     queue_size: int = Field(64, ge=1, le=100_000, description="triggers buffered for the writer")
@@ -247,6 +247,33 @@ def parse_config(data: dict[str, Any], source: str = "config") -> TrolleyConfig:
         return TrolleyConfig.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_errors(err), source=source) from None
+
+
+def load_calibration_for(path: str | os.PathLike[str], rig_names: list[str]):
+    """The calibration file at ``path`` parsed with the calibration package's model; it must cover
+    every rig. Raises ValueError (a CalibrationError) naming the problem."""
+    from calibration.calib import load_calibration
+    from calibration.errors import CalibrationError
+
+    cal = load_calibration(path)
+    missing = [n for n in rig_names if n not in cal.rigs]
+    if missing:
+        raise CalibrationError(f"calibration {path} has no parameters for {', '.join(missing)}")
+    return cal
+
+
+def calibration_problem(exc: ValueError) -> str:
+    return getattr(exc, "message", None) or str(exc)
+
+
+def check_files(cfg: TrolleyConfig, source: str = "config") -> None:
+    """What the model cannot see: files the config names must exist and be what they claim."""
+    if cfg.calibration is None:
+        return
+    try:
+        load_calibration_for(cfg.calibration, [r.name for r in cfg.rigs])
+    except ValueError as exc:
+        raise ConfigError([f"calibration: {calibration_problem(exc)}"], source=source) from None
 
 
 def resolve_config_path(path: str | os.PathLike[str] | None = None) -> Path:

@@ -28,12 +28,12 @@ def test_json_output_gives_text_and_corners_near_the_truth(tmp_path, cli):
         assert d["ms"] > 0
 
 
-def test_unreadable_file_is_named_on_stderr_others_still_decode_exit_1(tmp_path, cli):
+def test_unreadable_file_is_named_on_stderr_others_still_decode_exit_2(tmp_path, cli):
     _png(tmp_path / "ok.png", LabelScene(text="R12-P0003", distance_cm=60, y_cm=3, seed=3))
     (tmp_path / "broken.png").write_bytes(b"not a png")
     res = cli("qr", "decode", "--json", str(tmp_path / "broken.png"), str(tmp_path / "missing.png"),
               str(tmp_path / "ok.png"))
-    assert res.returncode == 1
+    assert res.returncode == 2  # an unreadable image is bad input
     lines = [json.loads(line) for line in res.stdout.splitlines()]
     assert len(lines) == 1 and lines[0]["codes"][0]["text"] == "R12-P0003"
     err = res.stderr.splitlines()

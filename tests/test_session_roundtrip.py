@@ -64,7 +64,8 @@ def frames(i: int, status: dict[str, str] | None = None) -> dict[str, RigFrame]:
 
 def spec(**kw) -> SessionSpec:
     base = dict(row_id="R12", operator="ana", note="round trip", config_json=json.dumps({"k": 1}),
-                calibration_json=json.dumps({"id": "cal-7", "date": "2026-12-01", "f": 1234.5}),
+                calibration_json=json.dumps({"f": 1234.5}), calibration_id="cal-7",
+                calibration_date="2026-12-01",
                 trigger_mode="distance", interval=50.0,
                 rigs=[RigSpec(name=n, height_cm=35.0 * (k + 1), colour_shape=COLOUR,
                               identities_json=json.dumps({"tof": f"sn{k}"}), modulation_frequency=k % 3)

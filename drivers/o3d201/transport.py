@@ -19,7 +19,7 @@ from drivers.o3d201 import protocol as p
 
 
 class _TimeoutTransport(xmlrpc.client.Transport):
-    """An xmlrpc Transport whose HTTP connection has a socket timeout."""
+    """An xmlrpc Transport whose HTTP connection has a socket timeout and can be cut from outside."""
 
     def __init__(self, timeout_s: float):
         super().__init__()
@@ -30,12 +30,31 @@ class _TimeoutTransport(xmlrpc.client.Transport):
         conn.timeout = self.timeout_s
         return conn
 
+    def abort(self) -> None:
+        """Shut the current connection's socket down: a blocked read returns at once."""
+        conn = self._connection[1] if self._connection else None
+        sock = getattr(conn, "sock", None)
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+
+def excerpt(data: object, limit: int = 60) -> str:
+    """A short, escaped piece of whatever a device sent: safe to print on a terminal."""
+    text = data.decode("latin-1") if isinstance(data, (bytes, bytearray)) else str(data)
+    cut = text[:limit]
+    return ascii(cut)[1:-1] + (f"... ({len(text)} chars)" if len(text) > limit else "")
+
 
 def _os_error(exc: OSError, what: str, device: str) -> DeviceError:
     if isinstance(exc, (socket.timeout, TimeoutError)):
         return DeviceTimeout(f"{what}: no answer (timeout)", device=device)
     if isinstance(exc, ConnectionRefusedError):
         return DeviceNotFound(f"{what}: connection refused (is the camera on this address/port?)", device=device)
+    if isinstance(exc, socket.gaierror):
+        return DeviceNotFound(f"{what}: host name does not resolve ({exc.strerror})", device=device)
     if exc.errno in (errno.EHOSTUNREACH, errno.ENETUNREACH, errno.EHOSTDOWN):
         return DeviceNotFound(f"{what}: host unreachable ({exc.strerror})", device=device)
     return DeviceDisconnected(f"{what}: {exc.__class__.__name__}: {exc}", device=device)
@@ -49,28 +68,53 @@ class XmlRpcLink:
         self.timeout_s = timeout_s
         self.device = device
         self._lock = threading.Lock()
-        self._proxy = xmlrpc.client.ServerProxy(self.url, transport=_TimeoutTransport(timeout_s), allow_none=True)
+        self._transport = _TimeoutTransport(timeout_s)
+        self._proxy = xmlrpc.client.ServerProxy(self.url, transport=self._transport, allow_none=True)
 
     def call(self, method: str, *params) -> list:
-        """Call and check the status; returns the reply array (status first)."""
+        """Call and check the status; returns the reply array (status first).
+
+        ``timeout_s`` bounds the whole call, not each read: a server that trickles its
+        answer byte by byte is cut off at the deadline (DeviceTimeout).
+        """
         with self._lock:
+            expired = threading.Event()
+
+            def cut() -> None:
+                expired.set()
+                self._transport.abort()
+
+            timer = threading.Timer(self.timeout_s, cut)
+            timer.daemon = True
+            timer.start()
             try:
                 reply = getattr(self._proxy, method)(*params)
-            except xmlrpc.client.Fault as exc:
-                raise ProtocolError(f"{method}: XML-RPC fault {exc.faultCode}: {exc.faultString}", device=self.device) from exc
-            except xmlrpc.client.ProtocolError as exc:
-                raise ProtocolError(f"{method}: HTTP {exc.errcode} {exc.errmsg}", device=self.device) from exc
-            except (http.client.HTTPException, xmlrpc.client.ResponseError) as exc:
-                raise ProtocolError(f"{method}: bad HTTP/XML reply: {exc}", device=self.device) from exc
-            except OSError as exc:
-                raise _os_error(exc, method, self.device) from exc
-            except Exception as exc:  # expat errors on garbage bodies
-                raise ProtocolError(f"{method}: unparsable reply: {exc}", device=self.device) from exc
+            except Exception as exc:
+                if expired.is_set():
+                    self._transport.close()
+                    raise DeviceTimeout(f"{method}: no complete answer within {self.timeout_s:g} s",
+                                        device=self.device) from exc
+                raise self._error(method, exc) from exc
+            finally:
+                timer.cancel()
         try:
             return p.check_reply(method, reply)
         except DeviceError as exc:
             exc.device = self.device
             raise
+
+    def _error(self, method: str, exc: Exception) -> DeviceError:
+        if isinstance(exc, xmlrpc.client.Fault):
+            return ProtocolError(f"{method}: XML-RPC fault {exc.faultCode}: {excerpt(exc.faultString)}",
+                                 device=self.device)
+        if isinstance(exc, xmlrpc.client.ProtocolError):
+            return ProtocolError(f"{method}: HTTP {exc.errcode} {excerpt(exc.errmsg)}", device=self.device)
+        if isinstance(exc, (http.client.HTTPException, xmlrpc.client.ResponseError)):
+            return ProtocolError(f"{method}: not an XML-RPC answer: {excerpt(exc)}", device=self.device)
+        if isinstance(exc, OSError):
+            return _os_error(exc, method, self.device)
+        # expat errors on garbage bodies
+        return ProtocolError(f"{method}: unparsable XML-RPC reply: {excerpt(exc)}", device=self.device)
 
     def close(self) -> None:
         try:

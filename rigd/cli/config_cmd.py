@@ -15,9 +15,10 @@ def check(
     json_out: bool = typer.Option(False, "--json", help="Print the validated config as JSON."),
 ) -> None:
     """Validate FILE; print one line per problem and exit 2 if anything is wrong."""
-    from rigd.config import load_config, resolve_config_path
+    from rigd.config import check_files, load_config, resolve_config_path
 
     cfg = load_config(file)
+    check_files(cfg, source=str(resolve_config_path(file)))
     if json_out:
         typer.echo(cfg.model_dump_json(indent=2))
     else:

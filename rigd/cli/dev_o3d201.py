@@ -18,6 +18,20 @@ _CHECK = {
     "ProtocolError": "the camera sent bytes this driver does not understand: check --data-port points at the "
                      "image server (default 50002), not another service",
 }
+# A failure on the XML-RPC port says nothing about --data-port: point at the port that failed.
+_CHECK_XMLRPC = {
+    "DeviceNotFound": "check the camera's IP address and --xmlrpc-port (default 8080), and that it is powered",
+    "ProtocolError": "the server on --xmlrpc-port did not answer like an O3D201: check the address and "
+                     "--xmlrpc-port (default 8080)",
+}
+
+
+def hint_for(exc) -> str:
+    """What to check next for a probe failure, by error type and by the channel that failed."""
+    kind = type(exc).__name__
+    on_image_channel = "image channel" in str(exc)
+    table = _CHECK if on_image_channel else {**_CHECK, **_CHECK_XMLRPC}
+    return table.get(kind, "check the address, ports and cable")
 
 
 def _summary(distance) -> dict:
@@ -62,7 +76,7 @@ def register_probe(probe_app: typer.Typer) -> None:
                 cam.trigger()
                 frame = cam.grab(timeout)
         except DeviceError as exc:
-            hint = _CHECK.get(type(exc).__name__, "check the address, ports and cable")
+            hint = hint_for(exc)
             typer.echo(f"rigd: o3d201 at {host}:{xmlrpc_port}: {exc}; {hint}", err=True)
             raise typer.Exit(1) from None
         doc = {"identity": {"device_type": ident.model, "firmware": ident.firmware, "host": host},

@@ -13,12 +13,19 @@ from pathlib import Path
 from rigd.errors import UserError
 
 
-def check_output_file(path: Path, option: str) -> Path:
-    """``path`` can become a regular file: not a directory, in an existing writable directory."""
+def check_output_file(path: Path, option: str, *, make_parents: bool = False) -> Path:
+    """``path`` can become a regular file: not a directory, in a writable directory.
+
+    ``make_parents``: the command creates missing parent directories, so the nearest
+    existing ancestor must be writable instead.
+    """
     path = Path(path)
     if path.is_dir():
         raise UserError(f"{option} {path}: is a directory; give a file name inside it")
     parent = path.parent
+    if make_parents:
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
     if not parent.is_dir():
         raise UserError(f"{option} {path}: directory {parent} does not exist; create it first")
     # access() reports a read-only file system (EROFS) even to root

@@ -1,8 +1,8 @@
 """`rigd qr decode IMAGE...`: read plant QR labels from image files.
 
 Exit codes: 0 every image was read (whether or not it held a code);
-1 at least one image file could not be read (named on stderr, the others are
-still decoded); 2 bad arguments.
+2 bad input: bad arguments, or at least one image file could not be read (named
+on stderr, the others are still decoded).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def decode_cmd(
     Human output: one line per image (path, time, number of codes), then one
     indented line per code. With --json: {"image", "codes": [{"text", "corners",
     "quality", "method"}], "unread", "ms"} per line. An unreadable image is named on
-    stderr and skipped; the exit code is then 1.
+    stderr and skipped; the exit code is then 2 (bad input).
     """
     import time
 
@@ -92,8 +92,9 @@ def decode_cmd(
                 corner_text = " ".join(f"({x:.0f},{y:.0f})" for x, y in c.corners)
                 typer.echo(f"  {c.text!r}  quality {c.quality:.2f}  {c.method}  corners {corner_text}")
     if failed:
-        typer.echo(f"rigd qr decode: {failed} of {len(images)} image(s) could not be read", err=True)
-        raise typer.Exit(1)
+        if len(images) > 1:
+            typer.echo(f"rigd qr decode: {failed} of {len(images)} image(s) could not be read", err=True)
+        raise typer.Exit(2)
 
 
 def _shift(code, dx, dy):

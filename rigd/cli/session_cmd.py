@@ -65,7 +65,8 @@ def info(
         typer.echo(json.dumps(s, indent=2))
         return
     typer.echo(f"{s['session_id']}  row {s['row_id']}  operator {s['operator'] or '-'}  "
-               f"(format {s['format_version']}, {s['state']}{', recovered' if s['recovered'] else ''})")
+               f"(format {s['format_version']}, {s['state']}"
+               f"{', recovered' if s['recovered'] and s['state'] != 'recovered' else ''})")
     typer.echo(f"  {s['started_utc']} -> {s['stopped_utc'] or '(not stopped)'}"
                f"{'  [' + s['stopped_reason'] + ']' if s['stopped_reason'] else ''}")
     typer.echo(f"  {s['n_triggers']} triggers, {s['trigger_mode']} mode, interval {s['interval']:g}; "
@@ -99,7 +100,9 @@ def check(
         rep = do_check(file, read_data=not fast, progress=True)
     except SessionError as exc:
         if exc.exit_code == 1:  # damaged (truncated, crashed) rather than "not a session"
-            typer.echo(f"{file}: damaged: {exc}", err=True)
+            text = str(exc)
+            text = text[len(f"{file}: "):] if text.startswith(f"{file}: ") else text  # name the path once
+            typer.echo(f"{file}: damaged: {text}", err=True)
             raise typer.Exit(1)
         raise
     for n in rep.notes:
@@ -131,8 +134,10 @@ def preview(
     triggers: int = typer.Option(4, "--triggers", "-k", min=1, max=50, help="How many triggers to show."),
 ) -> None:
     """Write a PNG contact sheet: colour and false-colour ToF distance per rig over a few triggers."""
+    from rigd.cli.outputs import check_output_file
     from rigd.session.preview import contact_sheet
 
+    check_output_file(out, "-o", make_parents=True)  # an unwritable output is not the session's fault
     try:
         p = contact_sheet(file, out, triggers=triggers)
     except (OSError, RuntimeError) as exc:

@@ -461,23 +461,18 @@ class _Scan:
             except Exception:  # noqa: BLE001
                 log.exception("closing the aborted session failed")
 
-    def _calibration_json(self) -> str | None:
-        """The calibration in force (config ``calibration``), validated, for the session's /calibration."""
+    def _calibration(self):
+        """The calibration in force (config ``calibration``), parsed once with its own model, or None."""
         path = self.d.cfg.calibration
         if path is None:
             return None
-        from calibration.calib import load_calibration
-        from calibration.errors import CalibrationError
+        from rigd.config import calibration_problem, load_calibration_for
 
         try:
-            cal = load_calibration(path)
-        except CalibrationError as exc:
-            raise CommandError(P.BAD_ARGS, f"calibration: {exc} (fix `calibration` in the config, or "
-                                           "run `rigd calibrate solve` again)") from None
-        missing = [r.name for r in self.d.cfg.rigs if r.name not in cal.rigs]
-        if missing:
-            raise CommandError(P.BAD_ARGS, f"calibration {path} has no parameters for {', '.join(missing)}")
-        return cal.to_json()
+            return load_calibration_for(path, [r.name for r in self.d.cfg.rigs])
+        except ValueError as exc:
+            raise CommandError(P.BAD_ARGS, f"calibration: {calibration_problem(exc)} (fix `calibration` in the "
+                                           "config, or run `rigd calibrate solve` again)") from None
 
     def _make_writer(self, controller_identity: dict[str, Any]) -> Any:
         import json
@@ -493,8 +488,10 @@ class _Scan:
                                 identities_json=json.dumps(ids, default=str),
                                 modulation_frequency=rig.tof.modulation_frequency))
         interval = cfg.trigger.interval_s if isinstance(cfg.trigger, TimeTrigger) else cfg.trigger.interval_mm
+        cal = self._calibration()
         spec = SessionSpec(row_id=self.row, operator=self.operator, note=self.note,
-                           config_json=cfg.snapshot_json(), calibration_json=self._calibration_json(),
+                           config_json=cfg.snapshot_json(), calibration_json=cal.to_json() if cal else None,
+                           calibration_id=cal.id if cal else None, calibration_date=cal.date if cal else None,
                            trigger_mode=self.mode,
                            interval=interval, rigs=rigs, depthcam=cfg.depthcam is not None)
         s = cfg.storage

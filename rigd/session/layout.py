@@ -137,8 +137,8 @@ class SessionSpec:
     max_events: int = 100_000
     depth_rgb_shape: tuple[int, int, int] = (960, 1280, 3)
     depth_shape: tuple[int, int] = (235, 237)
-    calibration_id: str | None = None  # default: the JSON's "id"
-    calibration_date: str | None = None  # default: the JSON's "date" / "created_utc"
+    calibration_id: str | None = None  # calibration.calib.Calibration.id of calibration_json
+    calibration_date: str | None = None  # when it was solved (Calibration.date)
 
 
 # Rows per chunk of the small per-trigger datasets. The writer rewrites the
@@ -165,16 +165,8 @@ def _per_trigger(group, name, shape, dtype, fill=None, chunk_rows=None):
 
 
 def _calibration_meta(spec: SessionSpec) -> tuple[str, str]:
-    cid, cdate = spec.calibration_id, spec.calibration_date
-    if spec.calibration_json and (cid is None or cdate is None):
-        try:
-            doc = json.loads(spec.calibration_json)
-        except ValueError:
-            doc = {}
-        if isinstance(doc, dict):
-            cid = cid if cid is not None else str(doc.get("id", ""))
-            cdate = cdate if cdate is not None else str(doc.get("date", doc.get("created_utc", "")))
-    return cid or "", cdate or ""
+    # given by whoever parsed the calibration (the daemon, with the calibration package's model)
+    return spec.calibration_id or "", spec.calibration_date or ""
 
 
 def create_layout(f, spec: SessionSpec, *, session_id: str, started_utc: str, started_utc_ns: int,
