@@ -49,7 +49,7 @@ def test_roundtrip_and_socket_mode(server):
     st = os.stat(server.path)
     assert stat.S_ISSOCK(st.st_mode) and stat.S_IMODE(st.st_mode) == 0o660
     c = Client(server.path, timeout_s=5)
-    assert c.call("status", verbose=True) == {"state": "idle", "echo": {"verbose": True}}
+    assert c.call("status") == {"state": "idle", "echo": {}}
     with pytest.raises(ClientError) as e:
         c.call("scan.start", row="R2")
     assert "already running" in str(e.value) and e.value.code == P.ILLEGAL_STATE and e.value.exit_code == 1

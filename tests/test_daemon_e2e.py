@@ -233,8 +233,9 @@ def test_second_start_refused_and_bad_row(make):
     c.call("scan.stop")
     with pytest.raises(ClientError, match="no scan is running"):
         c.call("scan.stop")
-    with pytest.raises(ClientError, match="row must be"):
+    with pytest.raises(ClientError, match="row: 'R 1; rm -rf' is not a row id") as e:
         c.call("scan.start", row="R 1; rm -rf")
+    assert e.value.exit_code == 2  # bad input
 
 
 def test_slow_camera_frames_late_and_flash_failure_recorded(make):

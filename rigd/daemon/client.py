@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import os
 import socket
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,12 +15,13 @@ from rigd.errors import UserError
 
 
 class ClientError(UserError):
-    """A problem talking to the daemon, or the daemon said no. Exit code 1 (not bad input)."""
+    """A problem talking to the daemon, or the daemon said no. Exit code 1, or 2 when the
+    daemon refused the request itself as bad input (``bad_request`` / ``bad_args``)."""
 
     exit_code = 1
 
     def __init__(self, message: str, *, code: str = "", hint: str | None = None):
-        super().__init__(message, hint=hint)
+        super().__init__(message, hint=hint, exit_code=2 if code in (P.BAD_ARGS, P.BAD_REQUEST) else None)
         self.code = code
 
 
@@ -33,7 +35,7 @@ class Client:
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
         s.settimeout(self.timeout_s)
         try:
-            s.connect(str(self.path))
+            _connect_waiting(s, self.path, self.timeout_s)
         except FileNotFoundError:
             s.close()
             raise ClientError(f"is rigd daemon running? socket {self.path} not found") from None
@@ -50,7 +52,11 @@ class Client:
         return s
 
     def call(self, cmd: str, **args: Any) -> Any:
-        """One request, one reply; returns ``result`` or raises :class:`ClientError`."""
+        """One request, one reply; returns ``result`` or raises :class:`ClientError`.
+
+        The arguments are checked first with the server's own models (bad input: exit 2,
+        nothing sent)."""
+        _check_args(cmd, args)
         s = self._connect()
         try:
             req_id = next(self._ids)
@@ -62,6 +68,7 @@ class Client:
 
     def subscribe(self, interval_s: float = 0.5) -> Iterator[dict]:
         """Yield status dicts until the daemon goes away (then ClientError)."""
+        _check_args("subscribe", {"interval_s": interval_s})
         s = self._connect()
         try:
             _send(s, P.request(next(self._ids), "subscribe", interval_s=interval_s))
@@ -74,6 +81,33 @@ class Client:
                     yield msg["status"]
         finally:
             s.close()
+
+
+def _check_args(cmd: str, args: dict) -> None:
+    from rigd.daemon.args import ArgsError, validate
+
+    try:
+        validate(cmd, args)
+    except ArgsError as exc:
+        raise ClientError(f"{exc.field}: {exc.message}", code=P.BAD_ARGS) from None
+
+
+def _connect_waiting(s: socket.socket, path: Path, timeout_s: float) -> None:
+    """connect(), waiting while the daemon's accept queue is full (a burst of clients).
+
+    A Unix socket with a timeout is non-blocking underneath, and a full queue then fails
+    at once with EAGAIN instead of waiting: retry until the timeout."""
+    deadline = time.monotonic() + timeout_s
+    delay = 0.002
+    while True:
+        try:
+            s.connect(str(path))
+            return
+        except BlockingIOError:
+            if time.monotonic() + delay > deadline:
+                raise TimeoutError(f"the daemon did not accept the connection within {timeout_s:g} s") from None
+            time.sleep(delay)  # backing off between connect attempts; no event to wait on
+            delay = min(delay * 2, 0.1)
 
 
 def _send(s: socket.socket, data: bytes) -> None:

@@ -16,11 +16,11 @@ import grp
 import logging
 import os
 import pwd
-import select
 import socket
 import stat
 import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -107,17 +107,42 @@ def policy_for_group(group: str | None, owner_uid: int | None = None) -> tuple[P
 Handler = Callable[[P.Request], Any]
 
 
+# Bounds of the control socket (docs/control-protocol.md). Idle connections cost a file
+# descriptor, not a thread: one selector thread reads every connection, a small pool runs
+# the commands, and each status stream (subscribe) has its own thread.
+MAX_CONNECTIONS = 256      # open connections; the longest-idle one is closed to admit a new one
+WORKERS = 8                # commands handled at once
+MAX_SUBSCRIBERS = 32       # concurrent status streams
+IDLE_TIMEOUT_S = 30.0      # a connection that sends no request for this long is closed
+SEND_TIMEOUT_S = 2.0       # a client that does not read its reply is dropped
+EVICT_MIN_IDLE_S = 0.5     # a new connection only displaces one idle at least this long
+
+
+class _Conn:
+    """One client connection as the selector thread sees it."""
+
+    __slots__ = ("sock", "buf", "queue", "busy", "last", "closed", "eof")
+
+    def __init__(self, sock: socket.socket, now: float):
+        self.sock, self.buf, self.queue = sock, b"", []
+        self.busy, self.last, self.closed, self.eof = False, now, False, False
+
+
 class ControlServer:
-    """Accept loop + one thread per connection. ``handler(request) -> result`` or raises CommandError."""
+    """Selector loop + worker pool. ``handler(request) -> result`` or raises CommandError."""
 
     def __init__(self, path: str | os.PathLike[str], handler: Handler, *, mode: int = 0o660,
                  group: str | None = None, policy: PeerPolicy | None = None,
                  status: Callable[[], dict] | None = None, subscribe_interval_s: float = 0.5,
-                 on_warning: Callable[[str], None] | None = None):
+                 on_warning: Callable[[str], None] | None = None, max_connections: int = MAX_CONNECTIONS,
+                 idle_timeout_s: float = IDLE_TIMEOUT_S, workers: int = WORKERS,
+                 max_subscribers: int = MAX_SUBSCRIBERS):
         self.path = Path(path)
         self.handler, self.mode, self.group = handler, mode, group
         self.status = status
         self.subscribe_interval_s = subscribe_interval_s
+        self.max_connections, self.idle_timeout_s = max_connections, idle_timeout_s
+        self.workers, self.max_subscribers = workers, max_subscribers
         self._warn = on_warning or (lambda m: log.warning("%s", m))
         if policy is None:
             policy, warning = policy_for_group(group)
@@ -127,12 +152,20 @@ class ControlServer:
         self._sock: socket.socket | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._conns: set[socket.socket] = set()
+        self._conns: dict[int, _Conn] = {}   # fd -> connection, owned by the selector thread
+        self._streams: set[socket.socket] = set()
         self._lock = threading.Lock()
+        self._done: list[_Conn] = []          # workers hand finished connections back here
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._pool = None
         self.refused = 0
+        self.dropped_idle = 0
+        self.evicted = 0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
         from rigd.errors import UserError
 
         try:
@@ -142,7 +175,8 @@ class ControlServer:
                             hint="under systemd RuntimeDirectory=rigd provides /run/rigd; "
                                  "elsewhere set control.socket (or --socket) to a writable place",
                             exit_code=1) from None
-        self._thread = threading.Thread(target=self._accept_loop, name="rigd-control", daemon=True)
+        self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix="rigd-control-cmd")
+        self._thread = threading.Thread(target=self._loop, name="rigd-control", daemon=True)
         self._thread.start()
 
     def _bind(self) -> None:
@@ -174,17 +208,20 @@ class ControlServer:
             except PermissionError:
                 self._warn(f"cannot give {self.path} to group {self.group!r} (not root and not a member)")
         os.chmod(self.path, self.mode)
-        s.listen(16)
+        s.listen(socket.SOMAXCONN)  # a burst of clients waits in the kernel queue, not refused
         s.setblocking(False)
         self._sock = s
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
+        self._wake()
         if self._thread:
             self._thread.join(timeout_s)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
         with self._lock:
-            conns = list(self._conns)
-        for c in conns:
+            streams = list(self._streams)
+        for c in streams:
             try:
                 c.shutdown(socket.SHUT_RDWR)
             except OSError:
@@ -197,68 +234,180 @@ class ControlServer:
             except FileNotFoundError:
                 pass
 
-    # -- serving -----------------------------------------------------------------------------
-    def _accept_loop(self) -> None:
-        assert self._sock is not None
-        while not self._stop.is_set():
-            r, _, _ = select.select([self._sock], [], [], 0.2)
-            if not r:
-                continue
-            try:
-                conn, _ = self._sock.accept()
-            except (BlockingIOError, InterruptedError):
-                continue
-            except OSError:
-                if self._stop.is_set():
-                    return
-                raise
-            conn.setblocking(True)
-            threading.Thread(target=self._serve, args=(conn,), name="rigd-control-conn", daemon=True).start()
+    @property
+    def open_connections(self) -> int:
+        return len(self._conns) + len(self._streams)
 
-    def _serve(self, conn: socket.socket) -> None:
-        with self._lock:
-            self._conns.add(conn)
+    def _wake(self) -> None:
         try:
-            pid, uid, gid = peer_credentials(conn)
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+
+    # -- the selector thread -----------------------------------------------------------------
+    def _loop(self) -> None:
+        import selectors
+
+        assert self._sock is not None
+        sel = selectors.DefaultSelector()
+        sel.register(self._sock, selectors.EVENT_READ, "listen")
+        sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        try:
+            while not self._stop.is_set():
+                for key, _ in sel.select(0.2):
+                    if key.data == "listen":
+                        self._accept(sel)
+                    elif key.data == "wake":
+                        try:
+                            self._wake_r.recv(4096)
+                        except OSError:
+                            pass
+                    else:
+                        self._read(sel, key.data)
+                self._collect(sel)
+                self._drop_idle(sel)
+        finally:
+            for c in list(self._conns.values()):
+                self._close(sel, c)
+            sel.close()
+
+    def _accept(self, sel) -> None:
+        import selectors
+
+        for _ in range(64):  # drain a burst, but let reads in between
+            try:
+                sock, _ = self._sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            sock.settimeout(SEND_TIMEOUT_S)  # replies: a client that does not read is dropped
+            try:
+                pid, uid, gid = peer_credentials(sock)
+            except OSError:
+                sock.close()
+                continue
             why = self.policy.refusal(pid, uid, gid)
             if why:
                 self.refused += 1
                 self._warn(f"control: refused {why}")
-                _send(conn, P.reply_error(None, P.FORBIDDEN, why))
-                return
-            conn.settimeout(0.5)
-            buf = b""
-            while not self._stop.is_set():
-                try:
-                    chunk = conn.recv(65536)
-                except TimeoutError:
-                    continue
-                except OSError:
-                    return
-                if not chunk:
-                    return
-                buf += chunk
-                while b"\n" in buf:
-                    line, buf = buf.split(b"\n", 1)
-                    if line.strip() and not self._one(conn, line):
-                        return
-                if len(buf) > P.MAX_LINE:
-                    _send(conn, P.reply_error(None, P.BAD_REQUEST, f"request longer than {P.MAX_LINE} bytes"))
-                    return
-        finally:
-            with self._lock:
-                self._conns.discard(conn)
-            conn.close()
+                _send(sock, P.reply_error(None, P.FORBIDDEN, why))
+                sock.close()
+                continue
+            if len(self._conns) >= self.max_connections and not self._evict(sel):
+                _send(sock, P.reply_error(None, P.BUSY, f"{self.max_connections} connections open and all "
+                                                        "busy; try again"))
+                sock.close()
+                continue
+            c = _Conn(sock, time.monotonic())
+            self._conns[sock.fileno()] = c
+            sel.register(sock, selectors.EVENT_READ, c)
 
-    def _one(self, conn: socket.socket, line: bytes) -> bool:
-        """Answer one request line; False ends the connection."""
-        try:
-            req = P.parse_request(line)
-        except P.ProtocolViolation as exc:
-            return _send(conn, P.reply_error(exc.req_id, exc.code, exc.message))
-        if req.cmd == "subscribe":
-            self._subscribe(conn, req)
+    def _evict(self, sel) -> bool:
+        """Close the longest-idle connection to admit a new one; False if none is idle enough."""
+        now = time.monotonic()
+        idle = [c for c in self._conns.values() if not c.busy and not c.queue and now - c.last >= EVICT_MIN_IDLE_S]
+        if not idle:
             return False
+        victim = min(idle, key=lambda c: c.last)
+        _send_nowait(victim.sock, P.reply_error(None, P.BUSY, f"{self.max_connections} connections open: "
+                                                              "closing this idle one"))
+        self.evicted += 1
+        self._close(sel, victim)
+        return True
+
+    def _read(self, sel, c: _Conn) -> None:
+        try:
+            chunk = c.sock.recv(65536)
+        except (BlockingIOError, InterruptedError, TimeoutError):
+            return
+        except OSError:
+            chunk = b""
+        if not chunk:  # the client is done sending: answer what it sent, then close
+            sel.unregister(c.sock)
+            c.eof = True
+            self._dispatch(sel, c)
+            self._close_if_done(sel, c)
+            return
+        c.last = time.monotonic()
+        c.buf += chunk
+        while b"\n" in c.buf:
+            line, c.buf = c.buf.split(b"\n", 1)
+            if line.strip():
+                c.queue.append(line)
+        if len(c.buf) > P.MAX_LINE:
+            c.queue.append(c.buf)  # parse_request refuses it; the connection then ends
+            c.buf = b""
+        self._dispatch(sel, c)
+
+    def _dispatch(self, sel, c: _Conn) -> None:
+        """Start the connection's next request (one at a time per connection, in order)."""
+        while not c.busy and c.queue:
+            line = c.queue.pop(0)
+            req = None
+            if len(line) <= P.MAX_LINE:
+                try:
+                    req = P.parse_request(line)
+                except P.ProtocolViolation as exc:  # answered here: no command runs
+                    if not _send(c.sock, P.reply_error(exc.req_id, exc.code, exc.message)):
+                        self._close(sel, c)
+                        return
+                    continue
+                if req.cmd == "subscribe":
+                    self._start_stream(sel, c, req)
+                    return
+            c.busy = True
+            self._pool.submit(self._work, c, line, req)
+
+    def _work(self, c: _Conn, line: bytes, req: P.Request | None) -> None:
+        if req is None:
+            ok = _send(c.sock, P.reply_error(None, P.BAD_REQUEST, f"request longer than {P.MAX_LINE} bytes"))
+            keep = False
+        else:
+            ok, keep = self._one(c.sock, req), True
+        with self._lock:
+            if not (ok and keep):
+                c.closed = True
+            self._done.append(c)
+        self._wake()
+
+    def _collect(self, sel) -> None:
+        with self._lock:
+            done, self._done = self._done, []
+        for c in done:
+            c.busy = False
+            c.last = time.monotonic()
+            if c.closed:
+                self._close(sel, c)
+            else:
+                self._dispatch(sel, c)
+                self._close_if_done(sel, c)
+
+    def _close_if_done(self, sel, c: _Conn) -> None:
+        if c.eof and not c.busy and not c.queue and c.sock.fileno() in self._conns:
+            self._close(sel, c)
+
+    def _drop_idle(self, sel) -> None:
+        now = time.monotonic()
+        for c in [c for c in self._conns.values() if not c.busy and not c.queue
+                  and now - c.last > self.idle_timeout_s]:
+            _send_nowait(c.sock, P.reply_error(None, P.IDLE, f"no request for {self.idle_timeout_s:g} s: "
+                                                             "connection closed"))
+            self.dropped_idle += 1
+            self._close(sel, c)
+
+    def _close(self, sel, c: _Conn) -> None:
+        if c.sock.fileno() < 0:
+            return
+        self._conns.pop(c.sock.fileno(), None)
+        try:
+            sel.unregister(c.sock)
+        except (KeyError, ValueError):
+            pass
+        c.sock.close()
+
+    def _one(self, conn: socket.socket, req: P.Request) -> bool:
+        """Answer one parsed request; False when the reply could not be sent."""
         try:
             result = self.handler(req)
         except CommandError as exc:
@@ -268,22 +417,39 @@ class ControlServer:
             return _send(conn, P.reply_error(req.id, P.INTERNAL, f"{type(exc).__name__}: {exc}"))
         return _send(conn, P.reply_ok(req.id, result))
 
+    # -- status streams ----------------------------------------------------------------------
+    def _start_stream(self, sel, c: _Conn, req: P.Request) -> None:
+        self._conns.pop(c.sock.fileno(), None)
+        if not c.eof:
+            sel.unregister(c.sock)
+        with self._lock:
+            full = len(self._streams) >= self.max_subscribers
+            if not full:
+                self._streams.add(c.sock)
+        if full:
+            _send(c.sock, P.reply_error(req.id, P.BUSY, f"{self.max_subscribers} status streams open; try again"))
+            c.sock.close()
+            return
+        threading.Thread(target=self._subscribe, args=(c.sock, req), name="rigd-control-stream",
+                         daemon=True).start()
+
     def _subscribe(self, conn: socket.socket, req: P.Request) -> None:
-        if self.status is None:
-            _send(conn, P.reply_error(req.id, P.UNKNOWN_COMMAND, "this server has no status stream"))
-            return
-        interval = req.args.get("interval_s", self.subscribe_interval_s)
-        if not isinstance(interval, (int, float)) or not 0.05 <= interval <= 60:
-            _send(conn, P.reply_error(req.id, P.BAD_ARGS, "interval_s must be between 0.05 and 60"))
-            return
-        if not _send(conn, P.reply_ok(req.id, {"interval_s": interval})):
-            return
-        conn.settimeout(2.0)  # a client that stops reading is dropped, not waited on forever
-        while not self._stop.is_set():
-            if not _send(conn, P.encode({"event": "status", "status": self.status()})):
+        try:
+            if self.status is None:
+                _send(conn, P.reply_error(req.id, P.UNKNOWN_COMMAND, "this server has no status stream"))
                 return
-            if self._stop.wait(interval):
+            interval = req.args.get("interval_s") or self.subscribe_interval_s
+            if not _send(conn, P.reply_ok(req.id, {"interval_s": interval})):
                 return
+            while not self._stop.is_set():
+                if not _send(conn, P.encode({"event": "status", "status": self.status()})):
+                    return
+                if self._stop.wait(interval):
+                    return
+        finally:
+            with self._lock:
+                self._streams.discard(conn)
+            conn.close()
 
 
 def _send(conn: socket.socket, data: bytes) -> bool:
@@ -292,6 +458,15 @@ def _send(conn: socket.socket, data: bytes) -> bool:
         return True
     except OSError:
         return False
+
+
+def _send_nowait(conn: socket.socket, data: bytes) -> None:
+    """Best effort: a goodbye line for a connection about to be closed, never blocking."""
+    try:
+        conn.setblocking(False)
+        conn.send(data)
+    except OSError:
+        pass
 
 
 def _answers(path: Path) -> bool:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import shutil
 import threading
 import time
@@ -39,9 +38,6 @@ from rigd.daemon.state import IllegalTransition, State, StateMachine
 from rigd.daemon.stats import IntervalStats, Series
 
 log = logging.getLogger("rigd.daemon")
-
-ROW_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-
 
 def disk_free_bytes(path: Path) -> int:
     p = Path(path)
@@ -204,14 +200,12 @@ class Daemon:
 
     def scan_start(self, row: Any, operator: str = "", note: str = "",
                    max_triggers: Any = None) -> dict[str, Any]:
-        if not isinstance(row, str) or not ROW_RE.match(row):
-            raise CommandError(P.BAD_ARGS, f"row must be 1-64 letters, digits, '.', '_' or '-' (got {row!r})")
-        if max_triggers is not None and (isinstance(max_triggers, bool) or not isinstance(max_triggers, int)
-                                         or max_triggers < 1):
-            raise CommandError(P.BAD_ARGS, f"max_triggers must be a whole number >= 1 (got {max_triggers!r})")
-        for name, v in (("operator", operator), ("note", note)):
-            if not isinstance(v, str) or len(v) > 1000:
-                raise CommandError(P.BAD_ARGS, f"{name} must be a string of at most 1000 characters")
+        from rigd.daemon.args import ArgsError, validate
+
+        try:  # the same rules as the socket's (Python callers reach this directly)
+            validate("scan.start", {"row": row, "operator": operator, "note": note, "max_triggers": max_triggers})
+        except ArgsError as exc:
+            raise CommandError(P.BAD_ARGS, str(exc)) from None
         with self._scan_lock:
             current = self._scan
             try:

@@ -31,6 +31,11 @@ LEVEL_NAMES = {v: k for k, v in LEVEL_CODES.items()}
 STATE_CODES = {"writing": 0, "closed": 1, "recovered": 2}
 STATE_NAMES = {v: k for k, v in STATE_CODES.items()}
 
+# A row id names the session file (<UTC>_<row>.h5): letters, digits, '.', '_', '-', 1-ROW_ID_LEN long.
+ROW_ID_LEN = 32
+ROW_ID_PATTERN = rf"^[A-Za-z0-9][A-Za-z0-9._-]{{0,{ROW_ID_LEN - 1}}}$"
+ROW_ID_RULE = f"1-{ROW_ID_LEN} letters, digits, '.', '_' or '-' (starting with a letter or digit)"
+
 SOURCE_LEN = 32
 MESSAGE_LEN = 240
 PLANT_ID_LEN = 64

@@ -37,7 +37,7 @@ from rigd.session.lock import SessionLock
 from rigd.session.rows import ChunkRows
 from rigd.session.records import DepthRecord, RigFrame, TriggerRecord
 
-_ROW_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")
+_ROW_ID_RE = re.compile(L.ROW_ID_PATTERN)
 _DROP_MARKS_MAX = 100_000
 
 
@@ -156,7 +156,7 @@ class SessionWriter:
     # ---------------------------------------------------------------- start
     def _check_spec(self) -> None:
         if not _ROW_ID_RE.match(self.spec.row_id or ""):
-            raise SessionError(f"row_id {self.spec.row_id!r}: use 1-32 letters, digits, '.', '_' or '-'")
+            raise SessionError(f"row_id {self.spec.row_id!r}: use {L.ROW_ID_RULE}")
         if len(self._rig_set) != len(self._rig_names):
             raise SessionError(f"rig names are not unique: {self._rig_names}")
         for r in self.spec.rigs:
