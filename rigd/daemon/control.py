@@ -115,7 +115,7 @@ WORKERS = 8                # commands handled at once
 MAX_SUBSCRIBERS = 32       # concurrent status streams
 IDLE_TIMEOUT_S = 30.0      # a connection that sends no request for this long is closed
 SEND_TIMEOUT_S = 2.0       # a client that does not read its reply is dropped
-EVICT_MIN_IDLE_S = 0.5     # a new connection only displaces one idle at least this long
+EVICT_MIN_IDLE_S = 0.05    # a new connection only displaces one silent at least this long
 
 
 class _Conn:
@@ -252,9 +252,13 @@ class ControlServer:
         sel = selectors.DefaultSelector()
         sel.register(self._sock, selectors.EVENT_READ, "listen")
         sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        self._listening = True
         try:
             while not self._stop.is_set():
-                for key, _ in sel.select(0.2):
+                if not self._listening and self._room(sel):
+                    sel.register(self._sock, selectors.EVENT_READ, "listen")
+                    self._listening = True
+                for key, _ in sel.select(0.2 if self._listening else EVICT_MIN_IDLE_S):
                     if key.data == "listen":
                         self._accept(sel)
                     elif key.data == "wake":
@@ -275,6 +279,12 @@ class ControlServer:
         import selectors
 
         for _ in range(64):  # drain a burst, but let reads in between
+            if not self._room(sel):
+                # Full of busy connections: new clients wait in the kernel queue (not refused)
+                # until one finishes or goes idle.
+                sel.unregister(self._sock)
+                self._listening = False
+                return
             try:
                 sock, _ = self._sock.accept()
             except (BlockingIOError, InterruptedError):
@@ -294,27 +304,26 @@ class ControlServer:
                 _send(sock, P.reply_error(None, P.FORBIDDEN, why))
                 sock.close()
                 continue
-            if len(self._conns) >= self.max_connections and not self._evict(sel):
-                _send(sock, P.reply_error(None, P.BUSY, f"{self.max_connections} connections open and all "
-                                                        "busy; try again"))
-                sock.close()
-                continue
             c = _Conn(sock, time.monotonic())
             self._conns[sock.fileno()] = c
             sel.register(sock, selectors.EVENT_READ, c)
 
-    def _evict(self, sel) -> bool:
-        """Close the longest-idle connection to admit a new one; False if none is idle enough."""
+    def _room(self, sel) -> bool:
+        """Room for one more connection, closing the longest-idle one if needed."""
+        if len(self._conns) < self.max_connections:
+            return True
         now = time.monotonic()
-        idle = [c for c in self._conns.values() if not c.busy and not c.queue and now - c.last >= EVICT_MIN_IDLE_S]
-        if not idle:
-            return False
-        victim = min(idle, key=lambda c: c.last)
-        _send_nowait(victim.sock, P.reply_error(None, P.BUSY, f"{self.max_connections} connections open: "
-                                                              "closing this idle one"))
-        self.evicted += 1
-        self._close(sel, victim)
-        return True
+        idle = sorted((c for c in self._conns.values() if not c.busy and not c.queue and not c.eof
+                       and now - c.last >= EVICT_MIN_IDLE_S), key=lambda c: c.last)
+        for victim in idle:
+            if _has_data(victim.sock):
+                continue  # its request is on the way: read it, do not evict it
+            _send_nowait(victim.sock, P.reply_error(None, P.BUSY, f"{self.max_connections} connections open: "
+                                                                  "closing this idle one"))
+            self.evicted += 1
+            self._close(sel, victim)
+            return True
+        return False
 
     def _read(self, sel, c: _Conn) -> None:
         try:
@@ -457,6 +466,18 @@ def _send(conn: socket.socket, data: bytes) -> bool:
         conn.sendall(data)
         return True
     except OSError:
+        return False
+
+
+def _has_data(conn: socket.socket) -> bool:
+    """Bytes (or a hang-up) are waiting on ``conn``; never blocks (its own timeout would)."""
+    import select
+
+    poller = select.poll()  # not select(): descriptors above 1024 are normal under a flood
+    try:
+        poller.register(conn, select.POLLIN)
+        return bool(poller.poll(0))
+    except (OSError, ValueError):
         return False
 
 
