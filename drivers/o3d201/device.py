@@ -7,6 +7,7 @@ import threading
 import time
 
 from drivers.backoff import Backoff, retry
+from drivers.clock import REAL_CLOCK, Clock
 from drivers.errors import DeviceDisconnected, DeviceError, DeviceRefused, DeviceTimeout, ProtocolError
 from drivers.frames import Identity, ToFFrame
 from drivers.o3d201 import protocol as p
@@ -18,6 +19,9 @@ _SETTINGS = ("modulation_frequency", "integration_time_us", "integration_time2_u
 # Firmware whose MDAXMLSetWorkingMode answers a non-zero status although the server starts.
 _WORKING_MODE_STATUS_BUG = {"4041"}
 _QUICK_REOPEN_S = 0.3
+# The camera answers a synchronous request only within a bounded wait (the fake models 10 s;
+# the real bound is not public): a request older than this is posted afresh before a trigger.
+POST_MAX_AGE_S = 5.0
 
 
 def local_ip_towards(host: str, port: int) -> str:
@@ -35,16 +39,25 @@ class O3D201Camera(DeviceContext):
 
     ``data_port=None`` asks the camera for its image port (``MDAXMLGetTCPPortCP``).
     A heartbeat thread calls ``MDAXMLHeartbeat`` every ``heartbeat_s`` while open
-    (``heartbeat_s=0`` connects without the heartbeat mechanism).
+    (``heartbeat_s=0`` connects without the heartbeat mechanism), so an idle session
+    stays connected. A synchronous request posted longer than ``post_max_age_s`` ago
+    (the daemon sat idle) is posted afresh before the next software trigger, so the
+    first trigger after any idle time is answered. ``clock`` measures both (tests
+    pass a virtual one).
     """
 
     def __init__(self, host: str, xmlrpc_port: int = 8080, data_port: int | None = 50002, timeout_s: float = 2.0,
-                 name: str = "", heartbeat_s: float = 5.0, reconnect_attempts: int = 5):
+                 name: str = "", heartbeat_s: float = 5.0, reconnect_attempts: int = 5,
+                 post_max_age_s: float = POST_MAX_AGE_S, clock: Clock | None = None):
         self.host, self.xmlrpc_port, self.data_port = host, xmlrpc_port, data_port
         self.timeout_s = timeout_s
         self.name = name or f"o3d201@{host}"
         self.heartbeat_s = heartbeat_s
         self.reconnect_attempts = reconnect_attempts
+        self.post_max_age_s = post_max_age_s
+        self.clock = clock or REAL_CLOCK
+        self._posted_ns = 0
+        self.reposts = 0  # stale requests replaced before a trigger
         self.settings: dict[str, object] = {
             "modulation_frequency": 0, "integration_time_us": 500, "integration_time2_us": 2000,
             "trigger_mode": "software", "median_filter": False, "mean_filter": False,
@@ -228,6 +241,11 @@ class O3D201Camera(DeviceContext):
     def trigger(self) -> None:
         """Software trigger. In a triggered mode the request is posted first, so trigger-then-grab works unarmed."""
         rpc = self._need_rpc()
+        if self._sync and self._posted and self._post_age_s() > self.post_max_age_s:
+            # The camera may have given up on a request this old: a fresh channel and request,
+            # posted before the trigger, so this trigger is answered (no trigger is in flight).
+            self._drop_image_channel()
+            self.reposts += 1
         if self._sync and not self._posted:
             if self._img is None:
                 self._reopen_image_channel()
@@ -284,6 +302,10 @@ class O3D201Camera(DeviceContext):
     def _post(self) -> None:
         self._img_ch().send(p.encode_request([p.DISTANCE, p.AMPLITUDE], sync=True), self.timeout_s)
         self._posted = True
+        self._posted_ns = self.clock.monotonic_ns()
+
+    def _post_age_s(self) -> float:
+        return (self.clock.monotonic_ns() - self._posted_ns) / 1e9
 
     def _img_ch(self) -> ImageChannel:
         if self._img is None:
@@ -310,7 +332,17 @@ class O3D201Camera(DeviceContext):
         return self._rpc
 
     def _heartbeat_loop(self) -> None:
-        while not self._hb_stop.wait(self.heartbeat_s):
+        period_ns = int(self.heartbeat_s * 1e9)
+        due = self.clock.monotonic_ns() + period_ns
+        while True:
+            try:
+                if not self.clock.sleep_until(due, self._hb_stop):
+                    return
+            except TimeoutError:  # a virtual clock nobody advances: keep waiting
+                continue
+            if self._hb_stop.is_set():
+                return
+            due = self.clock.monotonic_ns() + period_ns
             rpc = self._rpc
             if rpc is None:
                 return

@@ -114,6 +114,7 @@ class FakeO3D201:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self._last_heartbeat = 0.0
         self.client_dropped = threading.Event()
+        self.sync_expired = 0  # synchronous requests dropped after waiting sync_wait_s for a trigger
         # servers
         self._stop = threading.Event()
         self._rpc: _RPCServer | None = None
@@ -201,6 +202,10 @@ class FakeO3D201:
         with self._cond:
             return self._cond.wait_for(lambda: self.heartbeats >= n, timeout_s)
 
+    def _now_s(self) -> float:
+        """The camera's own time for its timeouts: the injected clock when there is one."""
+        return self.clock.monotonic_ns() / 1e9 if self.clock is not None else time.monotonic()
+
     def _watchdog(self) -> None:
         stop = self._stop
         while not stop.wait(0.05):
@@ -208,7 +213,7 @@ class FakeO3D201:
             with self._cond:
                 if limit is None or self.client is None or not self.heartbeat_enabled:
                     continue
-                if time.monotonic() - self._last_heartbeat <= limit:
+                if self._now_s() - self._last_heartbeat <= limit:
                     continue
                 self.client, self.working_mode = None, 0
                 conns = list(self._conns)
@@ -348,9 +353,13 @@ class FakeO3D201:
                     last = max(self._frames)
                     return self._frames[last] + (last,), cursor
                 return self._render(0) + (0,), cursor
-            deadline = time.monotonic() + self.sync_wait_s
+            deadline = self._now_s() + self.sync_wait_s
             while (idx := self._next_sync_locked(cursor, t_request)) is None:
-                if stop.is_set() or time.monotonic() >= deadline or _peer_closed(conn):
+                if stop.is_set() or _peer_closed(conn):
+                    return None, cursor
+                if self._now_s() >= deadline:
+                    self.sync_expired += 1
+                    self._cond.notify_all()
                     return None, cursor
                 self._cond.wait(0.05)
             return self._frames[idx] + (idx,), idx + 1
@@ -458,7 +467,7 @@ class _Dispatcher:
         if f.client is not None and f.client != ip:
             return [p.ERR_WRONG_STATE]
         f.client, f.heartbeat_enabled = str(ip), bool(heartbeat)
-        f._last_heartbeat = time.monotonic()
+        f._last_heartbeat = f._now_s()
         return [0, f.firmware, f.device_type]
 
     def MDAXMLDisconnectCP(self, ip):  # noqa: N802
@@ -468,7 +477,7 @@ class _Dispatcher:
 
     def MDAXMLHeartbeat(self, *args):  # noqa: N802
         self.f.heartbeats += 1
-        self.f._last_heartbeat = time.monotonic()
+        self.f._last_heartbeat = self.f._now_s()
         self.f.heartbeat_seen.set()
         self.f._cond.notify_all()
         return [0]
