@@ -602,10 +602,14 @@ class _Scan:
     def _storage_reason(self, why: str) -> str:
         s = self.d.cfg.storage
         if why == "disk-low":
-            return (f"storage: disk-low, less than storage.min_free_mb = {s.min_free_mb} MB free in "
-                    f"{self.d.session_dir}; free some space, then `rigd scan start` again")
+            return (f"storage: disk-low, less than storage.min_free_mb = {s.min_free_mb} MB (plus room for the "
+                    f"next triggers) free in {self.d.session_dir}; free some space, then `rigd scan start` again")
+        if why == "disk-full":
+            return (f"storage: disk-full, {self.d.session_dir} filled up between checks; the session is closed "
+                    f"with every committed trigger; free some space, then `rigd scan start` again")
         err = getattr(self.writer, "error", None)
-        return f"storage: {why}" + (f" ({err})" if err else "")
+        first = str(err).strip().splitlines()[0] if err and str(err).strip() else ""
+        return f"storage: {why}" + (f" ({type(err).__name__}: {first[:200]})" if err else "")
 
     def _record(self, fired) -> None:
         i = self.index
@@ -684,7 +688,10 @@ class _Scan:
         for role, w in self.pipeline.workers.items():
             if not w.up:
                 d._up.discard(role)
-        d.last_scan = {"row": self.row, "session": str(path), "triggers": self.index,
+        # "triggers" is what the closed file holds (a writer stopped by the disk holds fewer than fired)
+        written = stats.get("written")
+        d.last_scan = {"row": self.row, "session": str(path),
+                       "triggers": self.index if written is None else int(written), "fired": self.index,
                        "submitted": self.pipeline.submitted, "dropped": stats.get("dropped", 0),
                        "written": stats.get("written"), "stopped_reason": fault or "stopped by operator",
                        "plants": len(self.plants)}

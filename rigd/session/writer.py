@@ -29,6 +29,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
+import errno
+
 import numpy as np
 
 from rigd.session import layout as L
@@ -74,6 +76,36 @@ class _Item:
 
 class _Stop(Exception):
     """Internal: the writer stops early (disk low)."""
+
+
+# Space kept back so that a full disk still lets the file be closed valid: a file of this
+# size is allocated beside the session and deleted when the disk fills up (ENOSPC), which
+# frees room for the metadata the close writes.
+CLOSE_RESERVE_BYTES = 2 * 1024 * 1024
+# The free-space check stops the scan while this many more triggers (of the size the last
+# ones took) would still fit above the floor: the one being written and the next.
+HEADROOM_TRIGGERS = 2
+_HDF5_OVERHEAD = 1.1  # chunk index and metadata on top of the frames' own bytes
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """ENOSPC, also when HDF5 reports it inside its own (multi-line) error text."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    text = str(exc)
+    return "No space left on device" in text or "errno = 28" in text or "Disk quota exceeded" in text
+
+
+def _item_bytes(item: "_Item") -> int:
+    """The bytes a trigger's frames take, before compression."""
+    n = 0
+    for fr in item.frames.values():
+        for a in (fr.colour, fr.tof_distance, fr.tof_amplitude, fr.tof_header):
+            n += getattr(a, "nbytes", 0)
+    if item.depth is not None:
+        for a in (item.depth.rgb, item.depth.depth_mm, item.depth.levels):
+            n += getattr(a, "nbytes", 0)
+    return n
 
 
 class SessionWriter:
@@ -152,6 +184,9 @@ class SessionWriter:
         self._last_write_ms = 0.0
         self._last_flush_ms = 0.0
         self._free_mb = float("nan")
+        self._trigger_bytes = 0  # the largest trigger so far, with HDF5 overhead
+        self._budget = 0         # bytes above floor + headroom at the last check, less what was written since
+        self._reserve: Path | None = None
 
     # ---------------------------------------------------------------- start
     def _check_spec(self) -> None:
@@ -233,6 +268,20 @@ class SessionWriter:
         self._file = f
         self._bind(f)
         self.session_id, self.path, self.final_path = sid, partial, final
+        self._reserve = self.directory / f".{sid}.close-reserve"
+        try:
+            fd = os.open(self._reserve, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
+            try:
+                os.posix_fallocate(fd, 0, CLOSE_RESERVE_BYTES)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            self._release_reserve()
+            f.close()
+            partial.unlink(missing_ok=True)
+            self._flock.release()
+            raise SessionError(f"{self.directory}: no room for a session ({exc.strerror or exc})",
+                               hint="free some space") from None
         self._accepting = True
         self._thread = threading.Thread(target=self._run, name=f"session-writer-{sid}", daemon=True)
         self._thread.start()
@@ -370,13 +419,46 @@ class SessionWriter:
                         break
         except _Stop:
             pass
-        except BaseException as exc:  # keep the reason; the file stays .partial for `recover`
-            self.error = exc
-            self.stopped_reason = "write-error"
+        except BaseException as exc:
             with self._lock:
                 self._accepting = False
+            if is_disk_full(exc):
+                self._disk_full()
+            else:  # keep the reason; the file stays .partial for `recover`
+                self.error = exc
+                self.stopped_reason = "write-error"
         finally:
             self._finish()
+
+    def _disk_full(self) -> None:
+        """The disk filled between checks: give back the reserve, keep what /status vouched for.
+
+        Rows after the last commit may be half written; the file is cut back to the committed
+        count and then closed normally, so every trigger a reader (or `rigd status`) was told
+        about is in the closed file."""
+        self._release_reserve()
+        lost = self._n - self._committed
+        while True:
+            try:
+                self._q.get_nowait()
+                lost += 1
+            except queue.Empty:
+                break
+        self._n = self._committed
+        with self._lock:
+            self.dropped += lost
+            self._event_locked("error", "session.writer",
+                               f"disk full in {self.directory}: stopped after {self._committed} triggers; "
+                               f"{lost} not written")
+        self.stopped_reason = "disk-full"
+
+    def _release_reserve(self) -> None:
+        if self._reserve is not None:
+            try:
+                self._reserve.unlink()
+            except FileNotFoundError:
+                pass
+            self._reserve = None
 
     def _write_marks(self, before_seq: int | None) -> None:
         while True:
@@ -388,7 +470,9 @@ class SessionWriter:
 
     def _disk_check(self) -> None:
         free = self._check_free()
-        if free < self.min_free_mb:
+        headroom = HEADROOM_TRIGGERS * self._trigger_bytes
+        self._budget = int(free * 1e6 - self.min_free_mb * 1e6 - headroom)
+        if self._budget < 0:
             with self._lock:
                 self._accepting = False
             lost = 1  # the trigger being written now
@@ -401,7 +485,8 @@ class SessionWriter:
             with self._lock:
                 self.dropped += lost
                 self._event_locked("error", "session.writer",
-                                   f"disk low: {free:.0f} MB free < floor {self.min_free_mb:.0f} MB in "
+                                   f"disk low: {free:.0f} MB free < floor {self.min_free_mb:.0f} MB + room for "
+                                   f"{HEADROOM_TRIGGERS} triggers of {self._trigger_bytes / 1e6:.1f} MB in "
                                    f"{self.directory}; stopping, {lost} queued triggers not written")
             self.stopped_reason = "disk-low"
             raise _Stop()
@@ -412,8 +497,13 @@ class SessionWriter:
         if not dropped:
             if self._before_write is not None:
                 self._before_write(trig)
-            if self._n % self.disk_check_every == 0:
+            size = int(_item_bytes(item) * _HDF5_OVERHEAD)
+            self._trigger_bytes = max(self._trigger_bytes, size)
+            # Periodically, and at every trigger once the space left is within reach of the
+            # bytes the triggers actually take.
+            if self._n % self.disk_check_every == 0 or self._budget < size:
                 self._disk_check()
+            self._budget -= size
         n = self._n
         if n + 1 > self._extent:  # grow in steps: fewer object-header writes per flush
             self._extent = n + self.extend_step
@@ -593,6 +683,7 @@ class SessionWriter:
                 except Exception:
                     pass
                 self._file = None
+            self._release_reserve()
             if self._flock is not None:
                 self._flock.release()
             self._done.set()
