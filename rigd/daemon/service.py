@@ -674,8 +674,8 @@ class _Scan:
         stats: dict[str, Any] = {}
         path = self.path
         try:
-            stats = dict(self.writer.stats())
             path = Path(self.writer.close())
+            stats = dict(self.writer.stats())  # after the close: what the file holds
         except Exception as exc:  # noqa: BLE001
             log.exception("closing the session failed")
             fault = fault or f"closing the session failed: {exc}"
