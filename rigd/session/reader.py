@@ -42,7 +42,7 @@ def _superblock_offset(p: Path) -> int | None:
     return None
 
 
-def stored_eof(p: Path, sb_off: int) -> int | None:
+def stored_eof(p: Path, sb_off: int, *, even_if_open: bool = False) -> int | None:
     """End-of-file address a version 2/3 superblock of a *closed* file records, else None.
 
     A SWMR read open skips HDF5's own "truncated file" check, so we do it here.
@@ -54,7 +54,7 @@ def stored_eof(p: Path, sb_off: int) -> int | None:
     with p.open("rb") as fh:
         fh.seek(sb_off + 8)
         head = fh.read(4)
-        if len(head) < 4 or head[0] not in (2, 3) or head[1] not in (4, 8) or head[3] != 0:
+        if len(head) < 4 or head[0] not in (2, 3) or head[1] not in (4, 8) or (head[3] != 0 and not even_if_open):
             return None
         so = head[1]
         addrs = fh.read(3 * so)

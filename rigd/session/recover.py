@@ -20,8 +20,8 @@ import numpy as np
 from rigd.session import layout as L
 from rigd.session.errors import SessionError
 from rigd.session.lock import is_locked
-from rigd.session.reader import SessionReader, _text, check_format
-from rigd.session.writer import utc_iso
+from rigd.session.reader import SessionReader, _superblock_offset, _text, check_format, stored_eof
+from rigd.session.writer import reserve_path, utc_iso
 
 PARTIAL = ".h5.partial"
 
@@ -30,6 +30,11 @@ def lock_path_for(p: Path) -> Path:
     name = p.name
     sid = name[: -len(PARTIAL)] if name.endswith(PARTIAL) else p.stem
     return p.with_name(f"{sid}.lock")
+
+
+def reserve_path_for(p: Path) -> Path:
+    """The writer's close reserve beside session ``p`` (a crash leaves it behind)."""
+    return reserve_path(p.parent, lock_path_for(p).stem)
 
 
 def _plain_open_ok(p: Path) -> bool:
@@ -56,6 +61,49 @@ def clear_status_flags(p: Path) -> None:
 
 
 @dataclass
+class Truncation:
+    """A file cut short: it ends at ``size`` bytes, its data reaches ``needed``; rows from
+    ``first_lost_row`` on have bytes past the end (None: only unreferenced space is missing)."""
+
+    size: int
+    needed: int
+    first_lost_row: int | None
+
+    def text(self) -> str:
+        lost = (f"triggers from {self.first_lost_row} on are cut off" if self.first_lost_row is not None
+                else "no trigger data is in the missing part")
+        return (f"truncated: the file ends at byte {self.size} but its data reaches byte {self.needed} "
+                f"({self.needed - self.size} bytes missing); {lost}")
+
+
+def find_truncation(f, p: Path, names) -> Truncation | None:
+    """Chunks of the per-trigger datasets ``names`` that reach past the end of the file on disk."""
+    size = p.stat().st_size
+    needed, first_lost = size, None
+    for name in names:
+        ds = f[name]
+        dsid = ds.id
+        if ds.chunks is None:
+            continue
+        try:
+            n_chunks = dsid.get_num_chunks()
+        except (OSError, RuntimeError, ValueError):
+            continue
+        for i in range(n_chunks):
+            info = dsid.get_chunk_info(i)
+            if info.byte_offset is None:
+                continue
+            end = int(info.byte_offset) + int(info.size)
+            if end > size:
+                needed = max(needed, end)
+                row = int(info.chunk_offset[0])
+                first_lost = row if first_lost is None else min(first_lost, row)
+    if needed == size:
+        return None
+    return Truncation(size, needed, first_lost)
+
+
+@dataclass
 class RecoverReport:
     path: Path
     n_triggers: int
@@ -66,12 +114,15 @@ class RecoverReport:
     n_plants: int
     rig_counts: dict = field(default_factory=dict)
     nothing_to_do: bool = False
+    truncation: Truncation | None = None
 
     def text(self) -> str:
         if self.nothing_to_do:
             return f"{self.path}: closed cleanly, {self.n_triggers} triggers; nothing to recover"
         lines = [f"{self.path}: recovered {self.n_triggers} intact triggers, "
                  f"{self.n_events} events, {self.n_plants} plants"]
+        if self.truncation is not None:
+            lines.append(f"  the file was {self.truncation.text()}: kept triggers 0..{self.n_triggers - 1}")
         if self.trimmed_rows:
             lines.append(f"  cut {self.trimmed_rows} row(s) past the last commit (pre-allocated or partly written)")
         if not self.was_open:
@@ -92,11 +143,26 @@ def recover(path) -> RecoverReport:
     if holder:
         raise SessionError(f"{p}: still being written by {holder}; recover only after the writer is gone")
     # Validate first (SWMR read works on a crashed file) and learn the committed count.
-    with SessionReader(p) as r:
-        intact = r.n_triggers
-        n_events, n_plants = r.n_events, r.n_plants
-        rigs, depth = r.rigs, r.depthcam is not None
-        state = r.status["state"]
+    try:
+        with SessionReader(p) as r:
+            intact = r.n_triggers
+            n_events, n_plants = r.n_events, r.n_plants
+            rigs, depth = r.rigs, r.depthcam is not None
+            state = r.status["state"]
+            cut = find_truncation(r.file, p, L.per_trigger_paths(rigs, depth))
+    except (OSError, RuntimeError) as exc:
+        raise SessionError(f"{p}: nothing can be recovered: the file's own structure is unreadable "
+                           f"({str(exc).splitlines()[0]}); if it was cut short, its metadata was in the "
+                           f"missing part", exit_code=1) from None
+    if cut is not None:
+        # The bytes past the cut are gone; give the file its length back (zeros) so HDF5 opens
+        # it, and keep only the triggers whose every chunk lies before the cut.
+        sb = _superblock_offset(p) or 0
+        eoa = stored_eof(p, sb, even_if_open=True) or 0
+        with p.open("r+b") as fh:
+            fh.truncate(max(cut.needed, eoa))
+        if cut.first_lost_row is not None:
+            intact = min(intact, cut.first_lost_row)
     was_open = not _plain_open_ok(p)
     if not was_open and state == "closed" and not p.name.endswith(PARTIAL):
         return RecoverReport(p, intact, 0, False, None, n_events, n_plants, nothing_to_do=True)
@@ -143,9 +209,10 @@ def recover(path) -> RecoverReport:
         p.rename(target)
         renamed, p = p, target
     lock_path_for(p).unlink(missing_ok=True)  # stale lock of the dead writer (nobody holds it)
+    reserve_path_for(p).unlink(missing_ok=True)  # and its close reserve (see SessionWriter)
     with SessionReader(p) as r:
         counts = {name: r.rig(name).counts() for name in r.rigs}
-    return RecoverReport(p, intact, trimmed, was_open, renamed, n_events, n_plants, counts)
+    return RecoverReport(p, intact, trimmed, was_open, renamed, n_events, n_plants, counts, truncation=cut)
 
 
 @dataclass
@@ -185,6 +252,9 @@ def _check(p, live, problems, notes, read_data, progress) -> CheckReport:
         elif st["state"] == "writing":
             problems.append("crashed, not recovered: the writer never closed it "
                             f"(run `rigd session recover {p}`)")
+        cut = find_truncation(r.file, p, [ds.name for ds in r._rows])
+        if cut is not None:
+            problems.append(cut.text() + f" (`rigd session recover {p}` keeps the triggers before the cut)")
         if r.committed > n:
             problems.append(f"counts inconsistent: /status says {r.committed} triggers, "
                             f"the shortest dataset has {n} rows")

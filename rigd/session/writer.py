@@ -54,6 +54,11 @@ def make_session_id(row_id: str, t_utc_ns: int) -> str:
     return f"{dt:%Y%m%dT%H%M%SZ}_{row_id}"
 
 
+def reserve_path(directory: Path, session_id: str) -> Path:
+    """The close reserve beside a session being written (CLOSE_RESERVE_BYTES)."""
+    return Path(directory) / f".{session_id}.close-reserve"
+
+
 def default_free_bytes(directory: Path) -> int:
     return shutil.disk_usage(directory).free
 
@@ -268,7 +273,7 @@ class SessionWriter:
         self._file = f
         self._bind(f)
         self.session_id, self.path, self.final_path = sid, partial, final
-        self._reserve = self.directory / f".{sid}.close-reserve"
+        self._reserve = reserve_path(self.directory, sid)
         try:
             fd = os.open(self._reserve, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o600)
             try:
