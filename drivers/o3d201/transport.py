@@ -24,14 +24,18 @@ class _TimeoutTransport(xmlrpc.client.Transport):
     def __init__(self, timeout_s: float):
         super().__init__()
         self.timeout_s = timeout_s
+        self.cut = False
 
     def make_connection(self, host):
+        if self.cut:  # xmlrpc retries a dropped connection once: not past the call's deadline
+            raise TimeoutError("the call's deadline passed")
         conn = super().make_connection(host)
         conn.timeout = self.timeout_s
         return conn
 
     def abort(self) -> None:
         """Shut the current connection's socket down: a blocked read returns at once."""
+        self.cut = True
         conn = self._connection[1] if self._connection else None
         sock = getattr(conn, "sock", None)
         if sock is not None:
@@ -84,6 +88,7 @@ class XmlRpcLink:
                 expired.set()
                 self._transport.abort()
 
+            self._transport.cut = False
             timer = threading.Timer(self.timeout_s, cut)
             timer.daemon = True
             timer.start()

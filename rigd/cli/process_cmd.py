@@ -77,8 +77,10 @@ def check_results_target(session: Path, out: Path) -> None:
     try:
         with open_session(session) as r:
             session_id = r.info.session_id
-    except SessionError:
-        return  # not a session / damaged: process_session's own message (same exit code)
+    except SessionError as exc:
+        if exc.exit_code == 1:  # damaged: the same verdict and exit code as `rigd session info/check`
+            raise
+        return  # not a session at all: process_session says so (exit 2)
     except (OSError, RuntimeError) as exc:
         raise _damaged(session, exc) from None
     if not out.exists():
