@@ -202,3 +202,17 @@ def test_relabel_absorbs_a_row_of_that_id_which_owned_no_trigger():
     assert [(r.plant_id, r.first_trigger, r.last_trigger, r.decode_count) for r in new] == [
         ("A", 0, 9, 5), ("B", 10, 19, 2), ("C", 20, 29, 4)]
     assert new[1].rig == "rig0" and new[1].quality == pytest.approx(0.6)
+
+
+def test_qr_codes_that_are_not_plant_labels_are_ignored_with_one_warning():
+    # the label format is one rule for the QR path and `rigd session label` (rigd.plants.plant_id_problem)
+    from rigd.plants import plant_id_problem
+
+    t = PlantTracker()
+    events = feed(t, ["A", ("A", "http://x y"), "http://x y", "B"])
+    assert spans(t) == [("A", 0, 2, 2), ("B", 3, 3, 1)]
+    warned = [e for e in events if e[0] == "warning" and "not a plant label" in e[2]]
+    assert len(warned) == 1 and "http://x y" in warned[0][2]
+    assert plant_id_problem("SPICY-G017-P03") is None and plant_id_problem("unknown-3") is None
+    for bad in ("a b;rm", "", "-x", "P" * 65, "é"):
+        assert plant_id_problem(bad)
