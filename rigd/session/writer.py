@@ -442,13 +442,7 @@ class SessionWriter:
         count and then closed normally, so every trigger a reader (or `rigd status`) was told
         about is in the closed file."""
         self._release_reserve()
-        lost = self._n - self._committed
-        while True:
-            try:
-                self._q.get_nowait()
-                lost += 1
-            except queue.Empty:
-                break
+        lost = self._n - self._committed + self._discard_queue()
         self._n = self._committed
         with self._lock:
             self.dropped += lost
@@ -456,6 +450,16 @@ class SessionWriter:
                                f"disk full in {self.directory}: stopped after {self._committed} triggers; "
                                f"{lost} not written")
         self.stopped_reason = "disk-full"
+
+    def _discard_queue(self) -> int:
+        """Empty the queue of triggers that will not be written; returns how many."""
+        n = 0
+        while True:
+            try:
+                self._q.get_nowait()
+                n += 1
+            except queue.Empty:
+                return n
 
     def _release_reserve(self) -> None:
         if self._reserve is not None:
@@ -480,13 +484,7 @@ class SessionWriter:
         if self._budget < 0:
             with self._lock:
                 self._accepting = False
-            lost = 1  # the trigger being written now
-            while True:
-                try:
-                    self._q.get_nowait()
-                    lost += 1
-                except queue.Empty:
-                    break
+            lost = 1 + self._discard_queue()  # the trigger being written now and the queued ones
             with self._lock:
                 self.dropped += lost
                 self._event_locked("error", "session.writer",
