@@ -219,6 +219,9 @@ class ControlServer:
             self._thread.join(timeout_s)
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._thread is None or not self._thread.is_alive():
+            for w in (self._wake_r, self._wake_w):
+                w.close()
         with self._lock:
             streams = list(self._streams)
         for c in streams:
