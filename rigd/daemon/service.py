@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 import shutil
 import threading
 import time
@@ -39,9 +38,6 @@ from rigd.daemon.state import IllegalTransition, State, StateMachine
 from rigd.daemon.stats import IntervalStats, Series
 
 log = logging.getLogger("rigd.daemon")
-
-ROW_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-
 
 def disk_free_bytes(path: Path) -> int:
     p = Path(path)
@@ -204,14 +200,12 @@ class Daemon:
 
     def scan_start(self, row: Any, operator: str = "", note: str = "",
                    max_triggers: Any = None) -> dict[str, Any]:
-        if not isinstance(row, str) or not ROW_RE.match(row):
-            raise CommandError(P.BAD_ARGS, f"row must be 1-64 letters, digits, '.', '_' or '-' (got {row!r})")
-        if max_triggers is not None and (isinstance(max_triggers, bool) or not isinstance(max_triggers, int)
-                                         or max_triggers < 1):
-            raise CommandError(P.BAD_ARGS, f"max_triggers must be a whole number >= 1 (got {max_triggers!r})")
-        for name, v in (("operator", operator), ("note", note)):
-            if not isinstance(v, str) or len(v) > 1000:
-                raise CommandError(P.BAD_ARGS, f"{name} must be a string of at most 1000 characters")
+        from rigd.daemon.args import ArgsError, validate
+
+        try:  # the same rules as the socket's (Python callers reach this directly)
+            validate("scan.start", {"row": row, "operator": operator, "note": note, "max_triggers": max_triggers})
+        except ArgsError as exc:
+            raise CommandError(P.BAD_ARGS, str(exc)) from None
         with self._scan_lock:
             current = self._scan
             try:
@@ -461,23 +455,18 @@ class _Scan:
             except Exception:  # noqa: BLE001
                 log.exception("closing the aborted session failed")
 
-    def _calibration_json(self) -> str | None:
-        """The calibration in force (config ``calibration``), validated, for the session's /calibration."""
+    def _calibration(self):
+        """The calibration in force (config ``calibration``), parsed once with its own model, or None."""
         path = self.d.cfg.calibration
         if path is None:
             return None
-        from calibration.calib import load_calibration
-        from calibration.errors import CalibrationError
+        from rigd.config import calibration_problem, load_calibration_for
 
         try:
-            cal = load_calibration(path)
-        except CalibrationError as exc:
-            raise CommandError(P.BAD_ARGS, f"calibration: {exc} (fix `calibration` in the config, or "
-                                           "run `rigd calibrate solve` again)") from None
-        missing = [r.name for r in self.d.cfg.rigs if r.name not in cal.rigs]
-        if missing:
-            raise CommandError(P.BAD_ARGS, f"calibration {path} has no parameters for {', '.join(missing)}")
-        return cal.to_json()
+            return load_calibration_for(path, [r.name for r in self.d.cfg.rigs])
+        except ValueError as exc:
+            raise CommandError(P.BAD_ARGS, f"calibration: {calibration_problem(exc)} (fix `calibration` in the "
+                                           "config, or run `rigd calibrate solve` again)") from None
 
     def _make_writer(self, controller_identity: dict[str, Any]) -> Any:
         import json
@@ -493,8 +482,10 @@ class _Scan:
                                 identities_json=json.dumps(ids, default=str),
                                 modulation_frequency=rig.tof.modulation_frequency))
         interval = cfg.trigger.interval_s if isinstance(cfg.trigger, TimeTrigger) else cfg.trigger.interval_mm
+        cal = self._calibration()
         spec = SessionSpec(row_id=self.row, operator=self.operator, note=self.note,
-                           config_json=cfg.snapshot_json(), calibration_json=self._calibration_json(),
+                           config_json=cfg.snapshot_json(), calibration_json=cal.to_json() if cal else None,
+                           calibration_id=cal.id if cal else None, calibration_date=cal.date if cal else None,
                            trigger_mode=self.mode,
                            interval=interval, rigs=rigs, depthcam=cfg.depthcam is not None)
         s = cfg.storage
@@ -611,10 +602,14 @@ class _Scan:
     def _storage_reason(self, why: str) -> str:
         s = self.d.cfg.storage
         if why == "disk-low":
-            return (f"storage: disk-low, less than storage.min_free_mb = {s.min_free_mb} MB free in "
-                    f"{self.d.session_dir}; free some space, then `rigd scan start` again")
+            return (f"storage: disk-low, less than storage.min_free_mb = {s.min_free_mb} MB (plus room for the "
+                    f"next triggers) free in {self.d.session_dir}; free some space, then `rigd scan start` again")
+        if why == "disk-full":
+            return (f"storage: disk-full, {self.d.session_dir} filled up between checks; the session is closed "
+                    f"with every committed trigger; free some space, then `rigd scan start` again")
         err = getattr(self.writer, "error", None)
-        return f"storage: {why}" + (f" ({err})" if err else "")
+        first = str(err).strip().splitlines()[0] if err and str(err).strip() else ""
+        return f"storage: {why}" + (f" ({type(err).__name__}: {first[:200]})" if err else "")
 
     def _record(self, fired) -> None:
         i = self.index
@@ -679,8 +674,8 @@ class _Scan:
         stats: dict[str, Any] = {}
         path = self.path
         try:
-            stats = dict(self.writer.stats())
             path = Path(self.writer.close())
+            stats = dict(self.writer.stats())  # after the close: what the file holds
         except Exception as exc:  # noqa: BLE001
             log.exception("closing the session failed")
             fault = fault or f"closing the session failed: {exc}"
@@ -693,7 +688,10 @@ class _Scan:
         for role, w in self.pipeline.workers.items():
             if not w.up:
                 d._up.discard(role)
-        d.last_scan = {"row": self.row, "session": str(path), "triggers": self.index,
+        # "triggers" is what the closed file holds (a writer stopped by the disk holds fewer than fired)
+        written = stats.get("written")
+        d.last_scan = {"row": self.row, "session": str(path),
+                       "triggers": self.index if written is None else int(written), "fired": self.index,
                        "submitted": self.pipeline.submitted, "dropped": stats.get("dropped", 0),
                        "written": stats.get("written"), "stopped_reason": fault or "stopped by operator",
                        "plants": len(self.plants)}
