@@ -135,7 +135,7 @@ CASES = [
     ("process-o-foreign-file", ["process", "{S}", "-o", "{root}/notes.txt"], 2, "is not a rigd results file"),
     # 4. label: the QR label format; never into a damaged file
     ("label-bad-id", ["session", "label", "{S}", "--trigger", "1", "--plant", "a b;rm"], 2, "not a plant label"),
-    ("label-damaged", ["session", "label", "{D}", "--trigger", "1", "--plant", "P-2"], 1, "damaged"),
+    ("label-damaged", ["session", "label", "{D}", "--trigger", "1", "--plant", "P-2"], 2, "damaged"),
     # 9. tracebacks before
     ("solve-o-readonly", ["calibrate", "solve", "{root}/B", "-o", "{ro}/c.json"], 2, "cannot write there"),
     ("solve-o-directory", ["calibrate", "solve", "{root}/B", "-o", "{root}/outdir"], 2, "is a directory"),
@@ -176,8 +176,8 @@ CASES = [
     # 13. exit codes as the table says
     ("scan-start-bad-row", ["scan", "start", "--row", "bad row!", "--socket", "{root}/no.sock"], 2, "row:"),
     ("qr-unreadable", ["qr", "decode", "{root}/unreadable.png"], 2, "unreadable.png"),
-    ("process-damaged", ["process", "{D}", "-o", "{root}/res.h5"], 1, "damaged"),
-    ("info-damaged", ["session", "info", "{D}"], 1, "truncated"),
+    ("process-damaged", ["process", "{D}", "-o", "{root}/res.h5"], 2, "damaged"),
+    ("info-damaged", ["session", "info", "{D}"], 2, "truncated"),
 ]
 
 

@@ -198,4 +198,4 @@ def test_check_finds_corrupt_chunk_index(tmp_path, cli):
     assert res.returncode == 1 and "unreadable data in /rigs/rig0/colour" in res.stderr, res.stderr
     assert "Traceback" not in res.stderr
     pv = cli("session", "preview", str(p), "-o", str(tmp_path / "x.png"), timeout=60)
-    _one_line_error(pv, 1, "damaged")
+    _one_line_error(pv, 2, "damaged")

@@ -4,8 +4,8 @@ Edits ``/plants`` in place (the row holding trigger T gets the new id; with
 ``--split`` only triggers T.. of that row) and records the change as an
 ``/events`` entry (source ``session.label``), updating the ``/status`` counts.
 The session must be closed (not being written): a crashed file is recovered
-first with ``rigd session recover``. Exit codes: 0 done, 1 damaged file,
-2 bad input (not a session, trigger in no plant row, file still open).
+first with ``rigd session recover``. Exit codes: 0 done, 2 bad input (a damaged
+file, not a session, trigger in no plant row, file still open).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def apply_relabel(path: Path, trigger: int, plant_id: str, split: bool = False, 
     from rigd.errors import UserError
     from rigd.plants import PlantRow, plant_id_problem, relabel
     from rigd.session import layout as L
-    from rigd.session.errors import SessionError
+    from rigd.session.errors import SessionDamaged, SessionError
     from rigd.session.reader import _text, check_format, open_h5
     from rigd.session.recover import check
 
@@ -49,8 +49,8 @@ def apply_relabel(path: Path, trigger: int, plant_id: str, split: bool = False, 
     # Never edit a damaged file: the same verdict as `rigd session check` (which names the damage).
     rep = check(path, read_data=True)
     if not rep.ok:
-        raise SessionError(f"{path}: damaged: {rep.problems[0]}; not editing it",
-                           hint=f"`rigd session check {path}` lists what is wrong", exit_code=1)
+        raise SessionDamaged(f"{path}: damaged: {rep.problems[0]}; not editing it",
+                             hint=f"`rigd session check {path}` lists what is wrong")
     f = open_h5(path, "r" if dry_run else "r+")
     try:
         check_format(f, path)
@@ -59,7 +59,7 @@ def apply_relabel(path: Path, trigger: int, plant_id: str, split: bool = False, 
             plants_ds = f["plants"]
             events_ds = f["events"]
         except KeyError as exc:
-            raise SessionError(f"{path}: damaged rigd session: missing {exc}", exit_code=1) from None
+            raise SessionDamaged(f"{path}: damaged rigd session: missing {exc}") from None
         st = status[0]
         state = L.STATE_NAMES.get(int(st["state"]), "?")
         if state == "writing":

@@ -59,7 +59,7 @@ def check_results_target(session: Path, out: Path) -> None:
 
     The raw session must never be written: not by name, not through a symlink or hard link
     (same inode), and no other rigd session either. A damaged input session is reported
-    here the way `rigd session info` reports it (exit 1).
+    here the way `rigd session info` reports it (exit 2).
     """
     import os
 
@@ -67,7 +67,7 @@ def check_results_target(session: Path, out: Path) -> None:
     from rigd.cli.session_cmd import _damaged
     from rigd.errors import UserError
     from rigd.session import open_session
-    from rigd.session.errors import SessionError
+    from rigd.session.errors import SessionDamaged, SessionError
 
     if session.exists() and out.exists() and os.path.samefile(session, out):
         raise UserError(f"-o {out}: is the session itself; give a new file for the results")
@@ -77,10 +77,10 @@ def check_results_target(session: Path, out: Path) -> None:
     try:
         with open_session(session) as r:
             session_id = r.info.session_id
-    except SessionError as exc:
-        if exc.exit_code == 1:  # damaged: the same verdict and exit code as `rigd session info/check`
-            raise
-        return  # not a session at all: process_session says so (exit 2)
+    except SessionDamaged:  # damaged: refused as `rigd session info` refuses it (exit 2)
+        raise
+    except SessionError:  # not a session at all: process_session says so (exit 2)
+        return
     except (OSError, RuntimeError) as exc:
         raise _damaged(session, exc) from None
     if not out.exists():

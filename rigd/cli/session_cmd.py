@@ -13,11 +13,11 @@ FILE_ARG = typer.Argument(..., help="Session file (.h5, or .h5.partial while/aft
 
 
 def _damaged(path: Path, exc: Exception):
-    """h5py raises OSError/RuntimeError on damaged metadata or chunks: one line, exit 1."""
-    from rigd.session.errors import SessionError
+    """h5py raises OSError/RuntimeError on damaged metadata or chunks: one line, exit 2 (bad input)."""
+    from rigd.session.errors import SessionDamaged
 
-    return SessionError(f"{path}: damaged: {str(exc).splitlines()[0]}",
-                        hint=f"`rigd session check {path}` lists what is wrong", exit_code=1)
+    return SessionDamaged(f"{path}: damaged: {str(exc).splitlines()[0]}",
+                          hint=f"`rigd session check {path}` lists what is wrong")
 
 
 def summary(path: Path) -> dict:
@@ -93,18 +93,16 @@ def check(
     fast: bool = typer.Option(False, "--fast", help="Skip reading every chunk (metadata checks only)."),
 ) -> None:
     """Exit 0 if the session is intact, 1 if damaged (reason on stderr), 2 if not a session."""
-    from rigd.session.errors import SessionError
+    from rigd.session.errors import SessionDamaged
     from rigd.session.recover import check as do_check
 
     try:
         rep = do_check(file, read_data=not fast, progress=True)
-    except SessionError as exc:
-        if exc.exit_code == 1:  # damaged (truncated, crashed) rather than "not a session"
-            text = str(exc)
-            text = text[len(f"{file}: "):] if text.startswith(f"{file}: ") else text  # name the path once
-            typer.echo(f"{file}: damaged: {text}", err=True)
-            raise typer.Exit(1)
-        raise
+    except SessionDamaged as exc:  # damaged (truncated, crashed) rather than "not a session": the verdict
+        text = str(exc)
+        text = text[len(f"{file}: "):] if text.startswith(f"{file}: ") else text  # name the path once
+        typer.echo(f"{file}: damaged: {text}", err=True)
+        raise typer.Exit(1) from None
     for n in rep.notes:
         typer.echo(f"{file}: note: {n}", err=True)
     if rep.ok:

@@ -10,3 +10,12 @@ class SessionError(UserError):
 
     ``exit_code`` is 2 (bad input) unless a caller says otherwise.
     """
+
+
+class SessionDamaged(SessionError):
+    """A rigd session whose file is damaged: truncated, left open by a crashed writer, unreadable parts.
+
+    Bad input to every command that uses the file (exit 2: run ``rigd session recover`` or use another
+    copy); ``rigd session check`` turns it into its verdict "damaged" (exit 1, as ``cmp``/``diff`` say
+    "differ").
+    """

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rigd.session import layout as L
-from rigd.session.errors import SessionError
+from rigd.session.errors import SessionDamaged, SessionError
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -121,8 +121,8 @@ def open_h5(path, mode: str = "r"):
         raise SessionError(f"{p}: not an HDF5 file (no HDF5 signature)")
     eof, size = stored_eof(p, sb), p.stat().st_size
     if eof is not None and size < eof:
-        raise SessionError(f"{p}: truncated file: {size} bytes, its HDF5 superblock says {eof}; the copy or "
-                           f"the write was cut short", exit_code=1)
+        raise SessionDamaged(f"{p}: truncated file: {size} bytes, its HDF5 superblock says {eof}; the copy or "
+                           f"the write was cut short")
     errors = []
     if mode == "r":
         try:
@@ -135,11 +135,11 @@ def open_h5(path, mode: str = "r"):
         errors.append(str(exc))
     text = " / ".join(errors)
     if "truncated" in text:
-        raise SessionError(f"{p}: truncated file (shorter than its HDF5 superblock says): the copy or "
-                           f"the write was cut short", exit_code=1)
+        raise SessionDamaged(f"{p}: truncated file (shorter than its HDF5 superblock says): the copy or "
+                           f"the write was cut short")
     if "already open for write" in text:
-        raise SessionError(f"{p}: left open by a writer that did not close it (crashed?)",
-                           hint=f"run `rigd session recover {p}`", exit_code=1)
+        raise SessionDamaged(f"{p}: left open by a writer that did not close it (crashed?)",
+                           hint=f"run `rigd session recover {p}`")
     raise SessionError(f"{p}: cannot open as HDF5: {errors[-1]}")
 
 
@@ -305,7 +305,7 @@ class SessionReader:
             raise
         except (KeyError, OSError, ValueError) as exc:
             self.file.close()
-            raise SessionError(f"{self.path}: damaged rigd session: {exc}", exit_code=1) from None
+            raise SessionDamaged(f"{self.path}: damaged rigd session: {exc}") from None
 
     def _read_info(self) -> SessionInfo:
         a = self.file.attrs
