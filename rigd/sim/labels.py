@@ -26,6 +26,26 @@ def qr_modules(text: str) -> np.ndarray:
     return out
 
 
+def print_labels(scene, sf, g: np.ndarray, val: np.ndarray) -> None:
+    """Replace label pixels of ``val`` by the QR card's reflectance x irradiance ``g`` (where each ray hits the card)."""
+    from rigd.sim.mesh import Kind
+
+    ly, lx = np.nonzero(sf.kind == Kind.LABEL)
+    if not len(ly):
+        return
+    objs = sf.obj[ly, lx]
+    for oid in np.unique(objs):
+        plant = scene.plant_by_label_object(int(oid))
+        m = objs == oid
+        py, px = ly[m], lx[m]
+        refl = label_reflectance(plant.id)
+        n = refl.shape[0]
+        x0, y0, _ = plant.label_corners()[0]
+        u = np.clip(((sf.X[py, px] - x0) / plant.label_size_cm * n).astype(int), 0, n - 1)
+        v = np.clip(((sf.Y[py, px] - y0) / plant.label_size_cm * n).astype(int), 0, n - 1)
+        val[py, px] = (refl[v, u] * g[py, px])[:, None]
+
+
 def label_reflectance(text: str, white: float = 0.85, black: float = 0.04) -> np.ndarray:
     """Reflectance (float32, square, one texel per module) of the printed label for ``text``."""
     m = qr_modules(text)

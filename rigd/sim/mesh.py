@@ -23,6 +23,13 @@ class Kind(IntEnum):
     LABEL = 4
     PIPE = 5
     MARKER = 6
+    # greenhouse preset only (rigd/sim/greenhouse.py)
+    FRUIT = 7
+    FLOWER = 8
+    POST = 9
+    FLOOR = 10
+    TAG = 11  # plant labels on sticks (plain tags, not the pots' QR cards)
+    BACK_ROW = 12  # the next row of plants, behind this one
 
 
 @dataclass
@@ -34,9 +41,14 @@ class Mesh:
     albedo: tuple[float, float, float] = (0.5, 0.5, 0.5)  # colour reflectance 0..1
     ir_albedo: float = 0.5  # reflectance at the ToF's wavelength
     textured: bool = True  # modulate the albedo with the world-fixed noise texture
+    uv: np.ndarray | None = None  # (n, 2) leaf surface coordinates, cm: along the midrib, across it (veins)
 
     def triangles(self) -> np.ndarray:
         return self.vertices[self.faces]
+
+    def kept(self) -> np.ndarray:
+        """Mask of the faces the soup keeps (degenerate slivers, e.g. at a leaf's tip, are dropped)."""
+        return triangle_areas(self.triangles()) > 1e-9
 
 
 def triangle_areas(tris: np.ndarray) -> np.ndarray:
@@ -108,14 +120,24 @@ class LeafShape:
     extra: dict = field(default_factory=dict)
 
 
-def leaf_mesh(shape: LeafShape) -> tuple[np.ndarray, np.ndarray]:
-    """Triangulated leaf surface; the outline is the ellipse w(u) = W/2 * sqrt(1 - (2u - 1)^2)."""
+def _leaf_grid(shape: LeafShape):
+    """(u, along, across) on the nu x nv vertex grid; the outline is the ellipse w(u) = W/2 * sqrt(1 - (2u - 1)^2)."""
     u = np.linspace(0.0, 1.0, shape.nu)
     v = np.linspace(-1.0, 1.0, shape.nv)
     uu, vv = np.meshgrid(u, v, indexing="ij")
     half_w = 0.5 * shape.aspect * np.sqrt(np.clip(1.0 - (2.0 * uu - 1.0) ** 2, 0.0, None))
-    along = uu * shape.length
-    across = vv * half_w * shape.length
+    return uu, uu * shape.length, vv * half_w * shape.length
+
+
+def leaf_uv(shape: LeafShape) -> np.ndarray:
+    """(nu * nv, 2) surface coordinates of the leaf_mesh vertices, cm: along the midrib, across it."""
+    _, along, across = _leaf_grid(shape)
+    return np.stack([along.ravel(), across.ravel()], 1)
+
+
+def leaf_mesh(shape: LeafShape) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulated leaf surface (outline and coordinates: :func:`_leaf_grid`)."""
+    uu, along, across = _leaf_grid(shape)
     # droop bends the midrib down towards the tip; cup lifts the edges (cup * half max width at the rim)
     lift = -shape.droop * shape.length * uu**2 + shape.cup * across**2 / (0.5 * shape.aspect * shape.length)
     pts = (
@@ -125,6 +147,29 @@ def leaf_mesh(shape: LeafShape) -> tuple[np.ndarray, np.ndarray]:
         + lift[..., None] * shape.normal
     )
     return pts.reshape(-1, 3), grid_faces(shape.nu, shape.nv)
+
+
+def ellipsoid(centre, radii, nu: int = 10, nv: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """A closed ellipsoid (UV sphere; the pole rows collapse to points, their slivers are dropped by soup)."""
+    lon = np.linspace(0.0, 2 * np.pi, nu + 1)
+    lat = np.linspace(-np.pi / 2, np.pi / 2, nv)
+    la, lo = np.meshgrid(lat, lon, indexing="ij")
+    unit = np.stack([np.cos(la) * np.cos(lo), np.sin(la), np.cos(la) * np.sin(lo)], -1)
+    return (np.asarray(centre, float) + unit * np.asarray(radii, float)).reshape(-1, 3), grid_faces(nv, nu + 1)
+
+
+def fan(centre, normal, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A flat star/disc around ``centre`` in the plane of ``normal``; ``radii`` per spoke (a flower)."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(n, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    ang = np.linspace(0, 2 * np.pi, len(radii), endpoint=False)
+    rim = np.asarray(centre, float) + radii[:, None] * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
+    v = np.vstack([np.asarray(centre, float)[None], rim])
+    k = np.arange(1, len(radii) + 1)
+    return v, np.stack([np.zeros_like(k), k, np.roll(k, -1)], 1)
 
 
 def midrib_length(vertices: np.ndarray, nu: int, nv: int) -> float:
@@ -160,9 +205,7 @@ class Soup:
 def soup(meshes: list[Mesh], background_albedo, background_ir: float, tex_offsets) -> Soup:
     tris, kinds, ids, alb, ir, tex, off = [], [], [], [], [], [], []
     for m, o in zip(meshes, tex_offsets):
-        t = m.triangles()
-        keep = triangle_areas(t) > 1e-9
-        t = t[keep]
+        t = m.triangles()[m.kept()]
         n = len(t)
         tris.append(t)
         kinds.append(np.full(n, int(m.kind), np.uint8))

@@ -13,6 +13,7 @@ TILE = 512  # texels per side of the texture tile
 TEXELS_PER_CM = 20  # 0.5 mm texels: finer than a colour pixel at 55 cm (0.5 mm)
 
 STREAM_COLOUR, STREAM_TOF, STREAM_DEPTH_RGB, STREAM_DEPTH = 1, 2, 3, 4
+STREAM_SUN, STREAM_TOF_FX = 5, 6  # greenhouse preset: the sky per trigger, ToF artefacts
 
 
 def rng_for(seed: int, *keys: int) -> np.random.Generator:

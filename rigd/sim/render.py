@@ -17,7 +17,7 @@ import numpy as np
 
 from calibration.models import COLOUR_HEIGHT, COLOUR_WIDTH, TOF_ROWS, TOF_VALID_ROWS, TOF_WIDTH
 from rigd.sim import noise as nz
-from rigd.sim.labels import label_reflectance
+from rigd.sim.labels import print_labels
 from rigd.sim.mesh import Kind
 from rigd.sim.raster import Pinhole, Raster, rasterise
 from rigd.sim.scene import Scene
@@ -67,6 +67,7 @@ class Surface:
     dist: np.ndarray  # distance camera -> surface, cm
     kind: np.ndarray  # (H, W) uint8
     obj: np.ndarray  # (H, W) int32
+    specular: np.ndarray | None = None  # greenhouse colour views: bool, highlights add >= 20 grey levels
 
 
 def surface(scene: Scene, cam: Pinhole) -> Surface:
@@ -104,11 +105,16 @@ def _irradiance(scene: Scene, sf: Surface) -> np.ndarray:
     return e
 
 
-def _colour_image(scene: Scene, cam: Pinhole, noise_sigma: float, rng) -> tuple[np.ndarray, Surface]:
+def _colour_image(scene: Scene, cam: Pinhole, noise_sigma: float, rng, trigger: int = 0) -> tuple[np.ndarray, Surface]:
     """Grey-level = 255 x albedo x texture x irradiance (+ noise): albedo per channel, the rest shared."""
     s = scene.soup
     col = s.columns
     sf = surface(scene, cam)
+    if scene.look is not None:
+        from rigd.sim.effects import colour_image
+
+        img, sf.specular = colour_image(scene, cam, sf, rng, trigger)
+        return img, sf
     g = _irradiance(scene, sf)
     g *= np.float32(255.0)
     tex = g.copy()
@@ -119,31 +125,13 @@ def _colour_image(scene: Scene, cam: Pinhole, noise_sigma: float, rng) -> tuple[
     val = np.empty(sf.Z.shape + (3,), np.float32)
     for c in range(3):
         np.multiply(np.take(col[f"a{c}"], sf.t), tex, out=val[..., c])
-    _print_labels(scene, sf, g, val)
+    print_labels(scene, sf, g, val)
     if rng is not None and noise_sigma > 0:
         noise = nz.bank_noise(scene.noise_bank, rng, val.shape)
         val += np.float32(noise_sigma) * noise
     val += np.float32(0.5)  # round to nearest on the cast below
     np.clip(val, 0, 255, out=val)
     return val.astype(np.uint8), sf
-
-
-def _print_labels(scene: Scene, sf: Surface, g: np.ndarray, val: np.ndarray) -> None:
-    """Replace label pixels by the QR card's reflectance (sampled where the pixel's ray hits the card)."""
-    ly, lx = np.nonzero(sf.kind == Kind.LABEL)
-    if not len(ly):
-        return
-    objs = sf.obj[ly, lx]
-    for oid in np.unique(objs):
-        plant = scene.plant_by_label_object(int(oid))
-        m = objs == oid
-        py, px = ly[m], lx[m]
-        refl = label_reflectance(plant.id)
-        n = refl.shape[0]
-        x0, y0, _ = plant.label_corners()[0]
-        u = np.clip(((sf.X[py, px] - x0) / plant.label_size_cm * n).astype(int), 0, n - 1)
-        v = np.clip(((sf.Y[py, px] - y0) / plant.label_size_cm * n).astype(int), 0, n - 1)
-        val[py, px] = (refl[v, u] * g[py, px])[:, None]
 
 
 def leaf_ids(sf: Surface) -> np.ndarray:
@@ -154,7 +142,7 @@ def leaf_ids(sf: Surface) -> np.ndarray:
 def render_colour(scene: Scene, rig: int, trigger: int, noise: bool = True) -> tuple[np.ndarray, Surface]:
     cam_p = scene.trolley.rigs[rig].camera
     rng = nz.rng_for(scene.seed, trigger, rig, nz.STREAM_COLOUR) if noise else None
-    return _colour_image(scene, colour_camera(scene, rig, trigger), cam_p.colour_noise, rng)
+    return _colour_image(scene, colour_camera(scene, rig, trigger), cam_p.colour_noise, rng, trigger)
 
 
 def _supersampled(cam: Pinhole, k: int) -> Pinhole:
@@ -193,10 +181,16 @@ def render_tof(scene: Scene, rig: int, trigger: int, noise: bool = True):
         sf = _centre_samples(sfs, k)
     else:
         amp, z_m, sf = amp_s, z_s, sfs
+    if scene.look is not None:
+        from rigd.sim.effects import tof_artefacts
+
+        amp, z_m, gain = tof_artefacts(scene, rig, trigger, sfs, z_s, k, amp, z_m, sf, noise)
     if noise:
         rng = nz.rng_for(scene.seed, trigger, rig, nz.STREAM_TOF)
         n1, n2 = rng.standard_normal((2,) + amp.shape)
         sigma = cp.tof_noise_m * z_m**2 * np.sqrt(cp.tof_amp_ref / np.maximum(amp, 1.0)) * (1.0 + scene.trolley.sunlight)
+        if scene.look is not None:
+            sigma = sigma * gain
         z_m = z_m + sigma * n1
         amp = amp * (1.0 + 0.02 * n2)
     dist = np.where(amp < cp.tof_min_amplitude, TOF_INVALID_M, z_m)
@@ -211,7 +205,7 @@ def render_depthcam(scene: Scene, trigger: int, noise: bool = True):
     d = scene.trolley.depthcam
     sigma = scene.trolley.rigs[0].camera.colour_noise
     rng = nz.rng_for(scene.seed, trigger, 255, nz.STREAM_DEPTH_RGB) if noise else None
-    rgb, sf_rgb = _colour_image(scene, depth_rgb_camera(scene, trigger), sigma, rng)
+    rgb, sf_rgb = _colour_image(scene, depth_rgb_camera(scene, trigger), sigma, rng, trigger)
     sf_d = surface(scene, depth_camera(scene, trigger))
     lv = (10.0 * sf_d.Z - d.depth_offset_mm) / d.depth_mm_per_level
     if noise and scene.params.depth_noise_levels > 0:
@@ -255,6 +249,7 @@ def render_rig(scene: Scene, rig: int, trigger: int, noise: bool = True) -> tupl
         tof_leaf_id=tof_leaf,
         labels=label_sightings(scene, cam, sf_c.kind, sf_c.obj),
         leaves=leaf_sightings(scene, cam, colour_leaf),
+        colour_specular=sf_c.specular,
     )
     return RigImages(colour, dist, amp), truth
 

@@ -35,6 +35,7 @@ class Leaf:
     chord_cm: float  # straight distance base -> tip
     centroid: tuple[float, float, float]
     mesh: Mesh = field(repr=False)
+    normal: tuple[float, float, float] = (0.0, 0.0, -1.0)  # area-weighted mean unit normal, towards the cameras
 
 
 @dataclass
@@ -62,18 +63,24 @@ class Plant:
 class Scene:
     """Objects as meshes plus their truth. Build with :meth:`generate` or :meth:`empty` + ``add_*``."""
 
-    def __init__(self, seed: int, trolley: TrolleyParams, params: SceneParams):
+    def __init__(self, seed: int, trolley: TrolleyParams, params: SceneParams, preset: str = "clean"):
+        from rigd.sim import presets
+
         self.seed = int(seed)
         self.trolley = trolley
         self.params = params
+        self.preset = presets.check(preset)
+        self.look = presets.look(preset)  # GreenhouseParams, None for "clean"
         self.meshes: list[Mesh] = []
         self.plants: list[Plant] = []
         self.leaves: list[Leaf] = []
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
-    def empty(cls, trolley: TrolleyParams | None = None, params: SceneParams | None = None, seed: int = 0) -> Scene:
-        return cls(seed, trolley or TrolleyParams(), params or SceneParams(n_plants=0))
+    def empty(cls, trolley: TrolleyParams | None = None, params: SceneParams | None = None, seed: int = 0,
+              preset: str = "clean") -> Scene:
+        """No objects; with ``preset="greenhouse"`` the greenhouse light and camera effects still apply."""
+        return cls(seed, trolley or TrolleyParams(), params or SceneParams(n_plants=0), preset)
 
     @classmethod
     def generate(
@@ -82,12 +89,20 @@ class Scene:
         trolley: TrolleyParams | None = None,
         n_plants: int | None = None,
         params: SceneParams | None = None,
+        preset: str = "clean",
     ) -> Scene:
-        params = params or SceneParams()
+        from rigd.sim import presets
+
+        params = params or presets.scene_params(preset)
         if n_plants is not None:
             params = params.model_copy(update={"n_plants": int(n_plants)})
-        scene = cls(seed, trolley or TrolleyParams(), params)
+        scene = cls(seed, trolley or TrolleyParams(), params, preset)
         rng = rng_for(seed, 0)
+        if scene.look is not None:
+            from rigd.sim.greenhouse import build
+
+            build(scene, rng)
+            return scene
         for k in range(params.n_plants):
             scene._add_plant(k, rng)
         scene._add_pipes()
@@ -103,19 +118,26 @@ class Scene:
         self.meshes.append(mesh)
         self.__dict__.pop("soup", None)
         self.__dict__.pop("leaf_triangles", None)
+        self.__dict__.pop("effects", None)
         return mesh
 
     def add_leaf(self, vertices, faces, plant_index: int = -1, length_cm: float | None = None,
-                 chord_cm: float | None = None, albedo=(0.20, 0.50, 0.13), ir_albedo: float = 0.7) -> Leaf:
+                 chord_cm: float | None = None, albedo=(0.20, 0.50, 0.13), ir_albedo: float = 0.7,
+                 uv: np.ndarray | None = None) -> Leaf:
         """Add any triangulated surface as a leaf; its truth area is the mesh's area."""
         v, f = np.asarray(vertices, float), np.asarray(faces, int)
         lid = len(self.leaves) + 1
-        mesh = self.add_mesh(Mesh(v, f, Kind.LEAF, lid, albedo, ir_albedo))
+        mesh = self.add_mesh(Mesh(v, f, Kind.LEAF, lid, albedo, ir_albedo, uv=uv))
         area = float(triangle_areas(v[f]).sum())
         if length_cm is None:
             length_cm = float(np.ptp(v, axis=0).max())
+        cross = np.cross(v[f][:, 1] - v[f][:, 0], v[f][:, 2] - v[f][:, 0])  # |cross| = 2 x area: area weighting
+        n = cross.sum(0)
+        n = n / max(float(np.linalg.norm(n)), 1e-12)
+        if n[2] > 0:
+            n = -n
         leaf = Leaf(lid, plant_index, area, float(length_cm), float(length_cm if chord_cm is None else chord_cm),
-                    tuple(float(c) for c in v.mean(0)), mesh)
+                    tuple(float(c) for c in v.mean(0)), mesh, tuple(float(c) for c in n))
         self.leaves.append(leaf)
         return leaf
 
@@ -130,6 +152,20 @@ class Scene:
 
     def _add_plant(self, k: int, rng: np.random.Generator) -> None:
         p = self.params
+        plant = self._add_pot(k, rng)
+        x, stem_z = plant.x_cm, plant.stem_z_cm
+        # stem: slightly leaning, from the pot to above the top leaf
+        lean = rng.uniform(-4.0, 4.0, size=2)
+        s0 = np.array([x, -p.pot_top_cm, stem_z])
+        s1 = np.array([x + lean[0], -(p.plant_top_cm + 5.0), stem_z + lean[1]])
+        v, f = tube(s0, s1, 0.6, sides=6, segments=8)
+        self.add_mesh(Mesh(v, f, Kind.STEM, k + 1, (0.22, 0.40, 0.15), 0.6))
+        for _ in range(p.leaves_per_plant):
+            self._add_plant_leaf(plant, s0, s1, rng)
+
+    def _add_pot(self, k: int, rng: np.random.Generator) -> Plant:
+        """Plant k's position, id, pot and QR label (the draws every preset shares)."""
+        p = self.params
         x = p.first_plant_x_cm + k * p.plant_spacing_cm + rng.uniform(-3.0, 3.0)
         stem_z = rng.uniform(p.stem_z_min_cm, p.stem_z_max_cm)
         genotype = int(rng.integers(1, 100))
@@ -143,14 +179,7 @@ class Scene:
         self.add_mesh(Mesh(v, f, Kind.POT, k + 1, (0.10, 0.10, 0.11), 0.35))
         v, f = quad(label_c, p.label_size_cm, p.label_size_cm)
         self.add_mesh(Mesh(v, f, Kind.LABEL, plant.label_object_id, (1.0, 1.0, 1.0), 0.8, textured=False))
-        # stem: slightly leaning, from the pot to above the top leaf
-        lean = rng.uniform(-4.0, 4.0, size=2)
-        s0 = np.array([x, -p.pot_top_cm, stem_z])
-        s1 = np.array([x + lean[0], -(p.plant_top_cm + 5.0), stem_z + lean[1]])
-        v, f = tube(s0, s1, 0.6, sides=6, segments=8)
-        self.add_mesh(Mesh(v, f, Kind.STEM, k + 1, (0.22, 0.40, 0.15), 0.6))
-        for _ in range(p.leaves_per_plant):
-            self._add_plant_leaf(plant, s0, s1, rng)
+        return plant
 
     def _add_plant_leaf(self, plant: Plant, s0, s1, rng: np.random.Generator) -> None:
         p = self.params
@@ -218,6 +247,15 @@ class Scene:
     def noise_bank(self) -> np.ndarray:
         return normal_bank(self.seed)
 
+    @cached_property
+    def effects(self):
+        """The greenhouse look's per-scene state (sun, shadow map, leaf coordinates); None for "clean"."""
+        if self.look is None:
+            return None
+        from rigd.sim.effects import LookState
+
+        return LookState(self)
+
     def plant_by_label_object(self, object_id: int) -> Plant:
         return self.plants[object_id - 1]
 
@@ -248,7 +286,7 @@ class Scene:
             "leaves": [
                 {"id": lf.id, "plant_index": lf.plant_index, "area_cm2": lf.area_cm2, "length_cm": lf.length_cm,
                  "chord_cm": lf.chord_cm,
-                 "centroid_cm": [float(c) for c in lf.centroid]}
+                 "centroid_cm": [float(c) for c in lf.centroid], "normal": [round(c, 6) for c in lf.normal]}
                 for lf in self.leaves
             ],
         }

@@ -53,6 +53,7 @@ class RigTruth:
     tof_leaf_id: np.ndarray  # (50, 64) int32
     labels: list[LabelSighting]
     leaves: dict[int, LeafSighting]  # colour image, leaves with at least one visible pixel
+    colour_specular: np.ndarray | None = None  # greenhouse: (480, 1280) bool, pixels with a highlight
 
     def leaf_pixels(self) -> dict[int, int]:
         ids, n = np.unique(self.colour_leaf_id[self.colour_leaf_id > 0], return_counts=True)
@@ -94,6 +95,8 @@ class TriggerTruth:
             a[f"{name}_colour_kind"] = rt.colour_kind
             a[f"{name}_tof_depth"] = rt.tof_depth
             a[f"{name}_tof_leaf_id"] = rt.tof_leaf_id
+            if rt.colour_specular is not None:
+                a[f"{name}_colour_specular"] = rt.colour_specular
         if self.depthcam is not None:
             a["depthcam_depth"] = self.depthcam.depth
             a["depthcam_leaf_id"] = self.depthcam.leaf_id
