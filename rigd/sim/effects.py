@@ -26,6 +26,8 @@ TRANSMITTANCE = 0.15  # share of the sun a leaf lit from behind passes to its ca
 SHADOW_TEXEL_CM = 0.6
 SHADOW_TEXELS_MAX = 6e6
 SHADOW_BIAS_CM = 1.5
+FLECK_TEXEL_CM = 0.5
+FLASH_SHADOW_RANGE_CM = 160.0  # only triangles nearer than this cast flash shadows (beyond, the flash is weak)
 FLASH_MAP_SCALE = 3  # the flash's shadow map has 1/3 of the colour camera's resolution
 FLASH_NEAR_CM = 40.0  # nearest surface the flash's shadow map must still cover
 SPECULAR_PIXEL_LEVELS = 20.0  # a colour pixel counts as specular when highlights add this many grey levels
@@ -59,6 +61,7 @@ class LookState:
         self.ks = ks
         self.transmits = (s.kind == Kind.LEAF) | (s.kind == Kind.BACK_ROW)
         self.uv_maps = _leaf_uv_maps(scene)
+        self.flash_casters = np.flatnonzero(s.tris[:, :, 2].min(1) < FLASH_SHADOW_RANGE_CM)
         self._shadow_map(s.tris, s.normal)
         self._cache: dict = {}  # per camera geometry: vignetting, half-vector norms
 
@@ -107,9 +110,13 @@ class LookState:
         out = np.zeros(sf.Z.shape, np.float32)
         m = sf.kind != Kind.BACKGROUND  # the far wall stays in the roof's shade
         X, Y = sf.X[m], sf.Y[m]
-        # sample_tile works in 1/20 cm texels; the fleck tile has 1 cm texels
-        k = np.float32(1.0 / nz.TEXELS_PER_CM)
-        fl = nz.sample_tile(self.fleck, (X + np.float32(ox)) * k, (Y + np.float32(oy)) * k, 0, 0)
+        # nearest texel: the fleck tile is smooth (blobs of ~10 cm with soft edges) at FLECK_TEXEL_CM
+        k = np.float32(1.0 / FLECK_TEXEL_CM)
+        ix = ((X + np.float32(ox)) * k).astype(np.int32) & (nz.TILE - 1)
+        iy = ((Y + np.float32(oy)) * k).astype(np.int32) & (nz.TILE - 1)
+        iy *= nz.TILE
+        iy += ix
+        fl = np.take(self.fleck.ravel(), iy)
         sunny = fl > 0
         idx = np.flatnonzero(m)[sunny]
         fl = fl[sunny]
@@ -129,7 +136,7 @@ class LookState:
         w, h = -(-cam.width // FLASH_MAP_SCALE) + 2 * mx, -(-cam.height // FLASH_MAP_SCALE) + 2 * my
         c = cam.centre
         fc = Pinhole(f, (w - 1) / 2, (h - 1) / 2, w, h, (c[0] + ox, c[1] + oy, c[2]))
-        ras = rasterise(s.tris, s.normal, fc, self.scene.params.background_z_cm)
+        ras = rasterise(s.tris[self.flash_casters], s.normal[self.flash_casters], fc, self.scene.params.background_z_cm)
         m = sf.kind != Kind.BACKGROUND
         Z = sf.Z[m]
         inv = np.float32(f) / Z
@@ -152,24 +159,26 @@ class LookState:
         return self._cache[key]
 
     def vignette(self, cam: Pinhole) -> np.ndarray:
+        """Per pixel exposure x vignetting (cos^4 fall-off, scaled by ``vignetting``)."""
         key = ("v", cam.f, cam.cx, cam.cy, cam.width, cam.height)
         if key not in self._cache:
             dx, dy = cam.rays()
             r2 = dx[None, :] ** 2 + dy[:, None] ** 2
             cos4 = (1.0 / (1.0 + r2)) ** 2
-            self._cache[key] = (1.0 - self.scene.look.vignetting * (1.0 - cos4)).astype(np.float32)
+            gh = self.scene.look
+            self._cache[key] = (gh.exposure * (1.0 - gh.vignetting * (1.0 - cos4))).astype(np.float32)
         return self._cache[key]
 
 
 def _fleck_tile(seed: int, cover: float) -> np.ndarray:
-    """Periodic 0..1 pattern of sun flecks and shade (1 cm texels), ``cover`` of it in shade."""
+    """Periodic 0..1 pattern of sun flecks and shade (FLECK_TEXEL_CM texels), ``cover`` of it in shade."""
     import cv2
 
     n = nz.rng_for(seed, 97).standard_normal((nz.TILE, nz.TILE)).astype(np.float32)
-    big = cv2.GaussianBlur(np.pad(n, 40, mode="wrap"), (0, 0), 9.0)[40:-40, 40:-40]
+    big = cv2.GaussianBlur(np.pad(n, 80, mode="wrap"), (0, 0), 9.0 / FLECK_TEXEL_CM)[80:-80, 80:-80]
     big /= big.std() + 1e-9
     thr = float(np.quantile(big, cover))
-    return np.clip((big - thr) / 0.5 + 0.5, 0.0, 1.0).astype(np.float32)
+    return np.clip((big - thr) / 0.6 + 0.5, 0.0, 1.0).astype(np.float32)
 
 
 def _leaf_uv_maps(scene) -> dict[str, np.ndarray]:
@@ -213,11 +222,9 @@ def _shade(scene, cam: Pinhole, sf, trigger: int):
     """(irradiance E, specular S) of one view: flash, sun (with transmission), sky; Blinn-Phong highlights."""
     st, gh, tr, p = scene.effects, scene.look, scene.trolley, scene.params
     col = scene.soup.columns
-    dx, dy = cam.rays()
-    dxg, dyg = dx[None, :], dy[:, None]
-    n0, n1, n2 = (np.take(col[f"n{i}"], sf.t) for i in range(3))
+    n0, n1, n2 = sf.normal
     # leaves are two-sided: flip each normal to face the camera (sgn), so n.V = sf.cos
-    sgn = np.where(n0 * dxg + n1 * dyg + n2 > 0, np.float32(-1.0), np.float32(1.0))
+    sgn = np.where(sf.away, np.float32(-1.0), np.float32(1.0))
     L = st.sun.astype(np.float32)
     nl = n0 * L[0]
     nl += n1 * L[1]
@@ -235,6 +242,7 @@ def _shade(scene, cam: Pinhole, sf, trigger: int):
     back = np.take(st.transmits, sf.t)
     E += sun * np.where(nl > 0, nl, np.where(back, np.float32(-TRANSMITTANCE) * nl, np.float32(0.0)))
     E += np.float32(gh.sky) * (np.float32(0.6) - np.float32(0.4) * sgn * n1)  # Y is down: facing up -> brighter
+    E[sf.kind == Kind.BACKGROUND] += np.float32(gh.wall_light)
     ks = np.take(st.ks, sf.t)
     S = np.zeros(sf.Z.shape, np.float32)
     m = ks > 0
@@ -280,7 +288,7 @@ def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray
     print_labels(scene, sf, g, val)
     spec = S * np.float32(255.0)
     val += spec[..., None]
-    val *= (st.vignette(cam) * np.float32(gh.exposure))[..., None]
+    val *= st.vignette(cam)[..., None]
     val = _defocus(val, sf.Z, cam, gh)
     if gh.motion_blur_px > 0:
         a = gh.motion_blur_px / 2.0
@@ -369,8 +377,7 @@ def tof_artefacts(scene, rig: int, trigger: int, sfs, z_s: np.ndarray, k: int, a
         freq = chans[rig][0] if chans[rig][0] in (0, 1, 2, 3) else 0
         z_m = z_m + a_f / (amp + a_f) * unambiguous_range_m(freq) / (2 * np.pi) * np.sin(phase)
     # sunlight: background light adds shot noise
-    col = scene.soup.columns
-    nl = np.abs(sum(np.take(col[f"n{i}"], sf.t) * np.float32(st.sun[i]) for i in range(3)))
+    nl = np.abs(sum(sf.normal[i] * np.float32(st.sun[i]) for i in range(3)))
     sun = st.sun_strength(sf, trigger) * nl
     gain = 1.0 + gh.tof_sun_noise * sun.astype(np.float64)
     return amp, z_m, gain

@@ -36,8 +36,7 @@ def build(scene, rng: np.random.Generator) -> None:
     _posts(scene, x0, x1, rng, gh)
     _next_row(scene, x0, x1, row_z, rng, gh)
     for h in p.pipe_heights_cm:  # the next row's heating pipes
-        v, f = tube((x0, -h, row_z - 45.0), (x1, -h, row_z - 45.0), p.pipe_radius_cm, sides=10,
-                    segments=max(1, int((x1 - x0) / 20.0)))
+        v, f = tube((x0, -h, row_z - 45.0), (x1, -h, row_z - 45.0), p.pipe_radius_cm, sides=10, segments=4)
         scene.add_mesh(Mesh(v, f, Kind.PIPE, 0, (0.55, 0.55, 0.52), 0.5, textured=False))
 
 
@@ -132,7 +131,7 @@ def _fruit(scene, k: int, path, fork_h: float, top: float, rng: np.random.Genera
     centre[2] = np.clip(centre[2], gh.leaf_z_min_cm + r, gh.leaf_z_max_cm - r)
     u = rng.uniform()
     colour = next(c for c, w in _cumulative(FRUIT_COLOURS) if u <= w)
-    v, f = ellipsoid(centre, (r, length / 2, r), nu=18, nv=11)
+    v, f = ellipsoid(centre, (r, length / 2, r), nu=14, nv=8)
     scene.add_mesh(Mesh(v, f, Kind.FRUIT, k + 1, colour, 0.55))
     v, f = tube(node, centre - np.array([0.0, length / 2 - 0.3, 0.0]), 0.3, sides=4)
     scene.add_mesh(Mesh(v, f, Kind.STEM, k + 1, STEM_ALBEDO, 0.6))
@@ -185,11 +184,8 @@ def _posts(scene, x0: float, x1: float, rng: np.random.Generator, gh) -> None:
 
 
 def _next_row(scene, x0: float, x1: float, row_z: float, rng: np.random.Generator, gh) -> None:
-    """Leaf cards scattered in a slab around ``row_z`` in front of a dark green canopy plane."""
+    """Leaf cards scattered in a slab around ``row_z`` (the gaps show the dark far wall)."""
     top = scene.params.plant_top_cm + 20.0
-    back = row_z + 35.0
-    v = np.array([[x0, -450.0, back], [x1, -450.0, back], [x0, -5.0, back], [x1, -5.0, back]])
-    scene.add_mesh(Mesh(v, np.array([[0, 1, 3], [0, 3, 2]]), Kind.BACK_ROW, 0, (0.06, 0.17, 0.05), 0.35))
     n = int(gh.next_row_leaves_per_m * (x1 - x0) / 100.0)
     for _ in range(n):
         c = np.array([rng.uniform(x0, x1), -rng.uniform(20.0, top), row_z + rng.normal(0.0, 12.0)])
@@ -197,7 +193,7 @@ def _next_row(scene, x0: float, x1: float, row_z: float, rng: np.random.Generato
         axis = np.array([np.cos(elev) * np.cos(phi), -np.sin(elev), np.cos(elev) * np.sin(phi)])
         side = np.cross(axis, [0.0, -1.0, 0.0])
         side /= np.linalg.norm(side)
-        length = np.sqrt(rng.uniform(40.0, 200.0) / 0.4)
+        length = np.sqrt(rng.uniform(80.0, 300.0) / 0.4)
         shape = LeafShape(c - 0.5 * length * axis, axis, side, np.cross(axis, side), length, 0.5, 0.1, 0.0, 3, 3)
         lv, lf = leaf_mesh(shape)
         albedo = tuple(np.clip((OLD_LEAF + rng.uniform() * (YOUNG_LEAF - OLD_LEAF)) * rng.uniform(0.8, 1.1, 3), 0, 1))

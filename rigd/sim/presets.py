@@ -43,7 +43,7 @@ class GreenhouseParams(BaseModel):
     leaf_z_max_cm: float = Field(130.0, gt=0)
     # background and clutter
     next_row_gap_cm: tuple[float, float] = (150.0, 250.0)
-    next_row_leaves_per_m: float = Field(220.0, ge=0, description="leaf cards per metre of the next row")
+    next_row_leaves_per_m: float = Field(140.0, ge=0, description="leaf cards per metre of the next row")
     post_spacing_cm: float = Field(320.0, gt=0)
     post_z_cm: float = Field(190.0, gt=0)
     post_width_cm: float = Field(8.0, gt=0)
@@ -56,6 +56,7 @@ class GreenhouseParams(BaseModel):
     sun: float = Field(1.8, ge=0, description="direct sunlight irradiance, relative to the flash at flash_ref_cm")
     sun_elevation_deg: tuple[float, float] = (30.0, 60.0)
     sky: float = Field(0.12, ge=0, description="diffuse skylight irradiance")
+    wall_light: float = Field(0.8, ge=0, description="daylight on the far wall / glass (the background plane)")
     cloud_variation: float = Field(0.5, ge=0, le=1, description="sun strength varies per trigger in [1 - this, 1]")
     fleck_drift_cm: float = Field(6.0, ge=0, description="sun flecks move this far per trigger (fans, clouds)")
     fleck_jitter_cm: float = Field(8.0, ge=0, description="plus a random shift per trigger (leaves moving in the fans' air)")

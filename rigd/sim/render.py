@@ -68,6 +68,8 @@ class Surface:
     kind: np.ndarray  # (H, W) uint8
     obj: np.ndarray  # (H, W) int32
     specular: np.ndarray | None = None  # greenhouse colour views: bool, highlights add >= 20 grey levels
+    normal: tuple | None = field(default=None, repr=False)  # (n0, n1, n2) per pixel, as wound in the mesh
+    away: np.ndarray | None = field(default=None, repr=False)  # greenhouse: bool, that normal faces away
 
 
 def surface(scene: Scene, cam: Pinhole) -> Surface:
@@ -85,12 +87,15 @@ def surface(scene: Scene, cam: Pinhole) -> Surface:
     Y = dyg * Z
     Y += np.float32(cam.centre[1])
     inv_len = 1.0 / np.sqrt(dxg * dxg + dyg * dyg + 1.0)
-    cos = np.take(col["n0"], t) * dxg
-    cos += np.take(col["n1"], t) * dyg
-    cos += np.take(col["n2"], t)
+    n = tuple(np.take(col[f"n{i}"], t) for i in range(3))
+    cos = n[0] * dxg
+    cos += n[1] * dyg
+    cos += n[2]
+    away = (cos > 0) if scene.look is not None else None  # the normal points away from the camera
     np.abs(cos, out=cos)
     cos *= inv_len
-    return Surface(t, Z, X, Y, cos, Z / inv_len, np.take(s.kind, t), np.take(s.object_id, t))
+    return Surface(t, Z, X, Y, cos, Z / inv_len, np.take(s.kind, t), np.take(s.object_id, t),
+                   normal=n, away=away)
 
 
 def _irradiance(scene: Scene, sf: Surface) -> np.ndarray:
@@ -153,7 +158,9 @@ def _supersampled(cam: Pinhole, k: int) -> Pinhole:
 
 def _centre_samples(sf: Surface, k: int) -> Surface:
     c = (k - 1) // 2
-    return Surface(*(a[c::k, c::k] for a in (sf.t, sf.Z, sf.X, sf.Y, sf.cos, sf.dist, sf.kind, sf.obj)))
+    return Surface(*(a[c::k, c::k] for a in (sf.t, sf.Z, sf.X, sf.Y, sf.cos, sf.dist, sf.kind, sf.obj)),
+                   normal=tuple(a[c::k, c::k] for a in sf.normal),
+                   away=None if sf.away is None else sf.away[c::k, c::k])
 
 
 def _pixel_mean(a: np.ndarray, k: int) -> np.ndarray:
