@@ -13,7 +13,7 @@ p50 / p99 / max in ms, from the session's /triggers table.
 
 Last line: rate_hz=<x> drops=<n> p99_ms=<y>
 
-Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR]
+Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR] [--preset clean|greenhouse]
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from rigd.daemon.client import Client  # noqa: E402
 from rigd.demo.bank import FrameBank  # noqa: E402
+from rigd.sim.presets import CLEAN, PRESETS  # noqa: E402
 from rigd.demo.trolley import FakeTrolley  # noqa: E402
 from rigd.session import open_session  # noqa: E402
 
@@ -77,11 +78,12 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--hz", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=None, help="work directory (default: temporary, removed)")
+    ap.add_argument("--preset", choices=PRESETS, default=CLEAN, help="simulated scene the fakes serve")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="rigd-bench-acq-"))
     try:
         print("rendering 8 simulated triggers for the fakes to serve …", file=sys.stderr)
-        bank = FrameBank(1, 8, depthcam=True)
+        bank = FrameBank(1, 8, depthcam=True, preset=args.preset)
         runs = 0
 
         def attempt(hz: float, seconds: float) -> tuple[bool, dict]:

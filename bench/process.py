@@ -1,6 +1,6 @@
 """Processing-stage benchmark on a simulated row: speed per image and leaf-area accuracy.
 
-    .venv/bin/python bench/process.py [--seed 1] [--plants 4] [--triggers 2:8] [--rigs 0,1,2,3]
+    .venv/bin/python bench/process.py [--seed 1] [--plants 4] [--triggers 2:8] [--rigs 0,1,2,3] [--preset greenhouse]
 
 Prints: seconds per image for depth (ToF range + stereo) and for leaves + area (paper:
 61 s + 44 s per image); the correlation / RMSE of measured vs true area over the fully
@@ -21,7 +21,7 @@ from rigd.process.area import leaf_area_cm2
 from rigd.process.run import process_image
 from rigd.sim.params import TrolleyParams
 from rigd.sim.render import render_trigger
-from rigd.sim.scene import Scene
+from rigd.sim.presets import PRESETS, PROCESSING_DEFAULT, make_scene
 
 
 def stats(m, t):
@@ -105,13 +105,14 @@ def main() -> None:
     ap.add_argument("--triggers", default="2:8")
     ap.add_argument("--rigs", default="0,1,2,3")
     ap.add_argument("--middlebury", action="store_true", help="Also run the Middlebury stereo comparison.")
+    ap.add_argument("--preset", choices=PRESETS, default=PROCESSING_DEFAULT, help="simulated scene (default greenhouse)")
     a = ap.parse_args()
     if a.middlebury:
         middlebury()
     lo, hi = map(int, a.triggers.split(":"))
     rigs = [int(x) for x in a.rigs.split(",")]
     tp = TrolleyParams()
-    scene = Scene.generate(a.seed, tp, n_plants=a.plants)
+    scene = make_scene(a.seed, a.preset, tp, n_plants=a.plants)
     true_area = {lf.id: lf.area_cm2 for lf in scene.leaves}
     frames = {i: render_trigger(scene, i, depthcam=False, rigs=rigs) for i in range(lo, hi + 1)}
     t_depth, t_area = [], []
@@ -152,7 +153,7 @@ def main() -> None:
                     e_m.append(best_row["area_cm2"])
                     e_t.append(true_area[lid])
     n = len(t_depth)
-    print(f"{n} images (seed {a.seed}, {a.plants} plants, triggers {lo}..{hi - 1}, rigs {rigs})")
+    print(f"{n} images ({a.preset} preset, seed {a.seed}, {a.plants} plants, triggers {lo}..{hi - 1}, rigs {rigs})")
     print(f"depth (ToF range + stereo): median {np.median(t_depth):.2f} s/image (paper 61 s)")
     print(f"leaves + area:              median {np.median(t_area):.2f} s/image (paper 44 s)")
     print(f"(0) truth mask + true depth: {stats(g_m, a_t)}  (the mesh method's own limit)")

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from rigd.sim.presets import Preset
+
 
 def demo(
     out: Path = typer.Option(None, "--out", "-o", help="Where the session, socket and preview go "
@@ -16,6 +18,8 @@ def demo(
     speed: float = typer.Option(250.0, "--speed-mm-s", min=10.0, max=5000.0, help="Simulated trolley speed."),
     depthcam: bool = typer.Option(True, "--depthcam/--no-depthcam", help="Include the USB RGB-D camera."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    preset: Preset = typer.Option(Preset.clean, "--preset", help="Simulated scene: clean or greenhouse "
+                                  "(dense canopy, sun, sensor artefacts; see docs/simulator.md)."),
 ) -> None:
     """Start the fake trolley, scan a simulated row through the real daemon and drivers, print what it captured.
 
@@ -25,7 +29,7 @@ def demo(
     """
     from rigd.demo.run import run_demo
 
-    s = run_demo(out, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam)
+    s = run_demo(out, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam, preset=preset.value)
     typer.echo(json.dumps(s.as_dict(), indent=2) if json_out else s.text())
     bad = s.problems or any(c["ok"] != s.triggers for c in s.rigs.values())
     bad = bad or sorted(s.plant_ids) != sorted(s.plants_truth)

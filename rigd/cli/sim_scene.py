@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from rigd.errors import UserError
+from rigd.sim.presets import Preset
 
 # model field -> CLI option, so a validation message names the option the user typed
 _CAMERA_OPTIONS = {"f": "--f", "tof_f": "--tof-f", "x0": "--x0", "y0": "--y0", "tof_gain": "--tof-gain",
@@ -74,6 +75,8 @@ def register(sim_app: typer.Typer) -> None:
         tof_offset: Optional[float] = typer.Option(None, "--tof-offset", help="ToF offset, cm (default 1.5)."),
         sunlight: Optional[float] = typer.Option(None, "--sunlight", help="Sunlight gradient strength 0..1."),
         depthcam: bool = typer.Option(True, "--depthcam/--no-depthcam", help="Also render the RGB-D depth camera."),
+        preset: Preset = typer.Option(Preset.clean, "--preset", help="clean: sparse, flash only (unit tests); "
+                                      "greenhouse: dense peppers, clutter, sun, sensor artefacts (docs/simulator.md)."),
     ) -> None:
         """Render K triggers of a seeded greenhouse row: colour/ToF per rig, depth camera, truth.json.
 
@@ -86,12 +89,14 @@ def register(sim_app: typer.Typer) -> None:
         from tqdm import tqdm
 
         from rigd.sim.output import truth_document, write_json, write_trigger
+        from rigd.sim.presets import scene_params as scene_params_for
         from rigd.sim.render import render_trigger
         from rigd.sim.scene import Scene
 
         trolley, scene_params = _build_params(plants, f, tof_f, x0, y0, baseline, tof_gain, tof_offset, sunlight)
+        scene_params = scene_params_for(preset.value, **scene_params.model_dump(exclude_unset=True))
         _prepare_out(out)
-        scene = Scene.generate(seed, trolley, params=scene_params)
+        scene = Scene.generate(seed, trolley, params=scene_params, preset=preset.value)
         names = [r.name for r in trolley.rigs]
         summaries = []
         try:

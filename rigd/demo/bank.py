@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigd.sim.params import TrolleyParams
+from rigd.sim.presets import scene_params
 from rigd.sim.render import render_trigger
 from rigd.sim.scene import Scene
 
@@ -33,12 +34,14 @@ class BankFrame:
 
 class FrameBank:
     def __init__(self, seed: int, n_triggers: int, *, depthcam: bool = True, n_plants: int | None = None,
-                 trolley: TrolleyParams | None = None, progress: Callable[[int], None] | None = None):
+                 trolley: TrolleyParams | None = None, progress: Callable[[int], None] | None = None,
+                 preset: str = "clean"):
         self.trolley = trolley or TrolleyParams()
+        params = scene_params(preset)
         if n_plants is None:
-            # Enough plants for the row the trolley travels past (40 cm spacing by default).
-            n_plants = max(1, math.ceil(n_triggers * self.trolley.baseline_cm / 40.0) + 1)
-        self.scene = Scene.generate(seed, self.trolley, n_plants=n_plants)
+            # Enough plants for the row the trolley travels past.
+            n_plants = max(1, math.ceil(n_triggers * self.trolley.baseline_cm / params.plant_spacing_cm) + 1)
+        self.scene = Scene.generate(seed, self.trolley, n_plants=n_plants, params=params, preset=preset)
         self.rig_names = [r.name for r in self.trolley.rigs]
         self.frames: list[BankFrame] = []
         for i in range(n_triggers):

@@ -84,7 +84,7 @@ def _progress(total: int, desc: str):
 
 def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, speed_mm_s: float = 250.0,
              depthcam: bool = True, row: str = "DEMO-R1", preview: bool = True,
-             timeout_s: float | None = None, quiet: bool = False) -> DemoSummary:
+             timeout_s: float | None = None, quiet: bool = False, preset: str = "clean") -> DemoSummary:
     from rigd.daemon.client import Client
     from rigd.demo.bank import FrameBank
     from rigd.demo.trolley import FakeTrolley
@@ -103,7 +103,8 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
 
     t0 = time.monotonic()
     bar = None if quiet else _progress(triggers, "rendering the row")
-    bank = FrameBank(seed, triggers, depthcam=depthcam, progress=(lambda i: bar.update(1)) if bar else None)
+    bank = FrameBank(seed, triggers, depthcam=depthcam, preset=preset,
+                     progress=(lambda i: bar.update(1)) if bar else None)
     if bar:
         bar.close()
     render_s = time.monotonic() - t0

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rigd.sim.mesh import Kind
+
 FORMAT = "rigd-sim-scene"
 FORMAT_VERSION = 1
 
@@ -119,10 +121,12 @@ def truth_document(scene, summaries: list[dict]) -> dict:
             "tof_rows_48_49": "distance -1, amplitude 0 (not optical)",
             "depth_level_out_of_range": 0,
             "leaf_id_none": 0,
-            "kind": {"0": "background", "1": "leaf", "2": "stem", "3": "pot", "4": "label", "5": "pipe", "6": "marker"},
+            "kind": {str(int(k)): k.name.lower() for k in Kind},
         },
+        "preset": scene.preset,
         "trolley": scene.trolley.model_dump(mode="json"),
         "scene": scene.params.model_dump(mode="json"),
+        "greenhouse": None if scene.look is None else scene.look.model_dump(mode="json"),
         **scene.truth_summary(),
         "triggers": summaries,
     }

@@ -12,6 +12,8 @@ knob lives in :class:`GreenhouseParams` and is written to truth.json.
 
 from __future__ import annotations
 
+from enum import Enum
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from rigd.sim.params import SceneParams, TrolleyParams
@@ -19,6 +21,7 @@ from rigd.sim.params import SceneParams, TrolleyParams
 CLEAN, GREENHOUSE = "clean", "greenhouse"
 PRESETS = (CLEAN, GREENHOUSE)
 PROCESSING_DEFAULT = GREENHOUSE  # what the processing benchmarks render unless told otherwise
+Preset = Enum("Preset", {p: p for p in PRESETS}, type=str)  # the choices of every --preset option
 
 
 class GreenhouseParams(BaseModel):
