@@ -1,4 +1,4 @@
-"""Simulator geometry against the paper's camera models (eqs. 1-2, 5, 7-8) and mesh truth."""
+"""Simulator geometry against the paper's camera models (eqs. 1-2, 5, 7-8) and mesh truth, on both presets."""
 
 import numpy as np
 import pytest
@@ -6,6 +6,7 @@ import pytest
 from calibration.models import ColourModel, ToFModel
 from rigd.sim.mesh import Kind, triangle_areas
 from rigd.sim.params import CameraParams, RigParams, TrolleyParams
+from rigd.sim.presets import PRESETS
 from rigd.sim.render import colour_camera, render_colour, render_rig, render_tof, surface
 from rigd.sim.scene import Scene
 
@@ -31,7 +32,8 @@ def _marker_points(n, rng, rig_h, shift, cam_half_w, cam_half_h, f, zs=(55.0, 12
     return pts
 
 
-def test_colour_marker_lands_where_eqs_1_2_say():
+@pytest.mark.parametrize("preset", PRESETS)
+def test_colour_marker_lands_where_eqs_1_2_say(preset):
     rng = np.random.default_rng(5)
     model = ColourModel(f=CAM.f)
     errs = []
@@ -39,7 +41,7 @@ def test_colour_marker_lands_where_eqs_1_2_say():
         h = TROLLEY.rigs[rig].height_cm
         shift = TROLLEY.baseline_cm * trig
         for X, Y, Z in _marker_points(5, rng, h, shift, 640, 240, CAM.f):
-            scene = Scene.empty(TROLLEY)
+            scene = Scene.empty(TROLLEY, preset=preset)
             scene.add_marker((X, Y, Z), size_cm=0.8)
             sf = surface(scene, colour_camera(scene, rig, trig))  # geometry only, no shading
             cx, cy = _centroid(sf.kind == Kind.MARKER)
@@ -50,7 +52,8 @@ def test_colour_marker_lands_where_eqs_1_2_say():
     assert np.abs(errs.mean(0)).max() < 0.15  # no systematic half-pixel offset
 
 
-def test_tof_marker_lands_where_eqs_7_8_say():
+@pytest.mark.parametrize("preset", PRESETS)
+def test_tof_marker_lands_where_eqs_7_8_say(preset):
     rng = np.random.default_rng(6)
     model = ToFModel(f=CAM.tof_f, x0_cm=CAM.x0, y0_cm=CAM.y0)
     errs = []
@@ -58,7 +61,7 @@ def test_tof_marker_lands_where_eqs_7_8_say():
         h = TROLLEY.rigs[rig].height_cm
         shift = TROLLEY.baseline_cm * trig
         for X, Y, Z in _marker_points(5, rng, h, shift, 32, 24, CAM.tof_f):
-            scene = Scene.empty(TROLLEY)
+            scene = Scene.empty(TROLLEY, preset=preset)
             scene.add_marker((X, Y, Z), size_cm=7.0)
             _, _, sf = render_tof(scene, rig, trig, noise=False)
             cx, cy = _centroid(sf.kind == Kind.MARKER)
@@ -70,27 +73,38 @@ def test_tof_marker_lands_where_eqs_7_8_say():
     assert np.abs(errs.mean(0)).max() < 0.2
 
 
+@pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("Z", [58.0, 85.0, 118.0])
-def test_colour_disparity_is_s_f_over_Z(Z):
+def test_colour_disparity_is_s_f_over_Z(Z, preset):
     """Shift of a textured leaf between images i and i+1 (phase correlation on the pixels) = s f / Z."""
     import cv2
 
-    scene = Scene.empty(TROLLEY)
+    scene = Scene.empty(TROLLEY, preset=preset)
+    if scene.look is not None:
+        # Geometry, not light: the greenhouse's sun flecks move between the two images (on purpose: stereo
+        # is not brightness-consistent), a flat waxy leaf squarely facing the flash is one clipped
+        # highlight, and its smooth texture under the sensor noise leaves phase correlation +-1.5 px to
+        # go on. Those would decide the peak here; the camera effects (defocus, motion blur,
+        # vignetting, flash shadows, Bayer noise) stay on.
+        scene.look = scene.look.model_copy(update={"specular": 0.0, "sun": 0.0, "leaf_texture": 1.0})
     scene.add_square_leaf((10.0, -110.0, Z), 40.0)
     a, _ = render_colour(scene, 1, 2)
     b, _ = render_colour(scene, 1, 3)
-    ga = a[..., 1].astype(np.float32)
-    gb = b[..., 1].astype(np.float32)
     rows, cols = slice(140, 340), slice(440, 840)  # inside the leaf in both images
+    # the channel with the most texture that is not clipped (a near green leaf saturates under greenhouse light)
+    ch = max(range(3), key=lambda c: a[rows, cols, c].std() if a[rows, cols, c].max() < 255 else -1.0)
+    ga = a[..., ch].astype(np.float32)
+    gb = b[..., ch].astype(np.float32)
     (dx, dy), _ = cv2.phaseCorrelate(ga[rows, cols], gb[rows, cols])
     expected = TROLLEY.baseline_cm * CAM.f / Z  # the camera moves +X, so the scene moves left
     assert abs(-dx - expected) < 0.25, (dx, expected)
     assert abs(dy) < 0.25
 
 
+@pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("Z,size", [(60.0, 8.0), (95.0, 14.0), (120.0, 5.0)])
-def test_flat_square_leaf_area_from_masks_and_depth(Z, size):
-    scene = Scene.empty(TROLLEY)
+def test_flat_square_leaf_area_from_masks_and_depth(Z, size, preset):
+    scene = Scene.empty(TROLLEY, preset=preset)
     leaf = scene.add_square_leaf((1.3, -35.7, Z), size)
     assert leaf.area_cm2 == pytest.approx(size * size)
     _, truth = render_rig(scene, 0, 0, noise=False)
@@ -104,8 +118,9 @@ def test_flat_square_leaf_area_from_masks_and_depth(Z, size):
     assert seen.projected_px == pytest.approx((size * CAM.f / Z) ** 2, rel=1e-6)
 
 
-def test_tof_square_leaf_area():
-    scene = Scene.empty(TROLLEY)
+@pytest.mark.parametrize("preset", PRESETS)
+def test_tof_square_leaf_area(preset):
+    scene = Scene.empty(TROLLEY, preset=preset)
     leaf = scene.add_square_leaf((2.0, -112.0, 100.0), 30.0)
     _, truth = render_rig(scene, 1, 0, noise=False)
     m = truth.tof_leaf_id == leaf.id
@@ -113,8 +128,9 @@ def test_tof_square_leaf_area():
     assert est == pytest.approx(900.0, rel=2.5 / (30.0 * CAM.tof_f / 100.0))
 
 
-def test_occlusion_nearer_leaf_wins():
-    scene = Scene.empty(TROLLEY)
+@pytest.mark.parametrize("preset", PRESETS)
+def test_occlusion_nearer_leaf_wins(preset):
+    scene = Scene.empty(TROLLEY, preset=preset)
     far = scene.add_square_leaf((0.0, -35.0, 110.0), 20.0)
     near = scene.add_square_leaf((0.0, -35.0, 60.0), 5.0)
     _, truth = render_rig(scene, 0, 0, noise=False)
@@ -130,20 +146,24 @@ def test_occlusion_nearer_leaf_wins():
     assert not truth.leaves[far.id].complete and truth.leaves[near.id].complete
 
 
-def test_generated_leaves_have_their_stated_area_and_lie_in_range():
-    scene = Scene.generate(11, TROLLEY, n_plants=3)
+@pytest.mark.parametrize("preset", PRESETS)
+def test_generated_leaves_have_their_stated_area_and_lie_in_range(preset):
+    scene = Scene.generate(11, TROLLEY, n_plants=3, preset=preset)
     assert len(scene.leaves) > 60
+    z_lo, z_hi = ((scene.params.leaf_z_min_cm, scene.params.leaf_z_max_cm) if scene.look is None
+                  else (scene.look.leaf_z_min_cm, scene.look.leaf_z_max_cm))
     for lf in scene.leaves:
         v = lf.mesh.vertices
         assert 20.0 - 1e-6 <= lf.area_cm2 <= 200.0 + 1e-6
         assert float(triangle_areas(v[lf.mesh.faces]).sum()) == pytest.approx(lf.area_cm2)
-        assert 55.0 <= v[:, 2].min() and v[:, 2].max() <= 120.0
+        assert z_lo <= v[:, 2].min() and v[:, 2].max() <= z_hi
         assert lf.length_cm > np.sqrt(lf.area_cm2)  # elongated blades
         assert lf.chord_cm <= lf.length_cm + 1e-9  # a bent midrib is longer than its chord
 
 
-def test_plant_tops_appear_in_the_upper_rig():
-    scene = Scene.generate(2, TROLLEY, n_plants=4)
+@pytest.mark.parametrize("preset", PRESETS)
+def test_plant_tops_appear_in_the_upper_rig(preset):
+    scene = Scene.generate(2, TROLLEY, n_plants=4, preset=preset)
     top = scene.plants[0]
     # leaves high on the plant are seen by rig3 (260 cm), not rig0 (35 cm)
     from rigd.sim.render import render_trigger

@@ -60,7 +60,7 @@ class LookState:
             ks[s.kind == kind] = k * gh.specular
         self.ks = ks
         self.transmits = (s.kind == Kind.LEAF) | (s.kind == Kind.BACK_ROW)
-        self.uv_maps = _leaf_uv_maps(scene)
+        self.uv_maps, self.has_uv = _leaf_uv_maps(scene)
         self.flash_casters = np.flatnonzero(s.tris[:, :, 2].min(1) < FLASH_SHADOW_RANGE_CM)
         self._shadow_map(s.tris, s.normal)
         self._cache: dict = {}  # per camera geometry: vignetting, half-vector norms
@@ -181,10 +181,11 @@ def _fleck_tile(seed: int, cover: float) -> np.ndarray:
     return np.clip((big - thr) / 0.6 + 0.5, 0.0, 1.0).astype(np.float32)
 
 
-def _leaf_uv_maps(scene) -> dict[str, np.ndarray]:
-    """Per soup triangle, the affine map world point -> leaf (along, across) cm: uv = G P + c."""
+def _leaf_uv_maps(scene) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per soup triangle, the affine map world point -> leaf (along, across) cm: uv = G P + c; and which have one."""
     T = len(scene.soup.tris)
     cols = {k: np.zeros(T + 1, np.float32) for k in ("gu0", "gu1", "gu2", "cu", "gv0", "gv1", "gv2", "cv")}
+    has = np.zeros(T + 1, bool)
     start = 0
     for m in scene.meshes:
         keep = m.kept()
@@ -201,8 +202,9 @@ def _leaf_uv_maps(scene) -> dict[str, np.ndarray]:
             for i in range(3):
                 cols[f"gu{i}"][sl], cols[f"gv{i}"][sl] = G[:, 0, i], G[:, 1, i]
             cols["cu"][sl], cols["cv"][sl] = c[:, 0], c[:, 1]
+            has[sl] = True
         start += n
-    return cols
+    return cols, has
 
 
 def _veins(st: LookState, sf, m: np.ndarray) -> np.ndarray:
@@ -279,7 +281,10 @@ def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray
         r -= np.float32(1.0)
         r *= np.float32(gh.leaf_texture)
         r += np.float32(1.0)
-        refl[leaf] = r * _veins(st, sf, leaf)
+        refl[leaf] = r
+        veined = leaf & np.take(st.has_uv, sf.t)
+        if veined.any():
+            refl[veined] *= _veins(st, sf, veined)
     g = E * np.float32(255.0)
     g_refl = g * refl
     val = np.empty(sf.Z.shape + (3,), np.float32)
@@ -294,7 +299,7 @@ def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray
         a = gh.motion_blur_px / 2.0
         k = np.array([[a, 1.0, a]], np.float32) / np.float32(1.0 + 2.0 * a)
         val = cv2.filter2D(val, -1, k, borderType=cv2.BORDER_REFLECT)
-    return _bayer(val, gh, scene.noise_bank, rng), spec >= SPECULAR_PIXEL_LEVELS
+    return _bayer(val, gh, rng), spec >= SPECULAR_PIXEL_LEVELS
 
 
 def _defocus(val: np.ndarray, Z: np.ndarray, cam: Pinhole, gh) -> np.ndarray:
@@ -317,7 +322,7 @@ def _defocus(val: np.ndarray, Z: np.ndarray, cam: Pinhole, gh) -> np.ndarray:
     return blurred
 
 
-def _bayer(val: np.ndarray, gh, bank: np.ndarray, rng) -> np.ndarray:
+def _bayer(val: np.ndarray, gh, rng) -> np.ndarray:
     """RGGB mosaic + shot/read noise, 8-bit, then OpenCV's demosaicing (its colour fringes included)."""
     import cv2
 
@@ -329,7 +334,9 @@ def _bayer(val: np.ndarray, gh, bank: np.ndarray, rng) -> np.ndarray:
     mosaic[1::2, 1::2] = val[1::2, 1::2, 2]
     if rng is not None:
         sigma = np.sqrt(np.float32(gh.read_noise**2) + np.float32(gh.shot_noise) * np.maximum(mosaic, 0))
-        mosaic += sigma * nz.bank_noise(bank, rng, mosaic.shape)
+        # fresh draws, not windows of the scene's noise bank: two windows of one bank are shifted copies
+        # of each other, which a stereo matcher can lock onto where the texture is weak
+        mosaic += sigma * rng.standard_normal(mosaic.shape, dtype=np.float32)
     mosaic += np.float32(0.5)
     np.clip(mosaic, 0, 255, out=mosaic)
     return cv2.cvtColor(mosaic.astype(np.uint8), cv2.COLOR_BayerBG2RGB)  # OpenCV's name for this RGGB layout
