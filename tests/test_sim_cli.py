@@ -52,3 +52,20 @@ def test_sim_scene_bad_values_exit_2_with_one_message(cli, tmp_path):
     assert p.returncode == 2
     assert "--out" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_sim_scene_preset_is_recorded_and_reproducible(cli, tmp_path):
+    docs = {}
+    for preset in ("greenhouse", "greenhouse", "clean"):
+        out = tmp_path / f"{preset}{len(docs)}"
+        p = cli("sim", "scene", "--out", str(out), "--seed", "3", "--triggers", "1", "--plants", "2",
+                "--no-depthcam", "--preset", preset, timeout=110)
+        assert p.returncode == 0, p.stderr
+        docs[out] = json.loads((out / "truth.json").read_text())
+    (g1, d1), (g2, d2), (c, dc) = docs.items()
+    assert d1["preset"] == "greenhouse" and d1["greenhouse"]["stems_max"] == 3 and d1["scene"]["n_plants"] == 2
+    assert dc["preset"] == "clean" and dc["greenhouse"] is None
+    assert d1 == d2
+    for name in ("rig1_colour.png", "truth.npz", "rig2_tof_distance.npy"):
+        assert (g1 / "t0000" / name).read_bytes() == (g2 / "t0000" / name).read_bytes()
+    assert (g1 / "t0000" / "rig1_colour.png").read_bytes() != (c / "t0000" / "rig1_colour.png").read_bytes()

@@ -5,6 +5,7 @@ import pytest
 
 from calibration.models import ColourModel
 from rigd.sim.params import TrolleyParams
+from rigd.sim.presets import PRESETS
 from rigd.sim.render import render_colour, render_trigger
 from rigd.sim.scene import Scene
 from rigd.sim.truth import label_sightings
@@ -73,8 +74,8 @@ def test_only_the_lowest_rig_sees_labels(scene):
     assert r.truth.depthcam.labels  # the depth camera sits at the lowest rig's height
 
 
-def _render_bytes(seed):
-    s = Scene.generate(seed, TROLLEY, n_plants=2)
+def _render_bytes(seed, preset="clean"):
+    s = Scene.generate(seed, TROLLEY, n_plants=2, preset=preset)
     r = render_trigger(s, 2)
     parts = [r.depth_rgb.tobytes(), r.depth_levels.tobytes()]
     for im in r.rigs.values():
@@ -83,12 +84,13 @@ def _render_bytes(seed):
     return parts, s
 
 
-def test_same_seed_same_bytes_different_seed_different_scene():
-    a, sa = _render_bytes(7)
-    b, sb = _render_bytes(7)
+@pytest.mark.parametrize("preset", PRESETS)
+def test_same_seed_same_bytes_different_seed_different_scene(preset):
+    a, sa = _render_bytes(7, preset)
+    b, sb = _render_bytes(7, preset)
     assert a == b
     assert sa.truth_summary() == sb.truth_summary()
-    sc = Scene.generate(8, TROLLEY, n_plants=2)
+    sc = Scene.generate(8, TROLLEY, n_plants=2, preset=preset)
     c = render_trigger(sc, 2, depthcam=False, rigs=[0]).rigs["rig0"].colour
     assert a[2] != c.tobytes()  # rig0 colour differs
     assert [p.x_cm for p in sa.plants] != [p.x_cm for p in sc.plants]
