@@ -1,6 +1,9 @@
 """How hard are the simulator's images? Per preset, means over a row's images (every rig, consecutive triggers).
 
-    .venv/bin/python bench/sim_difficulty.py [--preset greenhouse] [--seed 1] [--plants 8] [--triggers 2:7]
+    .venv/bin/python bench/sim_difficulty.py [--preset greenhouse] [--seed 1] [--plants 8] [--triggers 6:11] [--png DIR]
+
+``--png DIR`` also writes DIR/sim_presets_colour.png and DIR/sim_presets_tof.png: the first
+trigger of the row as every rig sees it, clean next to the other preset (docs/simulator.md).
 
 Per image (trigger i of rig r, paired with trigger i + 1 for stereo):
   leaves_in_view     leaves with >= 200 visible pixels (truth leaf-id mask)
@@ -132,12 +135,45 @@ def measure(preset: str, seed: int, plants: int, lo: int, hi: int) -> dict[str, 
     return out
 
 
+def figures(frames: dict[str, object], out) -> list:
+    """Side-by-side PNGs of one trigger: per rig (highest on top) clean | other preset, colour and ToF."""
+    from pathlib import Path
+
+    import cv2
+
+    from rigd.sim.output import tof_false_colour
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(next(iter(frames.values())).rigs)
+    written = []
+    for what in ("colour", "tof"):
+        rows = []
+        for name in reversed(names):
+            tiles = []
+            for preset, r in frames.items():
+                im = r.rigs[name]
+                if what == "colour":
+                    tile = cv2.resize(np.ascontiguousarray(im.colour[:, :, ::-1]), (640, 240), interpolation=cv2.INTER_AREA)
+                else:
+                    tile = tof_false_colour(im.tof_distance[:48], im.tof_amplitude[:48], scale=5)
+                cv2.putText(tile, f"{preset} {name} t{r.index}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                            (255, 255, 255), 2)
+                tiles.append(tile)
+            rows.append(np.hstack(tiles))
+        path = out / f"sim_presets_{what}.png"
+        cv2.imwrite(str(path), np.vstack(rows))
+        written.append(path)
+    return written
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", choices=PRESETS, default=GREENHOUSE)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--plants", type=int, default=8)
-    ap.add_argument("--triggers", default="2:7", help="first:last trigger; pairs (i, i+1) for i < last")
+    ap.add_argument("--triggers", default="6:11", help="first:last trigger; pairs (i, i+1) for i < last")
+    ap.add_argument("--png", default=None, help="also write side-by-side PNGs of the first trigger here")
     a = ap.parse_args()
     lo, hi = map(int, a.triggers.split(":"))
     presets = [CLEAN] if a.preset == CLEAN else [CLEAN, a.preset]
@@ -153,6 +189,11 @@ def main() -> None:
               f"  brightness change     {m['dI']:.1f} grey levels ({m['dIrel']:.1f} % of the mean)\n"
               f"  ToF flying pixels     {100 * m['fly']:.2f} % of valid pixels\n"
               f"  StereoSGBM bad>1px    {100 * m['sgbm']:.1f} % of leaf pixels")
+    if a.png:
+        tp = TrolleyParams()
+        shots = {p: render_trigger(make_scene(a.seed, p, tp, n_plants=a.plants), lo, depthcam=False) for p in presets}
+        for path in figures(shots, a.png):
+            print(f"wrote {path}", file=sys.stderr)
     m = res[a.preset]
     ratio = m["sgbm"] / max(res[CLEAN]["sgbm"], 1e-9)
     print(f"leaves_in_view={m['leaves']:.1f} fully_visible={m['full']:.3f} sgbm_bad1_leaf={m['sgbm']:.3f} "

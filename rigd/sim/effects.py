@@ -244,7 +244,7 @@ def _shade(scene, cam: Pinhole, sf, trigger: int):
     back = np.take(st.transmits, sf.t)
     E += sun * np.where(nl > 0, nl, np.where(back, np.float32(-TRANSMITTANCE) * nl, np.float32(0.0)))
     E += np.float32(gh.sky) * (np.float32(0.6) - np.float32(0.4) * sgn * n1)  # Y is down: facing up -> brighter
-    E[sf.kind == Kind.BACKGROUND] += np.float32(gh.wall_light)
+    E[sf.kind == Kind.BACKGROUND] += np.float32(gh.wall_light)  # its colour: colour_image
     ks = np.take(st.ks, sf.t)
     S = np.zeros(sf.Z.shape, np.float32)
     m = ks > 0
@@ -290,6 +290,11 @@ def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray
     val = np.empty(sf.Z.shape + (3,), np.float32)
     for c in range(3):
         np.multiply(np.take(col[f"a{c}"], sf.t), g_refl, out=val[..., c])
+    bg = sf.kind == Kind.BACKGROUND
+    if bg.any():  # beyond the next row: more rows, a coarse green texture (5x the leaf texture's scale)
+        k = np.float32(0.2)
+        wall = g[bg] * nz.sample_tile(scene.texture, sf.X[bg] * k, sf.Y[bg] * k, 0, 0) ** 3
+        val[bg] = wall[:, None] * np.asarray(gh.wall_albedo, np.float32)
     print_labels(scene, sf, g, val)
     spec = S * np.float32(255.0)
     val += spec[..., None]

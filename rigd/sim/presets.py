@@ -59,7 +59,8 @@ class GreenhouseParams(BaseModel):
     sun: float = Field(1.8, ge=0, description="direct sunlight irradiance, relative to the flash at flash_ref_cm")
     sun_elevation_deg: tuple[float, float] = (30.0, 60.0)
     sky: float = Field(0.12, ge=0, description="diffuse skylight irradiance")
-    wall_light: float = Field(0.8, ge=0, description="daylight on the far wall / glass (the background plane)")
+    wall_light: float = Field(0.8, ge=0, description="daylight on what lies beyond the next row (the background plane)")
+    wall_albedo: tuple[float, float, float] = (0.09, 0.17, 0.07)  # further rows of plants, seen as a dark green blur
     cloud_variation: float = Field(0.5, ge=0, le=1, description="sun strength varies per trigger in [1 - this, 1]")
     fleck_drift_cm: float = Field(6.0, ge=0, description="sun flecks move this far per trigger (fans, clouds)")
     fleck_jitter_cm: float = Field(8.0, ge=0, description="plus a random shift per trigger (leaves moving in the fans' air)")
