@@ -28,7 +28,7 @@ SHADOW_TEXELS_MAX = 6e6
 SHADOW_BIAS_CM = 1.5
 FLECK_TEXEL_CM = 0.5
 FLASH_SHADOW_RANGE_CM = 160.0  # only triangles nearer than this cast flash shadows (beyond, the flash is weak)
-FLASH_MAP_SCALE = 3  # the flash's shadow map has 1/3 of the colour camera's resolution
+FLASH_MAP_SCALE = 4  # the flash's shadow map has 1/4 of the colour camera's resolution
 FLASH_NEAR_CM = 40.0  # nearest surface the flash's shadow map must still cover
 SPECULAR_PIXEL_LEVELS = 20.0  # a colour pixel counts as specular when highlights add this many grey levels
 VEIN_SPACING_CM, MIDRIB_HALF_CM, VEIN_HALF_CM = 1.8, 0.12, 0.07
@@ -60,8 +60,13 @@ class LookState:
             ks[s.kind == kind] = k * gh.specular
         self.ks = ks
         self.transmits = (s.kind == Kind.LEAF) | (s.kind == Kind.BACK_ROW)
+        self.albedo_flat = np.ascontiguousarray(s.albedo.ravel())  # index 3 t + channel
         self.uv_maps, self.has_uv = _leaf_uv_maps(scene)
         self.flash_casters = np.flatnonzero(s.tris[:, :, 2].min(1) < FLASH_SHADOW_RANGE_CM)
+        ct = s.tris[self.flash_casters]
+        # x_min, x_max, y_min, y_max, z_max per caster: conservative frustum test in flash_lit
+        self.caster_box = np.stack([ct[:, :, 0].min(1), ct[:, :, 0].max(1), ct[:, :, 1].min(1), ct[:, :, 1].max(1),
+                                    ct[:, :, 2].max(1)], 1)
         self._shadow_map(s.tris, s.normal)
         self._cache: dict = {}  # per camera geometry: vignetting, half-vector norms
 
@@ -136,7 +141,16 @@ class LookState:
         w, h = -(-cam.width // FLASH_MAP_SCALE) + 2 * mx, -(-cam.height // FLASH_MAP_SCALE) + 2 * my
         c = cam.centre
         fc = Pinhole(f, (w - 1) / 2, (h - 1) / 2, w, h, (c[0] + ox, c[1] + oy, c[2]))
-        ras = rasterise(s.tris[self.flash_casters], s.normal[self.flash_casters], fc, self.scene.params.background_z_cm)
+        # casters: near triangles inside the flash map's view (x from the min-Z corner bounds the triangle)
+        near = self.flash_casters
+        half = (w / 2 + 2) / f
+        cx_, cy_ = fc.centre[0], fc.centre[1]
+        ok = ((self.caster_box[:, 1] >= cx_ - half * self.caster_box[:, 4])
+              & (self.caster_box[:, 0] <= cx_ + half * self.caster_box[:, 4])
+              & (self.caster_box[:, 3] >= cy_ - (h / 2 + 2) / f * self.caster_box[:, 4])
+              & (self.caster_box[:, 2] <= cy_ + (h / 2 + 2) / f * self.caster_box[:, 4]))
+        ids = near[ok]
+        ras = rasterise(s.tris[ids], s.normal[ids], fc, self.scene.params.background_z_cm)
         m = sf.kind != Kind.BACKGROUND
         Z = sf.Z[m]
         inv = np.float32(f) / Z
@@ -156,6 +170,16 @@ class LookState:
             dxg, dyg = dx[None, :], dy[:, None]
             vl = -(dxg * self.sun[0] + dyg * self.sun[1] + self.sun[2]) / np.sqrt(dxg * dxg + dyg * dyg + 1.0)
             self._cache[key] = (1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-6))).astype(np.float32)
+        return self._cache[key]
+
+    def bayer_channel(self, shape) -> np.ndarray:
+        """(H, W) intp colour of each sensor pixel, RGGB: 0 red, 1 green, 2 blue."""
+        key = ("b",) + tuple(shape)
+        if key not in self._cache:
+            c = np.ones(shape, np.intp)
+            c[0::2, 0::2] = 0
+            c[1::2, 1::2] = 2
+            self._cache[key] = c
         return self._cache[key]
 
     def vignette(self, cam: Pinhole) -> np.ndarray:
@@ -262,7 +286,12 @@ def _shade(scene, cam: Pinhole, sf, trigger: int):
 
 
 def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray, np.ndarray]:
-    """(RGB uint8 image, bool mask of specular pixels) for one greenhouse view."""
+    """(RGB uint8 image, bool mask of specular pixels) for one greenhouse view.
+
+    Everything after shading works on the Bayer mosaic (one colour per pixel, as the
+    sensor sees it): a third of the work of full RGB. Blurs run on its four colour
+    planes at half resolution.
+    """
     import cv2
 
     st, gh = scene.effects, scene.look
@@ -286,62 +315,70 @@ def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray
         if veined.any():
             refl[veined] *= _veins(st, sf, veined)
     g = E * np.float32(255.0)
-    g_refl = g * refl
-    val = np.empty(sf.Z.shape + (3,), np.float32)
-    for c in range(3):
-        np.multiply(np.take(col[f"a{c}"], sf.t), g_refl, out=val[..., c])
+    chan = st.bayer_channel(sf.Z.shape)  # 0 R, 1 G, 2 B per pixel (RGGB)
+    mosaic = np.take(st.albedo_flat, sf.t * 3 + chan)
+    mosaic *= g
+    mosaic *= refl
     bg = sf.kind == Kind.BACKGROUND
     if bg.any():  # beyond the next row: more rows, a coarse green texture (5x the leaf texture's scale)
         k = np.float32(0.2)
         wall = g[bg] * nz.sample_tile(scene.texture, sf.X[bg] * k, sf.Y[bg] * k, 0, 0) ** 3
-        val[bg] = wall[:, None] * np.asarray(gh.wall_albedo, np.float32)
-    print_labels(scene, sf, g, val)
+        mosaic[bg] = wall * np.take(np.asarray(gh.wall_albedo, np.float32), chan[bg])
+    print_labels(scene, sf, g, mosaic)
     spec = S * np.float32(255.0)
-    val += spec[..., None]
-    val *= st.vignette(cam)[..., None]
-    val = _defocus(val, sf.Z, cam, gh)
+    mosaic += spec
+    mosaic *= st.vignette(cam)
+    planes = _planes(mosaic)
+    planes = _defocus(planes, sf.Z[::2, ::2], cam, gh)
     if gh.motion_blur_px > 0:
-        a = gh.motion_blur_px / 2.0
-        k = np.array([[a, 1.0, a]], np.float32) / np.float32(1.0 + 2.0 * a)
-        val = cv2.filter2D(val, -1, k, borderType=cv2.BORDER_REFLECT)
-    return _bayer(val, gh, rng), spec >= SPECULAR_PIXEL_LEVELS
+        a = gh.motion_blur_px / 4.0  # [a, 1, a] over half-resolution planes: length motion_blur_px / 2
+        kern = np.array([[a, 1.0, a]], np.float32) / np.float32(1.0 + 2.0 * a)
+        planes = cv2.filter2D(planes, -1, kern, borderType=cv2.BORDER_REFLECT)
+    return _bayer(_unplanes(planes), gh, rng), spec >= SPECULAR_PIXEL_LEVELS
 
 
-def _defocus(val: np.ndarray, Z: np.ndarray, cam: Pinhole, gh) -> np.ndarray:
+def _planes(mosaic: np.ndarray) -> np.ndarray:
+    """(H, W) RGGB mosaic -> (H/2, W/2, 4) planes R, G1, G2, B."""
+    H, W = mosaic.shape
+    return np.ascontiguousarray(mosaic.reshape(H // 2, 2, W // 2, 2).transpose(0, 2, 1, 3).reshape(H // 2, W // 2, 4))
+
+
+def _unplanes(planes: np.ndarray) -> np.ndarray:
+    h, w, _ = planes.shape
+    return np.ascontiguousarray(planes.reshape(h, w, 2, 2).transpose(0, 2, 1, 3).reshape(2 * h, 2 * w))
+
+
+def _defocus(planes: np.ndarray, Z: np.ndarray, cam: Pinhole, gh) -> np.ndarray:
     """Thin-lens blur, circle of confusion b = f_px * A * |1/focus - 1/Z| (A = aperture diameter).
 
     The blur circles here stay below ~3 px, so each pixel blends the sharp image with
     one Gaussian-blurred copy (sigma = the view's largest b / 2.5) in proportion to its b.
+    Works on the half-resolution colour planes (``Z`` sampled to match): sigmas halve.
     """
     import cv2
 
     aperture_cm = gh.lens_focal_mm / 10.0 / gh.f_number
-    sigma = np.float32(cam.f * aperture_cm / 2.5) * np.abs(np.float32(1.0 / gh.focus_cm) - 1.0 / Z)
+    sigma = np.float32(cam.f * aperture_cm / 2.5 / 2.0) * np.abs(np.float32(1.0 / gh.focus_cm) - 1.0 / Z)
     top = float(sigma.max())
     if top < 0.05:
-        return val
-    blurred = cv2.GaussianBlur(val, (0, 0), top, borderType=cv2.BORDER_REFLECT)
-    blurred -= val
+        return planes
+    blurred = cv2.GaussianBlur(planes, (0, 0), top, borderType=cv2.BORDER_REFLECT)
+    blurred -= planes
     blurred *= (sigma * np.float32(1.0 / top))[..., None]
-    blurred += val
+    blurred += planes
     return blurred
 
 
-def _bayer(val: np.ndarray, gh, rng) -> np.ndarray:
-    """RGGB mosaic + shot/read noise, 8-bit, then OpenCV's demosaicing (its colour fringes included)."""
+def _bayer(mosaic: np.ndarray, gh, rng) -> np.ndarray:
+    """Shot/read noise on the RGGB mosaic, 8-bit, then OpenCV's demosaicing (its colour fringes included)."""
     import cv2
 
-    H, W, _ = val.shape
-    mosaic = np.empty((H, W), np.float32)
-    mosaic[0::2, 0::2] = val[0::2, 0::2, 0]
-    mosaic[0::2, 1::2] = val[0::2, 1::2, 1]
-    mosaic[1::2, 0::2] = val[1::2, 0::2, 1]
-    mosaic[1::2, 1::2] = val[1::2, 1::2, 2]
     if rng is not None:
         sigma = np.sqrt(np.float32(gh.read_noise**2) + np.float32(gh.shot_noise) * np.maximum(mosaic, 0))
         # fresh draws, not windows of the scene's noise bank: two windows of one bank are shifted copies
         # of each other, which a stereo matcher can lock onto where the texture is weak
-        mosaic += sigma * rng.standard_normal(mosaic.shape, dtype=np.float32)
+        sigma *= rng.standard_normal(mosaic.shape, dtype=np.float32)
+        mosaic += sigma
     mosaic += np.float32(0.5)
     np.clip(mosaic, 0, 255, out=mosaic)
     return cv2.cvtColor(mosaic.astype(np.uint8), cv2.COLOR_BayerBG2RGB)  # OpenCV's name for this RGGB layout

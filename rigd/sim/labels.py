@@ -27,7 +27,7 @@ def qr_modules(text: str) -> np.ndarray:
 
 
 def print_labels(scene, sf, g: np.ndarray, val: np.ndarray) -> None:
-    """Replace label pixels of ``val`` by the QR card's reflectance x irradiance ``g`` (where each ray hits the card)."""
+    """Replace label pixels of ``val`` (RGB or mosaic) by the card's reflectance x irradiance ``g`` where each ray hits it."""
     from rigd.sim.mesh import Kind
 
     ly, lx = np.nonzero(sf.kind == Kind.LABEL)
@@ -43,7 +43,8 @@ def print_labels(scene, sf, g: np.ndarray, val: np.ndarray) -> None:
         x0, y0, _ = plant.label_corners()[0]
         u = np.clip(((sf.X[py, px] - x0) / plant.label_size_cm * n).astype(int), 0, n - 1)
         v = np.clip(((sf.Y[py, px] - y0) / plant.label_size_cm * n).astype(int), 0, n - 1)
-        val[py, px] = (refl[v, u] * g[py, px])[:, None]
+        shade = refl[v, u] * g[py, px]
+        val[py, px] = shade if val.ndim == 2 else shade[:, None]  # an RGB image or a sensor mosaic
 
 
 def label_reflectance(text: str, white: float = 0.85, black: float = 0.04) -> np.ndarray:
