@@ -154,15 +154,15 @@ def figures(frames: dict[str, object], out) -> list:
             for preset, r in frames.items():
                 im = r.rigs[name]
                 if what == "colour":
-                    tile = cv2.resize(np.ascontiguousarray(im.colour[:, :, ::-1]), (640, 240), interpolation=cv2.INTER_AREA)
+                    tile = cv2.resize(np.ascontiguousarray(im.colour[:, :, ::-1]), (576, 216), interpolation=cv2.INTER_AREA)
                 else:
-                    tile = tof_false_colour(im.tof_distance[:48], im.tof_amplitude[:48], scale=5)
+                    tile = tof_false_colour(im.tof_distance[:48], im.tof_amplitude[:48], scale=4)
                 cv2.putText(tile, f"{preset} {name} t{r.index}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
                             (255, 255, 255), 2)
                 tiles.append(tile)
             rows.append(np.hstack(tiles))
         path = out / f"sim_presets_{what}.png"
-        cv2.imwrite(str(path), np.vstack(rows))
+        cv2.imwrite(str(path), np.vstack(rows), [cv2.IMWRITE_PNG_COMPRESSION, 9])
         written.append(path)
     return written
 
