@@ -10,8 +10,8 @@ Per image (trigger i of rig r, paired with trigger i + 1 for stereo):
   fully_visible      share of those the truth calls complete (whole leaf in frame, >= 97 % unoccluded)
   near_neighbour     share of leaf pixels whose leaf borders another leaf less than 3 cm away in depth
   specular           share of pixels the truth marks as highlights (>= 20 grey levels of specular light)
-  brightness_change  mean |grey(i) - grey(i+1)| of the same surface point (truth depth and ids), grey levels,
-                     and as % of its mean grey
+  brightness_change  mean |grey(i) - grey(i+1)| of the same surface point (truth depth and ids; grey averaged
+                     over 5 x 5 pixels inside one leaf), grey levels, and as % of its mean grey
   tof_flying         share of valid ToF pixels on a depth edge (true 3x3 depths span > 10 cm) that are > 5 cm
                      from every true depth of their 3x3 neighbourhood
   sgbm_bad1_leaf     cv2.StereoSGBM (images i, i+1; 128 disparities, block 5) on leaf pixels: share with no
@@ -56,13 +56,30 @@ def near_neighbour_share(leaf_id: np.ndarray, depth: np.ndarray) -> float:
     return float(np.isin(leaf_id[leaf], list(close)).mean()) if close else 0.0
 
 
+def _inner(leaf_id: np.ndarray) -> np.ndarray:
+    """Leaf pixels whose 5 x 5 neighbourhood is all the same leaf."""
+    import cv2
+
+    k = np.ones((5, 5), np.uint8)
+    ids = leaf_id.astype(np.float32)
+    return (leaf_id > 0) & (cv2.erode(ids, k) == ids) & (cv2.dilate(ids, k) == ids)
+
+
 def brightness_change(t0, t1, g0: np.ndarray, g1: np.ndarray, shift_px: np.ndarray) -> tuple[float, float]:
-    """Mean |grey change| (levels, % of mean grey) of leaf points visible in both images."""
-    ys, xs = np.nonzero(t0.colour_leaf_id > 0)
+    """Mean |grey change| (levels, % of mean grey) of leaf points visible in both images.
+
+    Grey is averaged over 5 x 5 pixels of one leaf, so sensor noise counts little: the
+    figure is about the light on the point changing (sun, highlights, shadows).
+    """
+    import cv2
+
+    g0, g1 = cv2.blur(g0, (5, 5)), cv2.blur(g1, (5, 5))
+    inner1 = _inner(t1.colour_leaf_id)
+    ys, xs = np.nonzero(_inner(t0.colour_leaf_id))
     x1 = np.rint(xs - shift_px[ys, xs]).astype(int)
     ok = (x1 >= 0) & (x1 < g1.shape[1])
     ys, xs, x1 = ys[ok], xs[ok], x1[ok]
-    same = (t1.colour_leaf_id[ys, x1] == t0.colour_leaf_id[ys, xs]) & (
+    same = inner1[ys, x1] & (t1.colour_leaf_id[ys, x1] == t0.colour_leaf_id[ys, xs]) & (
         np.abs(t1.colour_depth[ys, x1] - t0.colour_depth[ys, xs]) < 0.5)
     if not same.any():
         return float("nan"), float("nan")
