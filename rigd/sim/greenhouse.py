@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rigd.sim.mesh import Kind, LeafShape, Mesh, box, ellipsoid, fan, leaf_mesh, leaf_uv, midrib_length, triangle_areas, tube
+from rigd.sim.mesh import (Kind, LeafShape, Mesh, box, ellipsoid, fan, leaf_frame, leaf_mesh, leaf_uv, midrib_length,
+                           triangle_areas, tube)
 
 LEAF_NU, LEAF_NV = 9, 5
 STEM_ALBEDO = (0.20, 0.38, 0.13)
@@ -93,13 +94,7 @@ def _leaf(scene, plant, path, fork_h: float, top: float, rng: np.random.Generato
         h = rng.uniform(lo, p.plant_top_cm)
         stem_pt = _stem_point(path, h)
         phi, elev, roll = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(-60, 30)), np.radians(rng.uniform(-65, 65))
-        axis = np.array([np.cos(elev) * np.cos(phi), -np.sin(elev), np.cos(elev) * np.sin(phi)])
-        side0 = np.cross(axis, [0.0, -1.0, 0.0])
-        side0 /= np.linalg.norm(side0)
-        side = np.cos(roll) * side0 + np.sin(roll) * np.cross(axis, side0)
-        normal = np.cross(axis, side)
-        if normal[1] > 0:
-            normal, side = -normal, -side
+        axis, side, normal = leaf_frame(phi, elev, roll)
         reach = rng.uniform(0.0, gh.leaf_reach_cm) * np.array([np.cos(phi), 0.0, np.sin(phi)])
         base = stem_pt + petiole * axis + reach
         shape = LeafShape(base, axis, side, normal, 1.0, aspect, droop, cup, LEAF_NU, LEAF_NV)
@@ -189,12 +184,9 @@ def _next_row(scene, x0: float, x1: float, row_z: float, rng: np.random.Generato
     n = int(gh.next_row_leaves_per_m * (x1 - x0) / 100.0)
     for _ in range(n):
         c = np.array([rng.uniform(x0, x1), -rng.uniform(20.0, top), row_z + rng.normal(0.0, 12.0)])
-        phi, elev = rng.uniform(0, 2 * np.pi), rng.uniform(-0.8, 0.5)
-        axis = np.array([np.cos(elev) * np.cos(phi), -np.sin(elev), np.cos(elev) * np.sin(phi)])
-        side = np.cross(axis, [0.0, -1.0, 0.0])
-        side /= np.linalg.norm(side)
+        axis, side, normal = leaf_frame(rng.uniform(0, 2 * np.pi), rng.uniform(-0.8, 0.5), 0.0)
         length = np.sqrt(rng.uniform(80.0, 300.0) / 0.4)
-        shape = LeafShape(c - 0.5 * length * axis, axis, side, np.cross(axis, side), length, 0.5, 0.1, 0.0, 3, 3)
+        shape = LeafShape(c - 0.5 * length * axis, axis, side, normal, length, 0.5, 0.1, 0.0, 3, 3)
         lv, lf = leaf_mesh(shape)
         albedo = tuple(np.clip((OLD_LEAF + rng.uniform() * (YOUNG_LEAF - OLD_LEAF)) * rng.uniform(0.8, 1.1, 3), 0, 1))
         scene.add_mesh(Mesh(lv, lf, Kind.BACK_ROW, 0, albedo, 0.6))

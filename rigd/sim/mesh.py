@@ -120,6 +120,21 @@ class LeafShape:
     extra: dict = field(default_factory=dict)
 
 
+def leaf_frame(phi: float, elev: float, roll: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(axis, side, normal) of a blade pointing at azimuth ``phi``, elevation ``elev``, rolled by ``roll`` (rad).
+
+    The normal points up (-Y) so that LeafShape.droop bends the tip down.
+    """
+    axis = np.array([np.cos(elev) * np.cos(phi), -np.sin(elev), np.cos(elev) * np.sin(phi)])
+    side0 = np.cross(axis, [0.0, -1.0, 0.0])
+    side0 /= np.linalg.norm(side0)
+    side = np.cos(roll) * side0 + np.sin(roll) * np.cross(axis, side0)
+    normal = np.cross(axis, side)
+    if normal[1] > 0:
+        normal, side = -normal, -side
+    return axis, side, normal
+
+
 def _leaf_grid(shape: LeafShape):
     """(u, along, across) on the nu x nv vertex grid; the outline is the ellipse w(u) = W/2 * sqrt(1 - (2u - 1)^2)."""
     u = np.linspace(0.0, 1.0, shape.nu)

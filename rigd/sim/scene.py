@@ -17,7 +17,8 @@ from functools import cached_property
 
 import numpy as np
 
-from rigd.sim.mesh import Kind, LeafShape, Mesh, box, leaf_mesh, midrib_length, quad, soup, triangle_areas, tube
+from rigd.sim.mesh import (Kind, LeafShape, Mesh, box, leaf_frame, leaf_mesh, midrib_length, quad, soup,
+                           triangle_areas, tube)
 from rigd.sim.noise import TILE, normal_bank, rng_for, texture_tile
 from rigd.sim.params import SceneParams, TrolleyParams
 
@@ -193,13 +194,7 @@ class Scene:
             t = (h - p.pot_top_cm) / (p.plant_top_cm + 5.0 - p.pot_top_cm)
             stem_pt = s0 + t * (s1 - s0)
             phi, elev, roll = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(-35, 35)), np.radians(rng.uniform(-40, 40))
-            axis = np.array([np.cos(elev) * np.cos(phi), -np.sin(elev), np.cos(elev) * np.sin(phi)])
-            side0 = np.cross(axis, [0.0, -1.0, 0.0])
-            side0 /= np.linalg.norm(side0)
-            side = np.cos(roll) * side0 + np.sin(roll) * np.cross(axis, side0)
-            normal = np.cross(axis, side)
-            if normal[1] > 0:  # make the normal point up (-Y) so droop bends the tip down
-                normal, side = -normal, -side
+            axis, side, normal = leaf_frame(phi, elev, roll)
             base = stem_pt + petiole * axis
             shape = LeafShape(base, axis, side, normal, 1.0, aspect, droop, cup, LEAF_NU, LEAF_NV)
             v1, f = leaf_mesh(shape)
