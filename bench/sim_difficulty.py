@@ -13,7 +13,8 @@ Per image (trigger i of rig r, paired with trigger i + 1 for stereo):
   brightness_change  mean |grey(i) - grey(i+1)| of the same surface point (truth depth and ids; grey averaged
                      over 5 x 5 pixels inside one leaf), grey levels, and as % of its mean grey
   tof_flying         share of valid ToF pixels on a depth edge (true 3x3 depths span > 10 cm) that are > 5 cm
-                     from every true depth of their 3x3 neighbourhood
+                     from every true depth of their 3x3 neighbourhood; in brackets those more than 5 cm
+                     outside the span of those depths (no mix of foreground and background explains them)
   sgbm_bad1_leaf     cv2.StereoSGBM (images i, i+1; 128 disparities, block 5) on leaf pixels: share with no
                      disparity or |d - s f / Z| > 1 px (columns < 128, where SGBM cannot see, are left out)
 
@@ -88,8 +89,9 @@ def brightness_change(t0, t1, g0: np.ndarray, g1: np.ndarray, shift_px: np.ndarr
     return float(d.mean()), float(100 * d.mean() / max(float(a.mean()), 1e-6))
 
 
-def flying_share(dist_m: np.ndarray, truth_depth: np.ndarray, model) -> float:
-    """Valid pixels at a depth edge (3x3 truth spans > 2 x FLYING_CM) whose value is > FLYING_CM from all of it."""
+def flying_share(dist_m: np.ndarray, truth_depth: np.ndarray, model) -> tuple[float, float]:
+    """Shares of valid pixels at a depth edge (3x3 truth spans > 2 x FLYING_CM) whose value is > FLYING_CM
+    from all of it, and of those outside the span by > FLYING_CM (beyond what mixing fg and bg gives)."""
     valid = dist_m[:48] > TOF_INVALID_M + 0.5
     z = model.z_from_tof(dist_m[:48])
     td = truth_depth[:48]
@@ -102,7 +104,10 @@ def flying_share(dist_m: np.ndarray, truth_depth: np.ndarray, model) -> float:
             best = np.minimum(best, np.abs(z - n))
             lo, hi = np.minimum(lo, n), np.maximum(hi, n)
     flying = (best > FLYING_CM) & (hi - lo > 2 * FLYING_CM)
-    return float(flying[valid].mean()) if valid.any() else 0.0
+    beyond = flying & ((z < lo - FLYING_CM) | (z > hi + FLYING_CM))
+    if not valid.any():
+        return 0.0, 0.0
+    return float(flying[valid].mean()), float(beyond[valid].mean())
 
 
 def sgbm_bad1(left: np.ndarray, right: np.ndarray, leaf: np.ndarray, gt: np.ndarray) -> tuple[int, int]:
@@ -124,7 +129,7 @@ def measure(preset: str, seed: int, plants: int, lo: int, hi: int) -> dict[str, 
     scene = make_scene(seed, preset, tp, n_plants=plants)
     names = [r.name for r in tp.rigs]
     frames = {i: render_trigger(scene, i, depthcam=False) for i in range(lo, hi + 1)}
-    rows: dict[str, list[float]] = {k: [] for k in ("leaves", "full", "near", "spec", "dI", "dIrel", "fly")}
+    rows: dict[str, list[float]] = {k: [] for k in ("leaves", "full", "near", "spec", "dI", "dIrel", "fly", "beyond")}
     bad = total = 0
     for i in range(lo, hi):
         for ri, name in enumerate(names):
@@ -142,7 +147,9 @@ def measure(preset: str, seed: int, plants: int, lo: int, hi: int) -> dict[str, 
             if np.isfinite(dI):
                 rows["dI"].append(dI)
                 rows["dIrel"].append(dIrel)
-            rows["fly"].append(flying_share(f0.tof_distance, t0.tof_depth, cp.tof_model()))
+            fly, beyond = flying_share(f0.tof_distance, t0.tof_depth, cp.tof_model())
+            rows["fly"].append(fly)
+            rows["beyond"].append(beyond)
             b, n = sgbm_bad1(f0.colour, f1.colour, t0.colour_leaf_id > 0, shift)
             bad += b
             total += n
@@ -204,7 +211,8 @@ def main() -> None:
               f"  near neighbour (<3cm) {100 * m['near']:.1f} % of leaf pixels\n"
               f"  specular pixels       {100 * m['spec']:.2f} %\n"
               f"  brightness change     {m['dI']:.1f} grey levels ({m['dIrel']:.1f} % of the mean)\n"
-              f"  ToF flying pixels     {100 * m['fly']:.2f} % of valid pixels\n"
+              f"  ToF flying pixels     {100 * m['fly']:.2f} % of valid pixels "
+              f"({100 * m['beyond']:.2f} % beyond the edge's depth span)\n"
               f"  StereoSGBM bad>1px    {100 * m['sgbm']:.1f} % of leaf pixels")
     if a.png:
         tp = TrolleyParams()
