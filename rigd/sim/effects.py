@@ -61,6 +61,7 @@ class LookState:
         self.ks = ks
         self.transmits = (s.kind == Kind.LEAF) | (s.kind == Kind.BACK_ROW)
         self.albedo_flat = np.ascontiguousarray(s.albedo.ravel())  # index 3 t + channel
+        self.wall_tile = np.ascontiguousarray(scene.texture.ravel() ** 3)  # more contrast for the far rows
         self.uv_maps, self.has_uv = _leaf_uv_maps(scene)
         self.flash_casters = np.flatnonzero(s.tris[:, :, 2].min(1) < FLASH_SHADOW_RANGE_CM)
         ct = s.tris[self.flash_casters]
@@ -244,6 +245,17 @@ def _veins(st: LookState, sf, m: np.ndarray) -> np.ndarray:
     return np.float32(1.0) + np.float32(st.scene.look.vein_contrast) * vein
 
 
+class _Half:
+    """Every other pixel of a view's surface: the shadow maps and flecks are coarser than that anyway."""
+
+    def __init__(self, sf):
+        self.X, self.Y, self.Z, self.kind = (a[::2, ::2] for a in (sf.X, sf.Y, sf.Z, sf.kind))
+
+
+def _full(half: np.ndarray, shape) -> np.ndarray:
+    return np.repeat(np.repeat(half, 2, axis=0), 2, axis=1)[: shape[0], : shape[1]]
+
+
 def _shade(scene, cam: Pinhole, sf, trigger: int):
     """(irradiance E, specular S) of one view: flash, sun (with transmission), sky; Blinn-Phong highlights."""
     st, gh, tr, p = scene.effects, scene.look, scene.trolley, scene.params
@@ -258,13 +270,13 @@ def _shade(scene, cam: Pinhole, sf, trigger: int):
     nl *= sgn
     fall = (np.float32(p.flash_ref_cm) / sf.dist) ** 2
     if tr.flash:
-        fall *= st.flash_lit(cam, sf)
+        fall *= _full(st.flash_lit(cam, _Half(sf)), sf.Z.shape)
         E = sf.cos * fall
     else:
         E = np.zeros(sf.Z.shape, np.float32)
     if tr.sunlight > 0:  # the clean preset's ambient gradient, if asked for as well
         E += np.float32(tr.sunlight) * (np.float32(0.1) + np.float32(0.6) * np.clip(-sf.Y / np.float32(300.0), 0, 1))
-    sun = st.sun_strength(sf, trigger)
+    sun = _full(st.sun_strength(_Half(sf), trigger), sf.Z.shape)
     back = np.take(st.transmits, sf.t)
     E += sun * np.where(nl > 0, nl, np.where(back, np.float32(-TRANSMITTANCE) * nl, np.float32(0.0)))
     E += np.float32(gh.sky) * (np.float32(0.6) - np.float32(0.4) * sgn * n1)  # Y is down: facing up -> brighter
@@ -321,8 +333,12 @@ def colour_image(scene, cam: Pinhole, sf, rng, trigger: int) -> tuple[np.ndarray
     mosaic *= refl
     bg = sf.kind == Kind.BACKGROUND
     if bg.any():  # beyond the next row: more rows, a coarse green texture (5x the leaf texture's scale)
-        k = np.float32(0.2)
-        wall = g[bg] * nz.sample_tile(scene.texture, sf.X[bg] * k, sf.Y[bg] * k, 0, 0) ** 3
+        k = np.float32(nz.TEXELS_PER_CM / 5.0)
+        ix = (sf.X[bg] * k).astype(np.int32) & (nz.TILE - 1)
+        iy = (sf.Y[bg] * k).astype(np.int32) & (nz.TILE - 1)
+        iy *= nz.TILE
+        iy += ix
+        wall = g[bg] * np.take(st.wall_tile, iy)
         mosaic[bg] = wall * np.take(np.asarray(gh.wall_albedo, np.float32), chan[bg])
     print_labels(scene, sf, g, mosaic)
     spec = S * np.float32(255.0)
