@@ -7,6 +7,8 @@
 - ``sources`` ``source(index)`` callables for the fake devices; ``output``: files of ``rigd sim scene``
 - ``labels``  QR label textures; ``noise``: seeded texture and noise streams
 - ``board``   the two-layer calibration board (``rigd sim board``)
+- ``presets`` ``clean`` / ``greenhouse`` and ``GreenhouseParams``; ``greenhouse``: its geometry;
+  ``effects``: its light, camera and ToF artefacts
 
 See docs/simulator.md.
 """
