@@ -259,7 +259,6 @@ def _full(half: np.ndarray, shape) -> np.ndarray:
 def _shade(scene, cam: Pinhole, sf, trigger: int):
     """(irradiance E, specular S) of one view: flash, sun (with transmission), sky; Blinn-Phong highlights."""
     st, gh, tr, p = scene.effects, scene.look, scene.trolley, scene.params
-    col = scene.soup.columns
     n0, n1, n2 = sf.normal
     # leaves are two-sided: flip each normal to face the camera (sgn), so n.V = sf.cos
     sgn = np.where(sf.away, np.float32(-1.0), np.float32(1.0))
@@ -401,9 +400,12 @@ def _bayer(mosaic: np.ndarray, gh, rng) -> np.ndarray:
 
 
 # -- ToF ---------------------------------------------------------------------------------------
-def tof_artefacts(scene, rig: int, trigger: int, sfs, z_s: np.ndarray, k: int, amp: np.ndarray, z_m: np.ndarray,
+def tof_artefacts(scene, rig: int, trigger: int, z_s: np.ndarray, k: int, amp: np.ndarray, z_m: np.ndarray,
                   sf, noise: bool):
-    """(amplitude, distance m, noise-sigma gain) of one ToF image with the greenhouse artefacts."""
+    """(amplitude, distance m, noise-sigma gain) of one ToF image with the greenhouse artefacts.
+
+    ``z_s``: the k x k samples' distances (m), ``amp``/``z_m``: their per-pixel mix, ``sf``: pixel-centre surface.
+    """
     import cv2
 
     from drivers.o3d201.protocol import unambiguous_range_m

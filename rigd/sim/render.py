@@ -191,7 +191,7 @@ def render_tof(scene: Scene, rig: int, trigger: int, noise: bool = True):
     if scene.look is not None:
         from rigd.sim.effects import tof_artefacts
 
-        amp, z_m, gain = tof_artefacts(scene, rig, trigger, sfs, z_s, k, amp, z_m, sf, noise)
+        amp, z_m, gain = tof_artefacts(scene, rig, trigger, z_s, k, amp, z_m, sf, noise)
     if noise:
         rng = nz.rng_for(scene.seed, trigger, rig, nz.STREAM_TOF)
         n1, n2 = rng.standard_normal((2,) + amp.shape)
