@@ -24,7 +24,7 @@ class SceneSources:
         self.scene = scene
         self.noise = noise
         self.cache = cache
-        scene.soup, scene.texture, scene.noise_bank  # build the shared state once, before threads use it
+        scene.soup, scene.texture, scene.noise_bank, scene.effects  # build the shared state once, before threads use it
 
     def _rig(self, rig: int | str) -> int:
         if isinstance(rig, str):
