@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from rigd.sim.presets import Preset
+
 
 def demo(
     out: Path = typer.Option(None, "--out", "-o", metavar="DIR",
@@ -18,6 +20,8 @@ def demo(
     speed: float = typer.Option(250.0, "--speed-mm-s", min=10.0, max=5000.0, help="Simulated trolley speed."),
     depthcam: bool = typer.Option(True, "--depthcam/--no-depthcam", help="Include the USB RGB-D camera."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    preset: Preset = typer.Option(Preset.clean, "--preset", help="Simulated scene: clean or greenhouse "
+                                  "(dense canopy, sun, sensor artefacts; see docs/simulator.md)."),
 ) -> None:
     """Start the fake trolley, scan a simulated row through the real daemon and drivers, print what it captured.
 
@@ -33,7 +37,7 @@ def demo(
     temporary = out is None
     workdir = Path(tempfile.mkdtemp(prefix="rigd-demo-")) if temporary else out
     try:
-        s = run_demo(workdir, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam)
+        s = run_demo(workdir, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam, preset=preset.value)
         typer.echo(json.dumps(s.as_dict(), indent=2) if json_out else s.text())
     finally:
         size_mb = sum(p.stat().st_size for p in workdir.rglob("*") if p.is_file()) / 1e6 if workdir.exists() else 0
