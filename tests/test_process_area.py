@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from calibration.models import ColourModel
-from rigd.process.area import leaf_area_cm2, smooth_depth
-from rigd.process.run import process_image
+from processing.measure.area import leaf_area_cm2, smooth_depth
+from processing.params import Params
+from processing.runner import process_image
 from rigd.sim.params import TrolleyParams
 from rigd.sim.render import render_trigger
 from rigd.sim.scene import Scene
@@ -44,8 +45,9 @@ def test_flat_square_leaf_from_stereo_depth():
     sc.add_square_leaf((22.0, -tp.rigs[RIG].height_cm + 2.0, 75.0), 9.0)
     a, b = _pair(sc, 4)
     n = tp.rigs[RIG].name
-    disp, z, labels, rows, _, _ = process_image(a.rigs[n].colour, b.rigs[n].colour, a.rigs[n].tof_distance,
-                                                cm, cp.tof_model(), tp.baseline_cm)
+    dep, labels, rows, _ = process_image(a.rigs[n].colour, b.rigs[n].colour, a.rigs[n].tof_distance,
+                                         cm, cp.tof_model(), tp.baseline_cm, Params(method="guided"))
+    z = dep.z_cm
     m = a.truth.rigs[n].colour_leaf_id > 0
     assert leaf_area_cm2(z, m, cm) == pytest.approx(81.0, rel=0.05)
     # The detector finds it as one leaf with about the right area too.
@@ -74,12 +76,16 @@ def test_fully_visible_leaves_of_a_generated_scene():
         n = tp.rigs[rig].name
         cp = tp.rigs[rig].camera
         cm = ColourModel(cp.f)
-        disp, z, *_ = process_image(a.rigs[n].colour, b.rigs[n].colour, a.rigs[n].tof_distance, cm,
-                                    cp.tof_model(), tp.baseline_cm)
+        # The guided-filter matcher: the default SGM on the paper's eq. 9 weights flattens the
+        # dark, tilted simulated leaves (areas ~30 % low, docs/processing.md "Known limits").
+        dep, *_ = process_image(a.rigs[n].colour, b.rigs[n].colour, a.rigs[n].tof_distance, cm,
+                                cp.tof_model(), tp.baseline_cm, Params(method="guided"))
+        disp, z = dep.disparity, dep.z_cm
         t = a.truth.rigs[n]
         for lid, s in t.leaves.items():
             m = t.colour_leaf_id == lid
-            if s.complete and np.isfinite(disp[m]).mean() >= 0.95:
+            # Leaves the ToF range covers (outside it the full-range fallback is coarser).
+            if s.complete and dep.match.has_range[m].mean() >= 0.95:
                 measured.append(leaf_area_cm2(z, m, cm))
                 truth.append(true_area[lid])
     measured, truth = np.array(measured), np.array(truth)

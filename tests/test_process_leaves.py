@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from rigd.process.leaves import combined_edges, excess_green, segment
+from processing.segment.leaves import combined_edges, excess_green, segment
 from rigd.sim.params import TrolleyParams
 from rigd.sim.render import render_trigger
 from rigd.sim.scene import Scene

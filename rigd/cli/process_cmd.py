@@ -1,12 +1,41 @@
-"""`rigd process`: a session's frames -> per-leaf areas (results HDF5, optional PNG overlays)."""
+"""`rigd process`: a session's frames -> per-leaf areas (results HDF5, optional PNG overlays).
+
+A thin layer over the ``processing`` package; ``rigd process tune`` tunes its parameters.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
 
 import typer
+from typer.core import TyperGroup
+
+from rigd.errors import UserError
+
+
+class ProcessingUserError(UserError):
+    """A processing.errors.ProcessingError surfaced through the CLI (exit 2, one message)."""
+
+
+@contextlib.contextmanager
+def user_errors():
+    """Turn the processing package's errors (it does not import the CLI) into UserErrors."""
+    from processing.errors import ProcessingError
+
+    try:
+        yield
+    except ProcessingError as exc:
+        raise ProcessingUserError(exc.message, hint=exc.hint) from None
+
+
+def _load_params(params: Path | None, method: str | None):
+    from processing.params import Params, load_params, make_params
+
+    p = load_params(params) if params is not None else Params()
+    return make_params(p, where="--method", method=method) if method else p
 
 
 def process(
@@ -18,15 +47,18 @@ def process(
     calibration: Path = typer.Option(None, "--calibration", help="Calibration JSON to use instead of the "
                                                                  "one recorded in the session."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    params: Path = typer.Option(None, "--params", help="Parameters file (JSON, e.g. from `rigd process tune`)."),
+    method: str = typer.Option(None, "--method", help="Stereo optimiser: sgm (default), guided, expansion."),
 ) -> None:
     """Depth from stereo inside the ToF search range, leaf detection and 3-D leaf areas (seed 000 s. 4-6).
 
     Each image of a rig is matched with the next one (the last with the previous), using
-    the travel measured between them as the baseline. See docs/processing.md.
+    the travel measured between them as the baseline. `rigd process tune --help`: tune the
+    parameters on labelled images. See docs/processing.md.
     """
     from tqdm import tqdm
 
-    from rigd.process.run import process_session
+    from processing.runner import process_session
 
     bar = tqdm(total=0, desc="processing", unit="image", file=sys.stderr, leave=False, disable=None)
 
@@ -35,8 +67,9 @@ def process(
         bar.update(done - bar.n)
 
     try:
-        s = process_session(session, out, rigs=rig or None, triggers=triggers, overlay_dir=overlay,
-                            calibration=calibration, progress=progress)
+        with user_errors():
+            s = process_session(session, out, rigs=rig or None, triggers=triggers, overlay_dir=overlay,
+                                calibration=calibration, params=_load_params(params, method), progress=progress)
     finally:
         bar.close()
     if json_out:
@@ -44,7 +77,8 @@ def process(
         return
     typer.echo(f"{s['session']} -> {s['results']}  (triggers {s['triggers'][0]}..{s['triggers'][1] - 1})")
     for name, r in s["rigs"].items():
-        typer.echo(f"  {name}: {r['images']} images, {r['leaves']} leaves, {r['area_cm2']:.1f} cm²")
+        tof = "" if r.get("tof_share") is None else f", ToF range on {100 * r['tof_share']:.0f} % of pixels"
+        typer.echo(f"  {name}: {r['images']} images, {r['leaves']} leaves, {r['area_cm2']:.1f} cm²{tof}")
     typer.echo(f"  total: {s['leaves']} leaves, {s['total_area_cm2']:.1f} cm²")
     for k in s["skipped"]:
         typer.echo(f"  skipped {k['rig']} trigger {k['trigger']}: {k['status']}")
@@ -52,5 +86,49 @@ def process(
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
 
 
+def tune(
+    session: Path = typer.Argument(..., help="Session file (.h5) holding the labelled images."),
+    labels: Path = typer.Option(..., "--labels", help="Directory of label masks <rig>_t<NNNN>.png "
+                                                      "(leaf ids, 0 = not labelled; docs/processing.md)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Parameters file to write (JSON)."),
+    start: Path = typer.Option(None, "--params", help="Start from this parameters file (default: the paper's)."),
+    iterations: int = typer.Option(2, "--iterations", min=1, help="Passes over all parameters (order randomised)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the randomised parameter order."),
+    calibration: Path = typer.Option(None, "--calibration", help="Calibration JSON instead of the session's."),
+) -> None:
+    """Tune the depth parameters on labelled leaves by the quality score S (seed 000 s. 4.3-4.4).
+
+    Sequential per-parameter search maximising the sum of S over the labelled images; writes
+    the tuned parameters for `rigd process --params FILE`. Progress on stderr.
+    """
+    from tqdm import tqdm
+
+    from processing.tune import GRID
+    from processing.tuning_set import tune_session
+
+    total = iterations * sum(len(v) for v in GRID.values())
+    bar = tqdm(total=total, desc="tuning", unit="try", file=sys.stderr, leave=False, disable=None)
+    try:
+        with user_errors():
+            res = tune_session(session, labels, out, start=_load_params(start, None), iterations=iterations,
+                               seed=seed, calibration=calibration, progress=lambda *a: bar.update(1))
+    finally:
+        bar.close()
+    typer.echo(json.dumps(res, indent=2))
+
+
+class _ProcessGroup(TyperGroup):
+    """`rigd process SESSION ...` runs the stage; `rigd process tune ...` the tuning loop."""
+
+    def parse_args(self, ctx, args):
+        if not args or args[0] not in self.commands:
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
 def register(app: typer.Typer) -> None:
-    app.command("process")(process)
+    grp = typer.Typer(cls=_ProcessGroup, help="Depth, leaves and 3-D leaf areas from a session "
+                      "(`rigd process SESSION -o R.h5`); `rigd process tune` tunes the parameters.")
+    grp.command("run", help=process.__doc__)(process)
+    grp.command("tune")(tune)
+    app.add_typer(grp, name="process")

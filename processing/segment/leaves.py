@@ -22,15 +22,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-EXG_T = 0.10
-MIN_GREY = 5.0  # flash-lit leaves are dark (median ~25 grey levels), the background ~3
-GAMMA = 0.4
-T_C = 0.5
-EDGE_I = 120.0  # Lab Sobel magnitude (summed over L, a, b) that counts as a full edge
-EDGE_D = 1.5  # disparity px per px that counts as a full depth edge
-MIN_PX = 300
-OPEN_R = 8  # px: opening radius that removes stems and petioles (~14 px wide) from the interiors
-GROW_PX = 8
+from processing.params import Params
+
+# Defaults live in processing.params (one place); module names kept for readers of this file.
+_D = Params()
+EXG_T = _D.exg_t
+MIN_GREY = _D.min_grey  # flash-lit leaves are dark (median ~25 grey levels), the background ~3
+GAMMA = _D.gamma
+T_C = _D.T_c
+EDGE_I = _D.edge_i  # Lab Sobel magnitude (summed over L, a, b) that counts as a full edge
+EDGE_D = _D.edge_d  # disparity px per px that counts as a full depth edge
+MIN_PX = _D.min_px
+OPEN_R = _D.open_r  # px: opening radius that removes stems and petioles (~14 px wide) from the interiors
+GROW_PX = _D.grow_px
 
 
 @dataclass
@@ -55,26 +59,32 @@ def _sobel_mag(a: np.ndarray) -> np.ndarray:
     return np.sqrt(gx * gx + gy * gy) / 4.0  # Sobel's 3x3 gain is 4: per-pixel units
 
 
-def combined_edges(rgb: np.ndarray, disp: np.ndarray, gamma: float = GAMMA) -> np.ndarray:
+def combined_edges(rgb: np.ndarray, disp: np.ndarray, gamma: float = GAMMA, edge_i: float = EDGE_I,
+                   edge_d: float = EDGE_D) -> np.ndarray:
     """Eq. 19 with both magnitudes scaled to [0, 1]."""
     lab = cv2.cvtColor(cv2.GaussianBlur(rgb, (5, 5), 1.0), cv2.COLOR_RGB2LAB).astype(np.float32)
     mi = sum(_sobel_mag(lab[..., c]) for c in range(3))
     d = np.where(np.isfinite(disp), disp, 0).astype(np.float32)
     d = cv2.medianBlur(d, 3)
     md = _sobel_mag(d)
-    return gamma * np.minimum(mi / EDGE_I, 1) + (1 - gamma) * np.minimum(md / EDGE_D, 1)
+    return gamma * np.minimum(mi / edge_i, 1) + (1 - gamma) * np.minimum(md / edge_d, 1)
 
 
-def plant_mask(rgb: np.ndarray, disp: np.ndarray) -> np.ndarray:
+def plant_mask(rgb: np.ndarray, disp: np.ndarray, exg_t: float = EXG_T, min_grey: float = MIN_GREY) -> np.ndarray:
     grey = rgb.astype(np.float32).mean(axis=2)
-    return (excess_green(rgb) > EXG_T) & (grey > MIN_GREY) & np.isfinite(disp)
+    return (excess_green(rgb) > exg_t) & (grey > min_grey) & np.isfinite(disp)
 
 
 def segment(rgb: np.ndarray, disp: np.ndarray, *, gamma: float = GAMMA, t_c: float = T_C,
-            min_px: int = MIN_PX, grow_px: int = GROW_PX, open_r: int = OPEN_R) -> tuple[np.ndarray, list[Leaf]]:
-    """Label image (int32, 0 = no leaf) and the leaves, nearest first."""
-    plant = plant_mask(rgb, disp)
-    edges = combined_edges(rgb, disp, gamma)
+            min_px: int = MIN_PX, grow_px: int = GROW_PX, open_r: int = OPEN_R,
+            params: Params | None = None) -> tuple[np.ndarray, list[Leaf]]:
+    """Label image (int32, 0 = no leaf) and the leaves, nearest first (``params`` overrides the keywords)."""
+    exg_t, min_grey, edge_i, edge_d = EXG_T, MIN_GREY, EDGE_I, EDGE_D
+    if params is not None:
+        gamma, t_c, min_px, grow_px, open_r = params.gamma, params.T_c, params.min_px, params.grow_px, params.open_r
+        exg_t, min_grey, edge_i, edge_d = params.exg_t, params.min_grey, params.edge_i, params.edge_d
+    plant = plant_mask(rgb, disp, exg_t, min_grey)
+    edges = combined_edges(rgb, disp, gamma, edge_i, edge_d)
     interior = (plant & (edges < t_c)).astype(np.uint8)
     if open_r > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_r + 1, 2 * open_r + 1))

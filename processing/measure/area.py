@@ -20,8 +20,13 @@ import numpy as np
 
 from calibration.models import ColourModel
 
-SMOOTH_SIGMA = 8.0  # px (bench/process.py: 2-12 tried, 8 gives the smallest bias and median error)
-OUTLIER_CM = 1.0  # a depth this far from its 5x5 median is left out of the fit (stereo mismatches)
+from processing.params import Params
+
+# Defaults live in processing.params. SMOOTH_SIGMA: bench/process.py tried 2-12 px, 8 gives the
+# smallest bias and median error; OUTLIER_CM: a depth this far from its 5x5 median is left out
+# of the fit (stereo mismatches).
+SMOOTH_SIGMA = Params().smooth_sigma
+OUTLIER_CM = Params().outlier_cm
 
 
 def smooth_depth(z: np.ndarray, mask: np.ndarray, sigma: float = SMOOTH_SIGMA,
@@ -32,15 +37,18 @@ def smooth_depth(z: np.ndarray, mask: np.ndarray, sigma: float = SMOOTH_SIGMA,
     weighted least squares to the leaf's pixels around it, so slopes survive (a plain
     Gaussian would flatten a tilted leaf near its outline) while steps and noise go.
     """
-    inside = mask & np.isfinite(z)
-    m = (inside if fit is None else inside & fit).astype(np.float64)
+    # Evaluated at every mask pixel, fitted to those with a depth: pixels the left-right check
+    # left without one (occlusion borders) take their own leaf's plane, not the foreground's.
+    inside = mask
+    known = mask & np.isfinite(z)
+    m = (known if fit is None else known & fit).astype(np.float64)
     if sigma <= 0:
         return np.where(m > 0, z, np.nan).astype(np.float32)
     h, w = m.shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
     xx -= w / 2.0
     yy -= h / 2.0
-    zz = np.where(m > 0, z, 0.0).astype(np.float64)
+    zz = np.where(m > 0, np.nan_to_num(z), 0.0).astype(np.float64)
     k = int(2 * round(3 * sigma) + 1)
 
     def g(a):
@@ -75,10 +83,11 @@ def _tri_area(a, b, c):
 
 
 def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: bool = True,
-                  sigma: float = SMOOTH_SIGMA) -> float:
+                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM) -> float:
     """Surface area (cm²) of the leaf ``mask`` given per-pixel depth ``z`` (cm)."""
-    mask = mask & np.isfinite(z) & (z > 0)
-    if not mask.any():
+    with np.errstate(invalid="ignore"):
+        mask = mask & ~(z <= 0)
+    if not (mask & np.isfinite(z)).any():
         return 0.0
     ys, xs = np.nonzero(mask)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
@@ -89,8 +98,8 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
     zs = z[y0:y1, x0:x1]
     if smooth:
         # Stereo mismatches are spikes: fit the plane only to depths near their 5x5 median.
-        med = cv2.medianBlur(np.where(m, zs, 0).astype(np.float32), 5)
-        zc = smooth_depth(zs, m, sigma, fit=np.abs(zs - med) <= OUTLIER_CM)
+        med = cv2.medianBlur(np.where(m & np.isfinite(zs), zs, 0).astype(np.float32), 5)
+        zc = smooth_depth(zs, m, sigma, fit=np.abs(zs - med) <= outlier_cm)
     else:
         zc = np.where(m, zs, np.nan)
     # Corner depth: mean of the leaf pixels around each corner (corner (i, j) is between
@@ -98,8 +107,8 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
     h, w = m.shape
     zp = np.zeros((h + 2, w + 2), np.float64)
     mp = np.zeros((h + 2, w + 2), np.float64)
-    zp[1:-1, 1:-1] = np.where(m, zc, 0)
-    mp[1:-1, 1:-1] = m
+    mp[1:-1, 1:-1] = m & np.isfinite(zc)
+    zp[1:-1, 1:-1] = np.where(mp[1:-1, 1:-1] > 0, zc, 0)
     s = zp[:-1, :-1] + zp[1:, :-1] + zp[:-1, 1:] + zp[1:, 1:]
     n = mp[:-1, :-1] + mp[1:, :-1] + mp[:-1, 1:] + mp[1:, 1:]
     with np.errstate(invalid="ignore", divide="ignore"):

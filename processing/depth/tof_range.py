@@ -16,8 +16,10 @@ import numpy as np
 
 from calibration.models import ColourModel, ToFModel
 
-R_PATCH = 10  # r of eq. 13, colour px
-K_PAD = 1  # k of eqs. 14-15, px
+from processing.params import Params
+
+R_PATCH = Params().r  # r of eq. 13, colour px (default in processing.params)
+K_PAD = Params().k  # k of eqs. 14-15, px
 
 
 @dataclass
@@ -56,13 +58,21 @@ def tof_to_colour_depth(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel) -> np
 
 
 def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_cm: float,
-                    r: int = R_PATCH, k: float = K_PAD) -> DisparityRange:
-    """Eqs. 13-15 for every colour pixel; ``baseline_cm`` is |s| of the stereo pair."""
+                    r: int = R_PATCH, k: float = K_PAD, z_far_cm: float | None = None) -> DisparityRange:
+    """Eqs. 13-15 for every colour pixel; ``baseline_cm`` is |s| of the stereo pair.
+
+    ``z_far_cm``: a patch that also holds colour pixels without a ToF depth (an invalid,
+    too-dark ToF pixel: in practice the far background) may see that far: its max Z is
+    taken as ``z_far_cm``, so background pixels next to a leaf are not forced to the
+    leaf's depth. ``None``: the paper's min/max over the measured pixels only.
+    """
     z = tof_to_colour_depth(dist_m, cm, tm)
     ok = np.isfinite(z)
     kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
     zmin = cv2.erode(np.where(ok, z, np.float32(1e9)).astype(np.float32), kernel)
-    zmax = cv2.dilate(np.where(ok, z, np.float32(0)).astype(np.float32), kernel)
+    fill = np.float32(0) if z_far_cm is None else np.float32(z_far_cm)
+    zmax = cv2.dilate(np.where(ok, z, fill).astype(np.float32), kernel)
+    zmax = np.where(zmin < 1e8, zmax, 0)
     have = zmax > 0
     s = abs(float(baseline_cm))
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -1,15 +1,18 @@
 """The results file: one HDF5 per processing run, never written into the raw session.
 
-Layout (format ``rigd-process-results`` version 1)::
+Layout (format ``rigd-process-results`` version 2)::
 
     /            attrs format, format_version, session (path), session_id, row_id,
-                 created_utc, software_version, params (JSON: every parameter used)
+                 created_utc, software_version, params (JSON: every parameter used,
+                 processing.params), plan (JSON: the pairs, baselines, skip reasons)
     /leaves      (N,) compound  rig (S16), trigger (int32, session row), leaf (int32, label
                  in that image, 1 = nearest), area_cm2 (float32), pixels (int32),
                  mean_z_cm (float32), median_disparity (float32), x0, y0, x1, y1 (int32 bbox,
                  colour px, exclusive end), baseline_cm (float32, of the pair used)
     /images      (M,) compound  rig, trigger, partner (int32), baseline_cm, n_leaves,
-                 depth_s, area_s (float32 seconds), status (S16: ok / skipped-<why>)
+                 depth_s, area_s (float32 seconds), tof_share (share of colour pixels with a
+                 ToF range; the rest used the full range), occluded_share (failed the
+                 left-right check, NaN in the depth), status (S16: ok / skipped-<why>)
 """
 
 from __future__ import annotations
@@ -22,14 +25,15 @@ import h5py
 import numpy as np
 
 FORMAT = "rigd-process-results"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("area_cm2", "<f4"),
                        ("pixels", "<i4"), ("mean_z_cm", "<f4"), ("median_disparity", "<f4"),
                        ("x0", "<i4"), ("y0", "<i4"), ("x1", "<i4"), ("y1", "<i4"),
                        ("baseline_cm", "<f4")])
 IMAGE_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("partner", "<i4"), ("baseline_cm", "<f4"),
-                        ("n_leaves", "<i4"), ("depth_s", "<f4"), ("area_s", "<f4"), ("status", "S16")])
+                        ("n_leaves", "<i4"), ("depth_s", "<f4"), ("area_s", "<f4"), ("tof_share", "<f4"),
+                        ("occluded_share", "<f4"), ("status", "S16")])
 
 
 def write_results(path: str | Path, leaves: list[dict], images: list[dict], *, attrs: dict) -> Path:

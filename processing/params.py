@@ -1,0 +1,136 @@
+"""Every parameter of the processing stage, in one pydantic model (stored with every result).
+
+Each field carries its paper symbol (seed 000), its unit and the equation it belongs to in
+``json_schema_extra`` so ``describe()`` can print the table docs/processing.md shows, and
+``rigd process --params FILE`` / ``rigd process tune`` read and write the same model.
+A params file is JSON (``{"T_d": 20, ...}``, any subset); an unknown key or a value out of
+its bounds is one :class:`~processing.errors.ProcessingError` naming the key.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from processing.errors import ProcessingError
+
+METHODS = ("sgm", "guided", "expansion")
+
+
+def _p(default, symbol: str, unit: str, eq: str, what: str, **bounds):
+    return Field(default, description=what, json_schema_extra={"symbol": symbol, "unit": unit, "eq": eq},
+                 **bounds)
+
+
+class Params(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+    # --- depth: ToF search range (section 4.2) ---
+    use_tof: bool = _p(True, "", "", "4.2", "restrict the search to the ToF range (False = the paper's GC)")
+    r: int = _p(10, "r", "colour px", "13", "half-size of the patch the ToF depth range is taken over",
+                ge=0, le=50)
+    k: float = _p(1.0, "k", "px", "14-15", "widening of the ToF disparity range on each side", ge=0, le=20)
+    open_missing: bool = _p(True, "", "", "13", "a ToF patch holding pixels without a ToF depth may see "
+                            "as far as z_far_cm (False: the paper's min/max over measured pixels only)")
+    d_full_min: float | None = _p(None, "", "px", "4.2", "full-range fallback, low end "
+                                  "(None: the lowest ToF range of the image, else 0)")
+    d_full_max: float | None = _p(None, "", "px", "4.2", "full-range fallback, high end "
+                                  "(None: the highest ToF range of the image)")
+    z_near_cm: float = _p(50.0, "", "cm", "4.2", "nearest depth of the row: full range without the ToF "
+                          "(the GC baseline), d_full_max = s f / z_near", gt=0)
+    z_far_cm: float = _p(260.0, "", "cm", "4.2", "farthest depth of the row (background): d_full_min = s f / z_far",
+                         gt=0)
+    # --- depth: the energy of eq. 9 ---
+    method: Literal["sgm", "guided", "expansion"] = _p(
+        "sgm", "", "", "9", "optimiser: sgm (semi-global paths, default), guided (cost filtering), "
+        "expansion (alpha-expansion, needs rigd[gc])")
+    T_d: float = _p(20.0, "T_d", "grey levels", "10", "data-term truncation (mean |RGB difference|)", gt=0)
+    bt: bool = _p(True, "", "", "10", "sampling-insensitive |I - I'| (Birchfield-Tomasi half-pixel interval) "
+                  "in the data term; False = the plain pixel difference of eq. 10")
+    T_e: float = _p(25.0, "T_e", "grey levels", "12", "intensity-edge threshold (sum |RGB difference|)", ge=0)
+    T_k: int = _p(6, "T_k", "px", "11", "smoothness truncation", ge=1, le=64)
+    alpha_v: float = _p(4.0, "alpha_v", "energy / px", "12", "smoothness weight across an intensity edge", ge=0)
+    n_v: float = _p(4.0, "n_v", "", "12", "smoothness factor on surfaces (weight n_v alpha_v)", ge=0)
+    sgm_paths: Literal[4, 8] = _p(4, "", "", "9", "semi-global aggregation paths (4: rows and columns, 8: + diagonals)")
+    icm_iters: int = _p(10, "", "", "9", "ICM sweeps on eq. 9 after SGM (each lowers the energy; 0 = plain SGM)",
+                        ge=0, le=100)
+    lr_tol: float = _p(1.0, "", "px", "4.1", "left-right consistency tolerance; 0 = no check "
+                       "(inconsistent pixels become NaN)", ge=0)
+    gf_radius: int = _p(4, "", "px", "", "guided-filter window radius (method guided)", ge=1, le=30)
+    gf_eps: float = _p(1e-3, "", "(grey/255)^2", "", "guided-filter regulariser (method guided)", gt=0)
+    expansion_cycles: int = _p(2, "", "", "9", "alpha-expansion cycles over all labels (method expansion)",
+                               ge=1, le=10)
+    # --- segment: leaf detection (section 5) ---
+    gamma: float = _p(0.4, "gamma", "", "19", "weight of the colour edges in M = gamma M(I) + (1-gamma) M(d)",
+                      ge=0, le=1)
+    T_c: float = _p(0.5, "T_c", "", "19", "combined-edge threshold for leaf interiors", gt=0)
+    exg_t: float = _p(0.10, "", "", "5", "excess-green threshold 2g - r - b")
+    min_grey: float = _p(5.0, "", "grey levels", "5", "minimum brightness of a plant pixel", ge=0)
+    edge_i: float = _p(120.0, "", "Lab / px", "19", "colour Sobel magnitude that counts as a full edge", gt=0)
+    edge_d: float = _p(1.5, "", "px / px", "19", "disparity Sobel magnitude that counts as a full edge", gt=0)
+    min_px: int = _p(300, "", "px", "5", "smallest leaf interior", ge=1)
+    open_r: int = _p(8, "", "px", "5", "opening radius that cuts stems off the interiors", ge=0)
+    grow_px: int = _p(8, "", "px", "5", "how far a leaf grows back over edge pixels", ge=0)
+    # --- measure: leaf area (section 6) ---
+    smooth_sigma: float = _p(8.0, "", "px", "20", "width of the local linear depth smoothing", ge=0)
+    outlier_cm: float = _p(1.0, "", "cm", "20", "depth this far from its 5x5 median is left out of the fit",
+                           gt=0)
+
+    def energy_key(self) -> tuple:
+        return (self.T_d, self.T_e, self.T_k, self.alpha_v, self.n_v)
+
+
+def field_info(name: str) -> dict:
+    f = Params.model_fields[name]
+    return dict(name=name, default=f.default, what=f.description, **(f.json_schema_extra or {}))
+
+
+def describe() -> list[dict]:
+    """One row per parameter: name, symbol, default, unit, equation, meaning."""
+    return [field_info(n) for n in Params.model_fields]
+
+
+def _first_error(exc: ValidationError, where: str) -> ProcessingError:
+    e = exc.errors()[0]
+    key = ".".join(str(x) for x in e["loc"]) or "(file)"
+    if e["type"] == "extra_forbidden":
+        return ProcessingError(f"{where}: unknown parameter {key!r} (known: {', '.join(Params.model_fields)})")
+    return ProcessingError(f"{where}: parameter {key}={e.get('input')!r}: {e['msg']}")
+
+
+def make_params(values: dict | Params | None = None, where: str = "params", **overrides) -> Params:
+    """A validated Params from a mapping (or a Params) plus keyword overrides."""
+    if isinstance(values, Params):
+        values = values.model_dump()
+    data = dict(values or {})
+    data.update({k: v for k, v in overrides.items()})
+    try:
+        return Params(**data)
+    except ValidationError as exc:
+        raise _first_error(exc, where) from None
+
+
+def load_params(path: str | Path) -> Params:
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ProcessingError(f"--params {p}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProcessingError(f"--params {p}: cannot read ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise ProcessingError(f"--params {p}: not JSON (line {exc.lineno} column {exc.colno}: {exc.msg})") from None
+    if not isinstance(data, dict):
+        raise ProcessingError(f"--params {p}: expected a JSON object of parameter: value")
+    data.pop("_comment", None)
+    return make_params(data, where=f"--params {p}")
+
+
+def save_params(params: Params, path: str | Path, comment: str | None = None) -> Path:
+    p = Path(path)
+    doc = ({"_comment": comment} if comment else {}) | params.model_dump()
+    p.write_text(json.dumps(doc, indent=2) + "\n")
+    return p

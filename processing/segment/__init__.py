@@ -1,0 +1,1 @@
+"""Leaf segmentation (seed 000 section 5)."""
