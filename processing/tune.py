@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from processing.depth.quality import total_score
+from processing.errors import ProcessingError
 from processing.params import Params, make_params
 
 # Candidate values per tuned parameter (the energy of eq. 9 and the ToF range of eqs. 13-15).
@@ -26,6 +27,17 @@ GRID: dict[str, list] = {
     "r": [5, 10, 15],
     "k": [0.0, 1.0, 2.0, 3.0],
 }
+
+
+def select_grid(only: str | None) -> dict[str, list]:
+    """GRID restricted to the comma-separated names in ``only`` (None: all)."""
+    if not only:
+        return dict(GRID)
+    names = [x.strip() for x in only.split(",") if x.strip()]
+    unknown = [x for x in names if x not in GRID]
+    if unknown:
+        raise ProcessingError(f"--only {only!r}: cannot tune {', '.join(unknown)} (tunable: {', '.join(GRID)})")
+    return {k: GRID[k] for k in names}
 
 
 @dataclass

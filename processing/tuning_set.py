@@ -17,7 +17,7 @@ LABEL_NAME = re.compile(r"^(?P<rig>.+)_t(?P<trigger>\d{4,})\.png$")
 
 
 def tune_session(session: Path, labels_dir: Path, out: Path, *, start: Params | None = None, iterations: int = 2,
-                 seed: int = 0, calibration: Path | None = None, progress=None) -> dict:
+                 seed: int = 0, calibration: Path | None = None, grid: dict | None = None, progress=None) -> dict:
     from processing.depth.pipeline import depth_image
     from processing.depth.quality import read_label_mask
     from processing.plan import plan_pairs
@@ -58,7 +58,7 @@ def tune_session(session: Path, labels_dir: Path, out: Path, *, start: Params | 
             samples.append(Sample(depth=lambda p, a=(ref, partner, dist, cm, tm, job.baseline_cm):
                                   depth_image(*a, params=p).disparity, labels=lab))
     p0 = start or Params()
-    best, best_s, hist = tune(samples, p0, iterations=iterations, seed=seed, progress=progress)
+    best, best_s, hist = tune(samples, p0, grid=grid, iterations=iterations, seed=seed, progress=progress)
     save_params(best, out, comment=f"rigd process tune: sum S {hist[0]['score']:.4f} -> {best_s:.4f} "
                                    f"over {len(samples)} labelled images of {Path(session).name}")
     changed = {k: v for k, v in best.model_dump().items() if v != p0.model_dump()[k]}

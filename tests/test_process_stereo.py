@@ -1,12 +1,14 @@
-"""ToF search range (eqs. 13-15) and range-restricted stereo against the simulator's truth."""
+"""ToF search range (eqs. 13-15) and stereo over the whole image against the simulator's truth."""
 
 import numpy as np
 import pytest
 from scipy.ndimage import maximum_filter, minimum_filter
 
 from calibration.models import ColourModel
-from rigd.process.stereo import depth_from_disparity, match
-from rigd.process.tof_range import disparity_range
+from processing.depth.pipeline import depth_from_disparity, depth_image
+from processing.depth.quality import total_score
+from processing.depth.tof_range import disparity_range
+from processing.params import Params
 from rigd.sim.params import TrolleyParams
 from rigd.sim.render import render_trigger
 from rigd.sim.scene import Scene
@@ -23,11 +25,11 @@ def pair():
     cp = tp.rigs[RIG].camera
     name = tp.rigs[RIG].name
     cm, tm = ColourModel(cp.f), cp.tof_model()
-    rng = disparity_range(r0.rigs[name].tof_distance, cm, tm, tp.baseline_cm)
+    rng = disparity_range(r0.rigs[name].tof_distance, cm, tm, tp.baseline_cm)  # the paper's eq. 13
     t = r0.truth.rigs[name]
     d_true = tp.baseline_cm * cp.f / np.where(t.colour_depth > 0, t.colour_depth, np.nan)
-    return dict(tp=tp, cm=cm, tm=tm, rng=rng, t=t, d_true=d_true,
-                ref=r0.rigs[name].colour, partner=r1.rigs[name].colour)
+    return dict(tp=tp, cm=cm, tm=tm, rng=rng, t=t, d_true=d_true, dist=r0.rigs[name].tof_distance,
+                ref=r0.rigs[name].colour, partner=r1.rigs[name].colour, r1=r1, name=name)
 
 
 def _clean_tof_coverage(p):
@@ -63,28 +65,57 @@ def test_tof_splat_matches_true_depth(pair):
     assert np.median(np.abs(z[m] - t.colour_depth[m])) < 1.5  # cm: alignment of eqs. 7-8 and 1-2
 
 
-def test_stereo_disparity_error_on_leaves(pair):
-    rng = pair["rng"]
-    disp = match(pair["ref"], pair["partner"], rng, sign=1)
-    leaf = (pair["t"].colour_leaf_id > 0) & rng.valid
-    err = np.abs(disp[leaf] - pair["d_true"][leaf])
-    assert np.isfinite(err).all()
-    assert np.median(err) < 0.5, np.median(err)
-    # Depth through eq. 5 agrees too (cm).
-    z = depth_from_disparity(disp, pair["cm"].f, pair["tp"].baseline_cm)
-    assert np.median(np.abs(z[leaf] - pair["t"].colour_depth[leaf])) < 1.0
-    assert np.isnan(disp[~rng.valid]).all()
+def _depth(p, method, tof):
+    return depth_image(p["ref"], p["partner"], p["dist"], p["cm"], p["tm"], p["tp"].baseline_cm,
+                       Params(method=method, use_tof=tof))
+
+
+@pytest.fixture(scope="module")
+def results(pair):
+    return {(m, tof): _depth(pair, m, tof) for m in ("sgm", "guided") for tof in (True, False)}
+
+
+def test_depth_over_the_whole_image(pair, results):
+    t, d_true = pair["t"], pair["d_true"]
+    leaf = t.colour_leaf_id > 0
+    dep = results[("sgm", True)]
+    # The ToF covers only part of the colour image; every leaf pixel still gets a disparity
+    # (or is marked by the left-right check), and the leaves outside the ToF range too.
+    assert 0.05 < dep.tof_share < 0.9
+    outside = leaf & ~dep.match.has_range
+    assert outside.sum() > 2000
+    assert np.isfinite(dep.match.raw[leaf]).all()
+    err_out = np.abs(dep.disparity[outside] - d_true[outside])
+    assert np.nanmedian(err_out) < 1.0, np.nanmedian(err_out)
+    # Depth through eq. 5 agrees (cm) on the leaves.
+    z = depth_from_disparity(dep.disparity, pair["cm"].f, pair["tp"].baseline_cm)
+    assert np.nanmedian(np.abs(z[leaf] - t.colour_depth[leaf])) < 1.5
+
+
+def test_every_method_with_and_without_tof(pair, results):
+    leaf = pair["t"].colour_leaf_id > 0
+    for (m, tof), dep in results.items():
+        e = np.abs(dep.disparity[leaf] - pair["d_true"][leaf])
+        assert np.nanmedian(e) < 1.0, (m, tof, np.nanmedian(e))
+        # Occlusion marking: some leaf-border pixels are marked, most leaf pixels are kept.
+        assert 0.0 < dep.match.occluded[leaf].mean() < 0.5, (m, tof)
+        assert np.isnan(dep.disparity[dep.match.occluded]).all()
+
+
+def test_tof_range_beats_gc_on_the_quality_score(pair, results):
+    # Seed 000 Table 3: GC+ToF's sum of S over the labelled leaves beats GC's (by >= 23 %).
+    lab = pair["t"].colour_leaf_id
+    s_tof = total_score(results[("sgm", True)].disparity, lab)
+    s_gc = total_score(results[("sgm", False)].disparity, lab)
+    assert s_tof >= 1.23 * s_gc > 0, (s_tof, s_gc)
 
 
 def test_stereo_backward_pair_matches_forward(pair):
-    # Reference = later image, partner = earlier one (sign -1): the same disparities.
-    tp, cm, tm = pair["tp"], pair["cm"], pair["tm"]
-    scene = Scene.generate(1, tp, n_plants=3)
-    r1 = render_trigger(scene, 4, depthcam=False, rigs=[RIG])
-    name = tp.rigs[RIG].name
-    rng1 = disparity_range(r1.rigs[name].tof_distance, cm, tm, tp.baseline_cm)
-    disp = match(r1.rigs[name].colour, pair["ref"], rng1, sign=-1)
+    # Reference = later image, partner = earlier one (negative baseline): the same disparities.
+    tp, cm, tm, name = pair["tp"], pair["cm"], pair["tm"], pair["name"]
+    r1 = pair["r1"]
+    dep = depth_image(r1.rigs[name].colour, pair["ref"], r1.rigs[name].tof_distance, cm, tm, -tp.baseline_cm)
     t1 = r1.truth.rigs[name]
-    leaf = (t1.colour_leaf_id > 0) & rng1.valid
+    leaf = t1.colour_leaf_id > 0
     d_true = tp.baseline_cm * cm.f / t1.colour_depth[leaf]
-    assert np.median(np.abs(disp[leaf] - d_true)) < 0.5
+    assert np.nanmedian(np.abs(dep.disparity[leaf] - d_true)) < 1.0

@@ -95,6 +95,8 @@ def tune(
     iterations: int = typer.Option(2, "--iterations", min=1, help="Passes over all parameters (order randomised)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the randomised parameter order."),
     calibration: Path = typer.Option(None, "--calibration", help="Calibration JSON instead of the session's."),
+    only: str = typer.Option(None, "--only", help="Comma-separated parameters to tune (default: all of "
+                                                  "T_d, T_e, T_k, alpha_v, n_v, r, k)."),
 ) -> None:
     """Tune the depth parameters on labelled leaves by the quality score S (seed 000 s. 4.3-4.4).
 
@@ -103,15 +105,17 @@ def tune(
     """
     from tqdm import tqdm
 
-    from processing.tune import GRID
     from processing.tuning_set import tune_session
+    from processing.tune import select_grid
 
-    total = iterations * sum(len(v) for v in GRID.values())
+    with user_errors():
+        grid = select_grid(only)
+    total = iterations * sum(len(v) for v in grid.values())
     bar = tqdm(total=total, desc="tuning", unit="try", file=sys.stderr, leave=False, disable=None)
     try:
         with user_errors():
             res = tune_session(session, labels, out, start=_load_params(start, None), iterations=iterations,
-                               seed=seed, calibration=calibration, progress=lambda *a: bar.update(1))
+                               seed=seed, calibration=calibration, grid=grid, progress=lambda *a: bar.update(1))
     finally:
         bar.close()
     typer.echo(json.dumps(res, indent=2))
