@@ -17,8 +17,9 @@ import time
 import numpy as np
 
 from calibration.models import ColourModel
-from rigd.process.area import leaf_area_cm2
-from rigd.process.run import process_image
+from processing.measure.area import leaf_area_cm2
+from processing.params import Params
+from processing.runner import process_image
 from rigd.sim.params import TrolleyParams
 from rigd.sim.render import render_trigger
 from rigd.sim.scene import Scene
@@ -34,68 +35,13 @@ def stats(m, t):
     return f"n={m.size}  r={r:.3f}  RMSE={rmse:.2f} cm²  median |rel err|={100 * rel:.1f} %  mean true {t.mean():.1f} cm²"
 
 
-MIDDLEBURY = "/work/shared/benchdata/stereo"
-
-
-def middlebury(noise_px: float = 1.0, block: int = 8, seed: int = 0) -> None:
-    """Bad-pixel rate (|d - GT| > 1 px over GT-known pixels) of our matcher with a synthetic
-    'ToF' range (GT averaged over block x block cells, + N(0, noise_px), nearest-upsampled,
-    eqs. 13-15 min/max over r = 10, k = 1) against plain cv2.StereoSGBM on the same pairs."""
-    import json
+def middlebury() -> None:
+    """Bad-pixel rates on the Middlebury pairs: now bench/stereo.py (every method, with and
+    without the synthetic ToF range, against StereoSGBM)."""
+    import runpy
     from pathlib import Path
 
-    import cv2
-
-    from rigd.process.stereo import match
-    from rigd.process.tof_range import DisparityRange
-
-    root = Path(MIDDLEBURY)
-    scenes = json.loads((root / "scenes.json").read_text())
-    rng_gen = np.random.default_rng(seed)
-    print(f"Middlebury ({root}), synthetic ToF: {block}x{block} cells, noise {noise_px} px")
-    for name, sc in scenes.items():
-        if name.startswith("_"):
-            continue
-        L = cv2.cvtColor(cv2.imread(str(root / name / sc["left"])), cv2.COLOR_BGR2RGB)
-        R = cv2.cvtColor(cv2.imread(str(root / name / sc["right"])), cv2.COLOR_BGR2RGB)
-        gt_raw = cv2.imread(str(root / name / sc["disp_left"]), cv2.IMREAD_UNCHANGED).astype(np.float32)
-        known = gt_raw != sc["invalid_value"]
-        gt = gt_raw / sc["disp_scale"]
-        H, W = gt.shape
-        hb, wb = -(-H // block), -(-W // block)
-        coarse = np.full((hb, wb), np.nan, np.float32)
-        for by in range(hb):
-            for bx in range(wb):
-                c = gt[by * block:(by + 1) * block, bx * block:(bx + 1) * block]
-                k = known[by * block:(by + 1) * block, bx * block:(bx + 1) * block]
-                if k.any():
-                    coarse[by, bx] = c[k].mean() + rng_gen.normal(0, noise_px)
-        up = np.repeat(np.repeat(coarse, block, 0), block, 1)[:H, :W]
-        ok = np.isfinite(up)
-        ker = np.ones((21, 21), np.uint8)
-        lo = cv2.erode(np.where(ok, up, 1e9).astype(np.float32), ker)
-        hi = cv2.dilate(np.where(ok, up, -1e9).astype(np.float32), ker)
-        have = hi > -1e8
-        rng = DisparityRange(z_tof=up, d_min=np.where(have, lo - 1, np.nan).astype(np.float32),
-                             d_max=np.where(have, hi + 1, np.nan).astype(np.float32))
-        t0 = time.perf_counter()
-        ours = match(L, R, rng, sign=1)
-        t_ours = time.perf_counter() - t0
-        nd = 16 * int(np.ceil((gt.max() + 2) / 16))
-        sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=5, P1=8 * 3 * 25,
-                                     P2=32 * 3 * 25, uniquenessRatio=10, speckleWindowSize=100,
-                                     speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM)
-        t0 = time.perf_counter()
-        sg = sgbm.compute(L, R).astype(np.float32) / 16.0
-        t_sg = time.perf_counter() - t0
-        sg[sg < 0] = np.nan
-
-        def bad(d):
-            e = np.abs(d[known] - gt[known])
-            return 100 * np.mean(~(e <= 1.0))  # no estimate counts as bad
-
-        print(f"  {name:8s} ours {bad(ours):5.1f} % bad ({t_ours:.2f} s)   StereoSGBM {bad(sg):5.1f} % bad "
-              f"({t_sg:.2f} s)   range-only (ToF midpoint) {bad((rng.d_min + rng.d_max) / 2):5.1f} %")
+    runpy.run_path(str(Path(__file__).with_name("stereo.py")), run_name="__main__")
 
 
 def main() -> None:
@@ -104,6 +50,7 @@ def main() -> None:
     ap.add_argument("--plants", type=int, default=4)
     ap.add_argument("--triggers", default="2:8")
     ap.add_argument("--rigs", default="0,1,2,3")
+    ap.add_argument("--method", default=None, help="Stereo optimiser (default: the params default, sgm).")
     ap.add_argument("--middlebury", action="store_true", help="Also run the Middlebury stereo comparison.")
     a = ap.parse_args()
     if a.middlebury:
@@ -123,18 +70,18 @@ def main() -> None:
             cp = tp.rigs[ri].camera
             cm, tm = ColourModel(cp.f), cp.tof_model()
             f0, f1 = frames[i].rigs[name], frames[i + 1].rigs[name]
-            disp, z, labels, rows, ds, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
-                                                           tp.baseline_cm)
-            t_depth.append(ds)
+            params = Params(method=a.method) if a.method else Params()
+            dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
+                                                   tp.baseline_cm, params)
+            disp, z = dep.disparity, dep.z_cm
+            t_depth.append(dep.seconds)
             t_area.append(as_)
             truth = frames[i].truth.rigs[name]
             for lid, s in truth.leaves.items():
                 if not s.complete:
                     continue
                 tmask = truth.colour_leaf_id == lid
-                # Only leaves the ToF range reaches (outside it there is no depth by design).
-                if np.isfinite(disp[tmask]).mean() < 0.95:
-                    continue
+                # Depth over the whole image: every fully visible leaf counts (ToF range or not).
                 n_complete += 1
                 a_m.append(leaf_area_cm2(z, tmask, cm))
                 a_t.append(true_area[lid])
@@ -152,7 +99,8 @@ def main() -> None:
                     e_m.append(best_row["area_cm2"])
                     e_t.append(true_area[lid])
     n = len(t_depth)
-    print(f"{n} images (seed {a.seed}, {a.plants} plants, triggers {lo}..{hi - 1}, rigs {rigs})")
+    print(f"{n} images (seed {a.seed}, {a.plants} plants, triggers {lo}..{hi - 1}, rigs {rigs}), "
+          f"method {a.method or Params().method}")
     print(f"depth (ToF range + stereo): median {np.median(t_depth):.2f} s/image (paper 61 s)")
     print(f"leaves + area:              median {np.median(t_area):.2f} s/image (paper 44 s)")
     print(f"(0) truth mask + true depth: {stats(g_m, a_t)}  (the mesh method's own limit)")

@@ -136,6 +136,7 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
             S = aggregate(C, w, p.T_k, p.sgm_paths)
             raw, dr = winners(S, d0, lo, hi)
             del S
+            check = raw  # the left-right check compares SGM's own two views
             if p.icm_iters > 0:
                 from processing.depth.icm import icm
 
@@ -154,7 +155,9 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
             dr = _right_from_left(raw)
         if want_energy:
             e = energy(C, _labels(raw, d0, n), w, p.T_k)
-    occ = inconsistent(raw, dr, p.lr_tol) if p.lr_tol > 0 else np.zeros(shape, bool)
+    if method != "sgm":
+        check = raw
+    occ = inconsistent(check, dr, p.lr_tol) if p.lr_tol > 0 else np.zeros(shape, bool)
     disp = raw.copy()
     disp[occ] = np.nan
     return MatchResult(disparity=disp, raw=raw, right=dr, occluded=occ, has_range=have, full_range=full,

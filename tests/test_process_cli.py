@@ -47,7 +47,7 @@ def test_process_writes_results_and_overlays(cli, demo, tmp_path):
     assert (lv["rig"] == b"rig1").all() and (lv["area_cm2"] > 0).all()
     # Every leaf of the simulated row lies at Z = 55-120 cm.
     assert np.median(lv["mean_z_cm"]) == pytest.approx(87, abs=33)
-    assert s["total_area_cm2"] == pytest.approx(float(lv["area_cm2"].sum()), rel=1e-4)
+    assert s["total_area_cm2"] == pytest.approx(float(lv["area_cm2"].sum()), abs=0.01)
     pngs = sorted(p.name for p in ov.glob("*.png"))
     assert pngs == ["rig1_t0001.png", "rig1_t0002.png"]
     assert (ov / pngs[0]).stat().st_size > 10_000
@@ -75,3 +75,38 @@ def test_bad_inputs_exit_2(cli, demo, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "rig0" in r.stdout and "leaves" in r.stdout
     assert not (tmp_path / "r.h5.tmp").exists()
+
+
+def test_tune_on_truth_labels_then_process_with_the_params(cli, demo, tmp_path):
+    import cv2
+
+    from rigd.sim.params import TrolleyParams
+    from rigd.sim.render import render_trigger
+    from rigd.sim.scene import Scene
+
+    _, session = demo
+    # The demo's row is seed 1; the simulator's truth leaf ids are the label mask.
+    truth = render_trigger(Scene.generate(1, TrolleyParams()), 1, depthcam=False, rigs=[1]).truth.rigs["rig1"]
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    assert cv2.imwrite(str(labels / "rig1_t0001.png"), truth.colour_leaf_id.astype(np.uint16))
+    tuned = tmp_path / "tuned.json"
+    r = cli("process", "tune", str(session), "--labels", str(labels), "-o", str(tuned), "--only", "alpha_v",
+            "--iterations", "1", timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["images"] == 1 and s["score_tuned"] >= s["score_start"] > 0
+    doc = json.loads(tuned.read_text())
+    assert doc["alpha_v"] in (1.0, 2.0, 4.0, 8.0) and doc["T_d"] == 20.0
+    res = tmp_path / "res.h5"
+    r = cli("process", str(session), "-o", str(res), "--rig", "rig1", "--triggers", "1", "--params", str(tuned),
+            timeout=120)
+    assert r.returncode == 0, r.stderr
+    stored = json.loads(read_results(res)["attrs"]["params"])
+    assert stored["alpha_v"] == doc["alpha_v"] and stored["T_k"] == 6
+    # Bad labelled sets: one line, exit 2.
+    (labels / "rig9_t0001.png").write_bytes((labels / "rig1_t0001.png").read_bytes())
+    assert "rig9" in _one_line_error(cli("process", "tune", str(session), "--labels", str(labels), "-o",
+                                         str(tuned)))
+    assert "cannot tune" in _one_line_error(cli("process", "tune", str(session), "--labels", str(labels),
+                                                "-o", str(tuned), "--only", "gamma"))

@@ -28,28 +28,32 @@ def _cost_volume(a, b, amin, amax, bmin, bmax, lo, hi, d0, n, t_d, bt):
     C = np.empty((H, W, n), np.int16)
     td = np.int16(round(t_d * COST_SCALE))
     for y in nb.prange(H):
-        row = np.empty((n, W), np.int16)
+        row = np.empty((n, W), np.float32)
+        scale = np.float32(COST_SCALE / 3.0)
         for li in range(n):
             d = d0 + li
-            for x in range(W):
+            x0, x1 = max(d, 0), min(W, W + d)  # partner pixel x - d inside the image
+            for x in range(0, x0):
+                row[li, x] = td
+            for x in range(x1, W):
+                row[li, x] = td
+            for x in range(x0, x1):  # branch-free: vectorises
                 xr = x - d
-                c = td
-                if xr >= 0 and xr < W and d >= lo[y, x] and d <= hi[y, x]:
-                    s = np.float32(0.0)
-                    for ch in range(3):
-                        if bt:
-                            # sampling-insensitive |I - I'| (Birchfield-Tomasi): distance to the
-                            # partner's half-pixel interval, the smaller of both ways round
-                            u = max(np.float32(0.0), a[ch, y, x] - bmax[ch, y, xr], bmin[ch, y, xr] - a[ch, y, x])
-                            v = max(np.float32(0.0), b[ch, y, xr] - amax[ch, y, x], amin[ch, y, x] - b[ch, y, xr])
-                            s += min(u, v)
-                        else:
-                            s += abs(a[ch, y, x] - b[ch, y, xr])
-                    c = np.int16(min(s * np.float32(COST_SCALE / 3.0) + np.float32(0.5), np.float32(td)))
-                row[li, x] = c
+                s = np.float32(0.0)
+                for ch in range(3):
+                    if bt:
+                        # sampling-insensitive |I - I'| (Birchfield-Tomasi): distance to the
+                        # partner's half-pixel interval, the smaller of both ways round
+                        u = max(np.float32(0.0), a[ch, y, x] - bmax[ch, y, xr], bmin[ch, y, xr] - a[ch, y, x])
+                        v = max(np.float32(0.0), b[ch, y, xr] - amax[ch, y, x], amin[ch, y, x] - b[ch, y, xr])
+                        s += min(u, v)
+                    else:
+                        s += abs(a[ch, y, x] - b[ch, y, xr])
+                row[li, x] = min(s * scale + np.float32(0.5), np.float32(td))
         for x in range(W):
+            l0, l1 = lo[y, x] - d0, hi[y, x] - d0
             for li in range(n):
-                C[y, x, li] = row[li, x]
+                C[y, x, li] = np.int16(row[li, x]) if l0 <= li <= l1 else td
     return C
 
 

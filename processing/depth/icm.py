@@ -4,7 +4,8 @@ SGM minimises eq. 9 along each path separately; where the data term is nearly fl
 black, flash-lit background, dark leaves) its per-pixel argmin follows noise and the full
 4-neighbour energy stays far from its minimum. ICM then gives every pixel the label that
 minimises its own term of eq. 9 with its 4 neighbours' labels held,
-``C_p(l) + sum_q u_pq min(|l - l_q|, T_k)``, on a checkerboard (half the pixels at a time,
+``C_p(l) + sum_q u_pq min(|l - l_q|, T_k)``, over the candidate labels its own and its
+neighbours' labels +-1, on a checkerboard (half the pixels at a time,
 so no two neighbours move at once): each sweep can only lower E. Cheap (one pass over
 the labels per pixel) and exact to the energy, a local optimiser: the result is compared
 with alpha-expansion's in bench/stereo.py.
@@ -40,11 +41,24 @@ def _sweep(C, lab, lo, hi, wh, wv, t_k, colour):
             cur = lab[y, x]
             best = _local(C, lab, wh, wv, t_k, y, x, cur)
             bl = cur
-            for li in range(lo[y, x], hi[y, x] + 1):
-                e = _local(C, lab, wh, wv, t_k, y, x, li)
-                if e < best:
-                    best = e
-                    bl = li
+            # Candidates: the current label and the 4 neighbours' labels, each +-1 (the labels
+            # the smoothness term can favour; the data term's own pick is SGM's start).
+            for k in range(5):
+                if k == 0:
+                    base = cur
+                elif k == 1:
+                    base = lab[y, x - 1] if x > 0 else cur
+                elif k == 2:
+                    base = lab[y, x + 1] if x + 1 < W else cur
+                elif k == 3:
+                    base = lab[y - 1, x] if y > 0 else cur
+                else:
+                    base = lab[y + 1, x] if y + 1 < H else cur
+                for li in range(max(base - 1, lo[y, x]), min(base + 1, hi[y, x]) + 1):
+                    e = _local(C, lab, wh, wv, t_k, y, x, li)
+                    if e < best:
+                        best = e
+                        bl = li
             if bl != cur:
                 lab[y, x] = bl
                 changed[y] += 1

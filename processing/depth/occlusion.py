@@ -9,6 +9,7 @@ never filled, so a leaf border next to an occlusion does not take the foreground
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
 
 def inconsistent(d_left: np.ndarray, d_right: np.ndarray, tol: float) -> np.ndarray:
@@ -23,3 +24,15 @@ def inconsistent(d_left: np.ndarray, d_right: np.ndarray, tol: float) -> np.ndar
     back[inside] = d_right[yy[inside], xr[inside]]
     ok = inside & (np.abs(d_left - back) <= tol)
     return have & ~ok
+
+
+def nearest_fill(d: np.ndarray) -> np.ndarray:
+    """``d`` with each NaN replaced by its nearest valid pixel's value (for edge filters only:
+    the depth itself stays marked). All NaN -> zeros."""
+    bad = ~np.isfinite(d)
+    if not bad.any():
+        return d.astype(np.float32)
+    if bad.all():
+        return np.zeros(d.shape, np.float32)
+    idx = ndimage.distance_transform_edt(bad, return_distances=False, return_indices=True)
+    return d[tuple(idx)].astype(np.float32)

@@ -22,24 +22,16 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from processing.depth.occlusion import nearest_fill
+
 SIGMA = 1.0  # Canny Gaussian (section 4.3)
 G_SIZE, G_SIGMA = 15, 5.0  # g of eq. 17
 MIN_LEAF_PX = 200  # labelled leaves smaller than this are not scored
 
 
-def _fill_nan(d: np.ndarray) -> np.ndarray:
-    bad = ~np.isfinite(d)
-    if not bad.any():
-        return d.astype(np.float32)
-    if bad.all():
-        return np.zeros(d.shape, np.float32)
-    idx = ndimage.distance_transform_edt(bad, return_distances=False, return_indices=True)
-    return d[tuple(idx)].astype(np.float32)
-
-
 def canny_magnitude(d: np.ndarray, sigma: float = SIGMA) -> np.ndarray:
     """Gradient magnitude of ``d`` (px per px) kept only at its non-maximum-suppressed ridges."""
-    a = _fill_nan(d)
+    a = nearest_fill(d)
     gx = ndimage.gaussian_filter(a, sigma, order=(0, 1), mode="nearest")
     gy = ndimage.gaussian_filter(a, sigma, order=(1, 0), mode="nearest")
     mag = np.hypot(gx, gy)

@@ -71,9 +71,12 @@ def smooth_depth(z: np.ndarray, mask: np.ndarray, sigma: float = SMOOTH_SIGMA,
     # Too few neighbours for a plane (thin slivers): fall back to the weighted mean.
     mean = Sz[inside] / np.maximum(S[inside], 1e-12)
     vals[~good] = mean[~good]
+    # Pixels without a depth of their own: the local weighted mean, never an extrapolated plane.
+    hole = ~known[inside]
+    vals[hole] = mean[hole]
     # No fit pixel within reach at all: keep the pixel's own depth.
     lonely = S[inside] < 1e-6
-    vals[lonely] = np.asarray(z, np.float64)[inside][lonely]
+    vals[lonely] = np.asarray(z, np.float64)[inside][lonely]  # NaN for a hole with nothing near
     out[inside] = vals
     return out.astype(np.float32)
 

@@ -1,8 +1,8 @@
 """Leaf segmentation from a colour image and its disparity (seed 000 section 5).
 
 1. Plant mask: excess green ``2g - r - b > EXG_T`` on chromaticities (r = R/(R+G+B) ...),
-   brightness > ``MIN_GREY`` (the flash-lit plants against the dark background) and a
-   stereo disparity.
+   brightness > ``MIN_GREY`` (the flash-lit plants against the dark background); pixels
+   the left-right check left without a disparity still count (colour decides).
 2. Combined edges (eq. 19): ``M = gamma M(I) + (1 - gamma) M(d)``, gamma = 0.4, with
    M(I) the Sobel magnitude summed over CIELAB channels and M(d) that of the (3x3-median)
    disparity, each scaled to [0, 1] by ``EDGE_I`` / ``EDGE_D`` and clipped (the paper's
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from processing.depth.occlusion import nearest_fill
 from processing.params import Params
 
 # Defaults live in processing.params (one place); module names kept for readers of this file.
@@ -64,15 +65,16 @@ def combined_edges(rgb: np.ndarray, disp: np.ndarray, gamma: float = GAMMA, edge
     """Eq. 19 with both magnitudes scaled to [0, 1]."""
     lab = cv2.cvtColor(cv2.GaussianBlur(rgb, (5, 5), 1.0), cv2.COLOR_RGB2LAB).astype(np.float32)
     mi = sum(_sobel_mag(lab[..., c]) for c in range(3))
-    d = np.where(np.isfinite(disp), disp, 0).astype(np.float32)
-    d = cv2.medianBlur(d, 3)
+    # Marked pixels (no disparity) take their nearest neighbour's: a hole is not a depth edge.
+    d = cv2.medianBlur(nearest_fill(disp), 3)
     md = _sobel_mag(d)
     return gamma * np.minimum(mi / edge_i, 1) + (1 - gamma) * np.minimum(md / edge_d, 1)
 
 
 def plant_mask(rgb: np.ndarray, disp: np.ndarray, exg_t: float = EXG_T, min_grey: float = MIN_GREY) -> np.ndarray:
     grey = rgb.astype(np.float32).mean(axis=2)
-    return (excess_green(rgb) > exg_t) & (grey > min_grey) & np.isfinite(disp)
+    # Disparity is not required: pixels the left-right check marked are plant pixels by colour.
+    return (excess_green(rgb) > exg_t) & (grey > min_grey)
 
 
 def segment(rgb: np.ndarray, disp: np.ndarray, *, gamma: float = GAMMA, t_c: float = T_C,
@@ -96,8 +98,10 @@ def segment(rgb: np.ndarray, disp: np.ndarray, *, gamma: float = GAMMA, t_c: flo
     med = {}
     for i in keep:
         m = lab == i
-        med[i] = float(np.median(disp[m]))
-    order = sorted(keep, key=lambda i: -med[i])
+        v = disp[m]
+        v = v[np.isfinite(v)]
+        med[i] = float(np.median(v)) if v.size else float("nan")
+    order = sorted(keep, key=lambda i: -med[i] if np.isfinite(med[i]) else np.inf)
     for new, i in enumerate(order, 1):
         seeds[lab == i] = new
     # Grow: every plant pixel not in an interior joins the nearest interior within grow_px.

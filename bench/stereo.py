@@ -1,0 +1,187 @@
+"""Stereo benchmark: every matcher with and without the ToF range, on Middlebury and the simulator.
+
+    .venv/bin/python bench/stereo.py [--preset NAME] [--seed 1] [--no-expansion] [--repeats 3]
+
+1. Middlebury (../shared/benchdata/stereo, SOURCE.md there): bad > 1 px over GT-known pixels
+   of each method with the synthetic low-resolution ToF range (bench/middlebury.py) and
+   without it (the paper's GC: the full range 0..StereoSGBM's numDisparities-1), against
+   cv2.StereoSGBM. 'raw' = the matcher's disparity before the occlusion marking; 'marked' =
+   the output of processing.stereo.match (left-right check failures NaN, counted bad).
+2. Energy of eq. 9 reached by SGM, SGM + ICM (the default) and alpha-expansion (the paper's
+   optimiser, rigd[gc], from winner-take-all) on the Middlebury pairs with the ToF range.
+3. Simulated row (rigd.sim; --preset passed to the simulator if it has presets): on the leaf
+   pixels of the whole colour image, median |disparity error| and bad > 1 px, the share of
+   pixels with a ToF range, and the sum of S (eqs. 16-18) against the truth leaf ids.
+4. Seconds per 1280 x 480 pair for every method (median of --repeats; paper: 61 s).
+Last line: ``s_per_pair=<default method, with ToF> bad1_mean=<Middlebury mean, default, ToF, raw>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from middlebury import bad1, full_range, pairs, synthetic_tof_range  # noqa: E402
+
+from calibration.models import ColourModel  # noqa: E402
+from processing.depth.energy import cost_volume, edge_weights, energy  # noqa: E402
+from processing.depth.pipeline import depth_image  # noqa: E402
+from processing.depth.quality import total_score  # noqa: E402
+from processing.params import Params  # noqa: E402
+from processing.stereo import _labels, match_detail, resolve_range  # noqa: E402
+
+METHODS = ("sgm", "guided")
+
+
+def have_expansion() -> bool:
+    try:
+        import maxflow  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def sgbm(L, R, nd):
+    m = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=5, P1=8 * 3 * 25, P2=32 * 3 * 25,
+                              uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+                              mode=cv2.STEREO_SGBM_MODE_SGBM)
+    d = m.compute(L, R).astype(np.float32) / 16.0
+    d[d < 0] = np.nan
+    return d
+
+
+def middlebury_table(expansion: bool) -> float:
+    print("== Middlebury: bad > 1 px (% of GT-known pixels; no estimate = bad), raw / marked")
+    hdr = "  pair      " + "".join(f"{m + ('+ToF' if t else ' GC'):>20s}" for m in METHODS for t in (True, False))
+    print(hdr + "   StereoSGBM  ToF midpoint")
+    default_tof = []
+    energies = []
+    for name, L, R, gt, known in pairs():
+        lo, hi = synthetic_tof_range(gt, known)
+        f0, f1 = full_range(gt)
+        cells = []
+        for m in METHODS:
+            for tof in (True, False):
+                r = match_detail(L, R, lo if tof else None, hi if tof else None, m,
+                                 dict(d_full_min=f0, d_full_max=f1))
+                cells.append(f"{bad1(r.raw, gt, known):9.1f} /{bad1(r.disparity, gt, known):5.1f}  ")
+                if m == Params().method and tof:
+                    default_tof.append(bad1(r.raw, gt, known))
+        print(f"  {name:9s}" + "".join(f"{c:>20s}" for c in cells)
+              + f"{bad1(sgbm(L, R, f1 + 1), gt, known):11.1f}  {bad1((lo + hi) / 2, gt, known):9.1f}")
+        energies.append((name, L, R, lo, hi, f0, f1))
+    mean = float(np.mean(default_tof))
+    print(f"  mean bad>1 of the default ({Params().method}) with the ToF range, raw: {mean:.1f} %")
+    print("== Energy of eq. 9 with the ToF range (lower is better; alpha-expansion from winner-take-all)")
+    for name, L, R, lo_f, hi_f, f0, f1 in energies:
+        p = Params(d_full_min=f0, d_full_max=f1)
+        lo, hi, _, _ = resolve_range(L.shape[:2], lo_f, hi_f, p)
+        d0, n = int(lo.min()), int(hi.max() - lo.min() + 1)
+        C = cost_volume(L, R, lo, hi, d0, n, p.T_d, p.bt)
+        w = edge_weights(L, p.T_e, p.alpha_v, p.n_v)
+        row = [f"WTA {energy(C, np.argmin(C, 2), w, p.T_k):11.0f}"]
+        for label, extra in (("SGM", dict(icm_iters=0)), ("SGM+ICM", {})):
+            r = match_detail(L, R, lo_f, hi_f, "sgm", p.model_copy(update=extra))
+            row.append(f"{label} {energy(C, _labels(r.raw, d0, n), w, p.T_k):11.0f}")
+        if expansion:
+            from processing.depth.expansion import expand
+
+            t0 = time.perf_counter()
+            lab, hist = expand(C, w, p.T_k, cycles=2)
+            row.append(f"alpha-exp {hist[-1]:11.0f} ({time.perf_counter() - t0:.0f} s)")
+        print(f"  {name:9s} " + "   ".join(row))
+    return mean
+
+
+def _preset_scene(preset: str | None, seed: int, n_plants: int):
+    """A Scene of the installed simulator; ``preset`` passed through where it is supported."""
+    from rigd.sim.params import TrolleyParams
+    from rigd.sim.scene import Scene
+
+    tp = TrolleyParams()
+    if "preset" in inspect.signature(Scene.generate).parameters:
+        return Scene.generate(seed, tp, n_plants=n_plants, preset=preset or "greenhouse"), tp, preset or "greenhouse"
+    if preset not in (None, "clean"):
+        raise SystemExit(f"--preset {preset}: the installed simulator has no presets (it renders the clean row)")
+    return Scene.generate(seed, tp, n_plants=n_plants), tp, "clean"
+
+
+def simulated(preset: str | None, seed: int, repeats: int, expansion: bool) -> float:
+    from rigd.sim.render import render_trigger
+
+    scene, tp, used = _preset_scene(preset, seed, 4)
+    print(f"== Simulated row (preset {used}, seed {seed}): leaf pixels of the whole colour image")
+    rows = {}
+    pairs_ = []
+    for rig, i in ((1, 3), (2, 3), (2, 5), (3, 4)):
+        a = render_trigger(scene, i, depthcam=False, rigs=[rig])
+        b = render_trigger(scene, i + 1, depthcam=False, rigs=[rig])
+        n = tp.rigs[rig].name
+        cp = tp.rigs[rig].camera
+        pairs_.append((a.rigs[n], b.rigs[n], a.truth.rigs[n], ColourModel(cp.f), cp.tof_model(), cp.f))
+    for m in METHODS:
+        for tof in (True, False):
+            errs, scores, shares, secs = [], [], [], []
+            for f0, f1, t, cm, tm, f in pairs_:
+                dep = depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, tp.baseline_cm,
+                                  Params(method=m, use_tof=tof))
+                leaf = t.colour_leaf_id > 0
+                d_true = tp.baseline_cm * f / t.colour_depth[leaf]
+                errs.append(np.abs(dep.disparity[leaf] - d_true))
+                scores.append(total_score(dep.disparity, t.colour_leaf_id))
+                shares.append(dep.tof_share)
+                secs.append(dep.seconds)
+            e = np.concatenate(errs)
+            rows[(m, tof)] = sum(scores)
+            print(f"  {m + ('+ToF' if tof else ' GC'):11s} median |err| {np.nanmedian(e):5.2f} px   "
+                  f"bad>1 {100 * np.mean(~(e <= 1)):5.1f} % (marked pixels count bad)   "
+                  f"marked {100 * np.mean(np.isnan(e)):4.1f} %   sum S {sum(scores):6.2f}   "
+                  f"ToF range on {100 * np.mean(shares):4.1f} % of pixels")
+    for m in METHODS:
+        gain = rows[(m, True)] / rows[(m, False)] - 1 if rows[(m, False)] > 0 else float("inf")
+        print(f"  {m}: sum S with ToF vs GC: {100 * gain:+.0f} % (paper, Table 3: +24 % .. +112 %)")
+    print(f"== Seconds per 1280 x 480 pair (median of {repeats}; paper: 61 s)")
+    f0, f1, t, cm, tm, f = pairs_[0]
+    default_s = None
+    for m in METHODS + (("expansion",) if expansion else ()):
+        for tof in (True, False):
+            if m == "expansion" and not tof:
+                continue
+            ts = []
+            for _ in range(repeats if m != "expansion" else 1):
+                t0 = time.perf_counter()
+                depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, tp.baseline_cm,
+                            Params(method=m, use_tof=tof))
+                ts.append(time.perf_counter() - t0)
+            s = float(np.median(ts))
+            if m == Params().method and tof:
+                default_s = s
+            print(f"  {m + ('+ToF' if tof else ' GC'):11s} {s:6.2f} s")
+    return default_s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default=None, help="simulator preset (default greenhouse where available)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-expansion", action="store_true", help="skip the alpha-expansion reference")
+    a = ap.parse_args()
+    expansion = have_expansion() and not a.no_expansion
+    if not expansion:
+        print("(alpha-expansion reference skipped: install the rigd[gc] extra, PyMaxflow, GPL)")
+    match_detail(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8), 0, 2)  # JIT warm-up
+    bad = middlebury_table(expansion)
+    s = simulated(a.preset, a.seed, a.repeats, expansion)
+    print(f"s_per_pair={s:.2f} bad1_mean={bad:.1f}")
+
+
+if __name__ == "__main__":
+    main()
