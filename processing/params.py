@@ -55,7 +55,7 @@ class Params(BaseModel):
     alpha_v: float = _p(4.0, "alpha_v", "energy / px", "12", "smoothness weight across an intensity edge", ge=0)
     n_v: float = _p(4.0, "n_v", "", "12", "smoothness factor on surfaces (weight n_v alpha_v)", ge=0)
     sgm_paths: Literal[4, 8] = _p(4, "", "", "9", "semi-global aggregation paths (4: rows and columns, 8: + diagonals)")
-    icm_iters: int = _p(4, "", "", "9", "ICM sweeps on eq. 9 after SGM (each lowers the energy; 0 = plain SGM)",
+    icm_iters: int = _p(1, "", "", "9", "ICM sweeps on eq. 9 after SGM (each lowers the energy; 0 = plain SGM)",
                         ge=0, le=100)
     lr_tol: float = _p(1.0, "", "px", "4.1", "left-right consistency tolerance; 0 = no check "
                        "(inconsistent pixels become NaN)", ge=0)

@@ -129,7 +129,7 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
                        edge_weights(L, p.T_e, p.alpha_v, p.n_v), p.T_k)
     else:
         C = cost_volume(L, R, lo, hi, d0, n, p.T_d, p.bt)
-        w = edge_weights(L, p.T_e, p.alpha_v, p.n_v)
+        w = edge_weights(L, p.T_e, p.alpha_v, p.n_v, diagonals=p.sgm_paths == 8)
         if method == "sgm":
             from processing.depth.sgm import aggregate, winners
 

@@ -28,32 +28,27 @@ def _cost_volume(a, b, amin, amax, bmin, bmax, lo, hi, d0, n, t_d, bt):
     C = np.empty((H, W, n), np.int16)
     td = np.int16(round(t_d * COST_SCALE))
     for y in nb.prange(H):
-        row = np.empty((n, W), np.float32)
         scale = np.float32(COST_SCALE / 3.0)
-        for li in range(n):
-            d = d0 + li
-            x0, x1 = max(d, 0), min(W, W + d)  # partner pixel x - d inside the image
-            for x in range(0, x0):
-                row[li, x] = td
-            for x in range(x1, W):
-                row[li, x] = td
-            for x in range(x0, x1):  # branch-free: vectorises
-                xr = x - d
+        for x in range(W):
+            # labels inside the pixel's range whose partner x - d lies in the image
+            l0 = max(lo[y, x] - d0, x - d0 - (W - 1), 0)
+            l1 = min(hi[y, x] - d0, x - d0, n - 1)
+            out = C[y, x]
+            for li in range(n):
+                out[li] = td
+            for li in range(l0, l1 + 1):  # branch-free: vectorises over the labels
+                xr = x - d0 - li
                 s = np.float32(0.0)
                 for ch in range(3):
                     if bt:
                         # sampling-insensitive |I - I'| (Birchfield-Tomasi): distance to the
                         # partner's half-pixel interval, the smaller of both ways round
-                        u = max(np.float32(0.0), a[ch, y, x] - bmax[ch, y, xr], bmin[ch, y, xr] - a[ch, y, x])
-                        v = max(np.float32(0.0), b[ch, y, xr] - amax[ch, y, x], amin[ch, y, x] - b[ch, y, xr])
+                        u = max(np.float32(0.0), max(a[ch, y, x] - bmax[ch, y, xr], bmin[ch, y, xr] - a[ch, y, x]))
+                        v = max(np.float32(0.0), max(b[ch, y, xr] - amax[ch, y, x], amin[ch, y, x] - b[ch, y, xr]))
                         s += min(u, v)
                     else:
                         s += abs(a[ch, y, x] - b[ch, y, xr])
-                row[li, x] = min(s * scale + np.float32(0.5), np.float32(td))
-        for x in range(W):
-            l0, l1 = lo[y, x] - d0, hi[y, x] - d0
-            for li in range(n):
-                C[y, x, li] = np.int16(row[li, x]) if l0 <= li <= l1 else td
+                out[li] = np.int16(min(s * scale + np.float32(0.5), np.float32(td)))
     return C
 
 
@@ -82,7 +77,8 @@ def _weight(diff_sum: np.ndarray, t_e: float, alpha_v: float, n_v: float) -> np.
     return np.rint(w).astype(np.int32)
 
 
-def edge_weights(img: np.ndarray, t_e: float, alpha_v: float, n_v: float) -> dict[str, np.ndarray]:
+def edge_weights(img: np.ndarray, t_e: float, alpha_v: float, n_v: float,
+                 diagonals: bool = True) -> dict[str, np.ndarray]:
     """Eq. 12 weights of the edge from each pixel to its predecessor in each direction.
 
     ``h[y, x]``: (y, x-1)-(y, x); ``v[y, x]``: (y-1, x)-(y, x); ``d1[y, x]``: (y-1, x-1)-(y, x);
@@ -95,8 +91,9 @@ def edge_weights(img: np.ndarray, t_e: float, alpha_v: float, n_v: float) -> dic
     out = {k: np.zeros((H, W), np.int32) for k in ("h", "v", "d1", "d2")}
     out["h"][:, 1:] = _weight(np.abs(a[:, 1:] - a[:, :-1]).sum(2), t_e, alpha_v, n_v)
     out["v"][1:, :] = _weight(np.abs(a[1:] - a[:-1]).sum(2), t_e, alpha_v, n_v)
-    out["d1"][1:, 1:] = _weight(np.abs(a[1:, 1:] - a[:-1, :-1]).sum(2), t_e, alpha_v, n_v)
-    out["d2"][1:, :-1] = _weight(np.abs(a[1:, :-1] - a[:-1, 1:]).sum(2), t_e, alpha_v, n_v)
+    if diagonals:
+        out["d1"][1:, 1:] = _weight(np.abs(a[1:, 1:] - a[:-1, :-1]).sum(2), t_e, alpha_v, n_v)
+        out["d2"][1:, :-1] = _weight(np.abs(a[1:, :-1] - a[:-1, 1:]).sum(2), t_e, alpha_v, n_v)
     return out
 
 

@@ -75,6 +75,33 @@ def _rows(C, wh, t_k, S):
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
+def _cols(C, wv, t_k, S):
+    """Vertical paths, one thread per column (no barrier per row, unlike the diagonal sweep)."""
+    H, W, n = C.shape
+    for x in nb.prange(W):
+        a = np.empty(n, np.int32)
+        b = np.empty(n, np.int32)
+        f = np.empty(n, np.int32)
+        g = np.empty(n, np.int32)
+        for d in range(n):  # top to bottom
+            a[d] = C[0, x, d]
+            S[0, x, d] += a[d]
+        for y in range(1, H):
+            _step(a, C[y, x], wv[y, x], t_k, b, f, g)
+            for d in range(n):
+                S[y, x, d] += b[d]
+                a[d] = b[d]
+        for d in range(n):  # bottom to top (edge (y, x)-(y+1, x) has weight wv[y+1, x])
+            a[d] = C[H - 1, x, d]
+            S[H - 1, x, d] += a[d]
+        for y in range(H - 2, -1, -1):
+            _step(a, C[y, x], wv[y + 1, x], t_k, b, f, g)
+            for d in range(n):
+                S[y, x, d] += b[d]
+                a[d] = b[d]
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
 def _row(C, S, prev, cur, y, wv, wd1, wd2, t_k, m, down, fbuf, gbuf):
     """One row of the downward (or upward) sweep: vertical path and, if m == 3, the diagonals.
 
@@ -132,7 +159,10 @@ def aggregate(C: np.ndarray, w: dict[str, np.ndarray], t_k: int, paths: int = 8)
     """S = sum over paths of L_r (H, W, n int32, in C's units)."""
     S = np.zeros(C.shape, np.int32)
     _rows(C, w["h"], int(t_k), S)
-    _columns(C, w["v"], w["d1"], w["d2"], int(t_k), paths == 8, S)
+    if paths == 8:
+        _columns(C, w["v"], w["d1"], w["d2"], int(t_k), True, S)
+    else:
+        _cols(C, w["v"], int(t_k), S)
     return S
 
 
