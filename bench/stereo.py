@@ -76,11 +76,12 @@ def middlebury_table(expansion: bool) -> float:
                     default_tof.append(bad1(r.raw, gt, known))
         print(f"  {name:9s}" + "".join(f"{c:>20s}" for c in cells)
               + f"{bad1(sgbm(L, R, f1 + 1), gt, known):11.1f}  {bad1((lo + hi) / 2, gt, known):9.1f}")
-        energies.append((name, L, R, lo, hi, f0, f1))
+        energies.append((name, L, R, lo, hi, f0, f1, gt, known))
     mean = float(np.mean(default_tof))
     print(f"  mean bad>1 of the default ({Params().method}) with the ToF range, raw: {mean:.1f} %")
-    print("== Energy of eq. 9 with the ToF range (lower is better; alpha-expansion from winner-take-all)")
-    for name, L, R, lo_f, hi_f, f0, f1 in energies:
+    print("== Energy of eq. 9 with the ToF range (lower is better; alpha-expansion from winner-take-all);"
+          " bad>1 of the integer labels")
+    for name, L, R, lo_f, hi_f, f0, f1, gt, known in energies:
         p = Params(d_full_min=f0, d_full_max=f1)
         lo, hi, _, _ = resolve_range(L.shape[:2], lo_f, hi_f, p)
         d0, n = int(lo.min()), int(hi.max() - lo.min() + 1)
@@ -89,13 +90,15 @@ def middlebury_table(expansion: bool) -> float:
         row = [f"WTA {energy(C, np.argmin(C, 2), w, p.T_k):11.0f}"]
         for label, extra in (("SGM", dict(icm_iters=0)), ("SGM+ICM", {})):
             r = match_detail(L, R, lo_f, hi_f, "sgm", p.model_copy(update=extra))
-            row.append(f"{label} {energy(C, _labels(r.raw, d0, n), w, p.T_k):11.0f}")
+            row.append(f"{label} {energy(C, _labels(r.raw, d0, n), w, p.T_k):11.0f} "
+                       f"(bad>1 {bad1(np.rint(r.raw), gt, known):4.1f} %)")
         if expansion:
             from processing.depth.expansion import expand
 
             t0 = time.perf_counter()
             lab, hist = expand(C, w, p.T_k, cycles=2)
-            row.append(f"alpha-exp {hist[-1]:11.0f} ({time.perf_counter() - t0:.0f} s)")
+            row.append(f"alpha-exp {hist[-1]:11.0f} (bad>1 {bad1(lab + d0, gt, known):4.1f} %, "
+                       f"{time.perf_counter() - t0:.0f} s)")
         print(f"  {name:9s} " + "   ".join(row))
     return mean
 

@@ -46,59 +46,44 @@ def _step(prev, c, u, t_k, out, f, g):
         out[d] = c[d] + min(src[d], cap) - mp
 
 
+@nb.njit(inline="always", fastmath=True)
+def _line(C, w, t_k, S, y, x, dy, dx, steps, wy, wx, a, b, f, g):
+    """One path: ``steps`` pixels from (y, x) in direction (dy, dx); the edge into pixel p
+    has weight ``w[p + (wy, wx)]`` (eq. 12's weights are stored at the edge's far end)."""
+    for d in range(C.shape[2]):
+        a[d] = C[y, x, d]
+        S[y, x, d] += a[d]
+    for _ in range(1, steps):
+        y += dy
+        x += dx
+        _step(a, C[y, x], w[y + wy, x + wx], t_k, b, f, g)
+        for d in range(C.shape[2]):
+            S[y, x, d] += b[d]
+            a[d] = b[d]
+
+
 @nb.njit(parallel=True, fastmath=True, cache=True)
 def _rows(C, wh, t_k, S):
+    """Horizontal paths, one thread per row: left to right, then right to left."""
     H, W, n = C.shape
-    for y in nb.prange(H):
-        a = np.empty(n, np.int32)
-        b = np.empty(n, np.int32)
-        f = np.empty(n, np.int32)
-        g = np.empty(n, np.int32)
-        # left to right
-        for d in range(n):
-            a[d] = C[y, 0, d]
-            S[y, 0, d] += a[d]
-        for x in range(1, W):
-            _step(a, C[y, x], wh[y, x], t_k, b, f, g)
-            for d in range(n):
-                S[y, x, d] += b[d]
-                a[d] = b[d]
-        # right to left (edge (y, x)-(y, x+1) has weight wh[y, x+1])
-        for d in range(n):
-            a[d] = C[y, W - 1, d]
-            S[y, W - 1, d] += a[d]
-        for x in range(W - 2, -1, -1):
-            _step(a, C[y, x], wh[y, x + 1], t_k, b, f, g)
-            for d in range(n):
-                S[y, x, d] += b[d]
-                a[d] = b[d]
+    for yy in nb.prange(H):
+        y = np.int64(yy)
+        a, b = np.empty(n, np.int32), np.empty(n, np.int32)
+        f, g = np.empty(n, np.int32), np.empty(n, np.int32)
+        _line(C, wh, t_k, S, y, 0, 0, 1, W, 0, 0, a, b, f, g)
+        _line(C, wh, t_k, S, y, W - 1, 0, -1, W, 0, 1, a, b, f, g)  # edge (x, x+1): wh[y, x+1]
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
 def _cols(C, wv, t_k, S):
     """Vertical paths, one thread per column (no barrier per row, unlike the diagonal sweep)."""
     H, W, n = C.shape
-    for x in nb.prange(W):
-        a = np.empty(n, np.int32)
-        b = np.empty(n, np.int32)
-        f = np.empty(n, np.int32)
-        g = np.empty(n, np.int32)
-        for d in range(n):  # top to bottom
-            a[d] = C[0, x, d]
-            S[0, x, d] += a[d]
-        for y in range(1, H):
-            _step(a, C[y, x], wv[y, x], t_k, b, f, g)
-            for d in range(n):
-                S[y, x, d] += b[d]
-                a[d] = b[d]
-        for d in range(n):  # bottom to top (edge (y, x)-(y+1, x) has weight wv[y+1, x])
-            a[d] = C[H - 1, x, d]
-            S[H - 1, x, d] += a[d]
-        for y in range(H - 2, -1, -1):
-            _step(a, C[y, x], wv[y + 1, x], t_k, b, f, g)
-            for d in range(n):
-                S[y, x, d] += b[d]
-                a[d] = b[d]
+    for xx in nb.prange(W):
+        x = np.int64(xx)
+        a, b = np.empty(n, np.int32), np.empty(n, np.int32)
+        f, g = np.empty(n, np.int32), np.empty(n, np.int32)
+        _line(C, wv, t_k, S, 0, x, 1, 0, H, 0, 0, a, b, f, g)
+        _line(C, wv, t_k, S, H - 1, x, -1, 0, H, 1, 0, a, b, f, g)  # edge (y, y+1): wv[y+1, x]
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
