@@ -116,7 +116,8 @@ def _preset_scene(preset: str | None, seed: int, n_plants: int):
     return Scene.generate(seed, tp, n_plants=n_plants), tp, "clean"
 
 
-def simulated(preset: str | None, seed: int, repeats: int, expansion: bool) -> float:
+def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
+              full_pair_expansion: bool = False) -> float:
     from rigd.sim.render import render_trigger
 
     scene, tp, used = _preset_scene(preset, seed, 4)
@@ -131,20 +132,22 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool) -> f
         pairs_.append((a.rigs[n], b.rigs[n], a.truth.rigs[n], ColourModel(cp.f), cp.tof_model(), cp.f))
     for m in METHODS:
         for tof in (True, False):
-            errs, scores, shares, secs = [], [], [], []
+            errs, raws, scores, shares, secs = [], [], [], [], []
             for f0, f1, t, cm, tm, f in pairs_:
                 dep = depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, tp.baseline_cm,
                                   Params(method=m, use_tof=tof))
                 leaf = t.colour_leaf_id > 0
                 d_true = tp.baseline_cm * f / t.colour_depth[leaf]
                 errs.append(np.abs(dep.disparity[leaf] - d_true))
+                raws.append(np.abs(dep.match.raw[leaf] - d_true))
                 scores.append(total_score(dep.disparity, t.colour_leaf_id))
                 shares.append(dep.tof_share)
                 secs.append(dep.seconds)
-            e = np.concatenate(errs)
+            e, er = np.concatenate(errs), np.concatenate(raws)
             rows[(m, tof)] = sum(scores)
             print(f"  {m + ('+ToF' if tof else ' GC'):11s} median |err| {np.nanmedian(e):5.2f} px   "
-                  f"bad>1 {100 * np.mean(~(e <= 1)):5.1f} % (marked pixels count bad)   "
+                  f"bad>1 {100 * np.mean(~(e <= 1)):5.1f} % (marked count bad; raw {np.median(er):4.2f} px, "
+                  f"{100 * np.mean(~(er <= 1)):4.1f} %)   "
                   f"marked {100 * np.mean(np.isnan(e)):4.1f} %   sum S {sum(scores):6.2f}   "
                   f"ToF range on {100 * np.mean(shares):4.1f} % of pixels")
     for m in METHODS:
@@ -153,7 +156,7 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool) -> f
     print(f"== Seconds per 1280 x 480 pair (median of {repeats}; paper: 61 s)")
     f0, f1, t, cm, tm, f = pairs_[0]
     default_s = None
-    for m in METHODS + (("expansion",) if expansion else ()):
+    for m in METHODS + (("expansion",) if expansion and full_pair_expansion else ()):
         for tof in (True, False):
             if m == "expansion" and not tof:
                 continue
@@ -176,13 +179,15 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-expansion", action="store_true", help="skip the alpha-expansion reference")
+    ap.add_argument("--expansion-full-pair", action="store_true",
+                    help="also time alpha-expansion on a 1280 x 480 pair (minutes)")
     a = ap.parse_args()
     expansion = have_expansion() and not a.no_expansion
     if not expansion:
         print("(alpha-expansion reference skipped: install the rigd[gc] extra, PyMaxflow, GPL)")
     match_detail(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8), 0, 2)  # JIT warm-up
     bad = middlebury_table(expansion)
-    s = simulated(a.preset, a.seed, a.repeats, expansion)
+    s = simulated(a.preset, a.seed, a.repeats, expansion, a.expansion_full_pair)
     print(f"s_per_pair={s:.2f} bad1_mean={bad:.1f}")
 
 

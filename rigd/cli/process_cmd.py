@@ -50,7 +50,7 @@ def process(
     params: Path = typer.Option(None, "--params", help="Parameters file (JSON, e.g. from `rigd process tune`)."),
     method: str = typer.Option(None, "--method", help="Stereo optimiser: sgm (default), guided, expansion."),
 ) -> None:
-    """Depth from stereo inside the ToF search range, leaf detection and 3-D leaf areas (seed 000 s. 4-6).
+    """Depth over the whole image (stereo, ToF search range where the ToF sees), leaves and 3-D areas (seed 000 s. 4-6).
 
     Each image of a rig is matched with the next one (the last with the previous), using
     the travel measured between them as the baseline. `rigd process tune --help`: tune the
