@@ -77,6 +77,7 @@ def test_bad_inputs_exit_2(cli, demo, tmp_path):
     assert not (tmp_path / "r.h5.tmp").exists()
 
 
+@pytest.mark.slow  # ~20 s: five depth runs of a 1280 x 480 pair (tuning), then one processing run
 def test_tune_on_truth_labels_then_process_with_the_params(cli, demo, tmp_path):
     import cv2
 

@@ -63,27 +63,23 @@ def _line(C, w, t_k, S, y, x, dy, dx, steps, wy, wx, a, b, f, g):
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
-def _rows(C, wh, t_k, S):
-    """Horizontal paths, one thread per row: left to right, then right to left."""
+def _straight(C, w, t_k, S, vertical):
+    """Rows (both ways; ``w`` = the horizontal weights) or columns (``w`` = the vertical
+    ones), one thread per line: no barrier per step, unlike the diagonal sweep."""
     H, W, n = C.shape
-    for yy in nb.prange(H):
-        y = np.int64(yy)
+    lines = H
+    if vertical:
+        lines = W
+    for ii in nb.prange(lines):
+        i = np.int64(ii)
         a, b = np.empty(n, np.int32), np.empty(n, np.int32)
         f, g = np.empty(n, np.int32), np.empty(n, np.int32)
-        _line(C, wh, t_k, S, y, 0, 0, 1, W, 0, 0, a, b, f, g)
-        _line(C, wh, t_k, S, y, W - 1, 0, -1, W, 0, 1, a, b, f, g)  # edge (x, x+1): wh[y, x+1]
-
-
-@nb.njit(parallel=True, fastmath=True, cache=True)
-def _cols(C, wv, t_k, S):
-    """Vertical paths, one thread per column (no barrier per row, unlike the diagonal sweep)."""
-    H, W, n = C.shape
-    for xx in nb.prange(W):
-        x = np.int64(xx)
-        a, b = np.empty(n, np.int32), np.empty(n, np.int32)
-        f, g = np.empty(n, np.int32), np.empty(n, np.int32)
-        _line(C, wv, t_k, S, 0, x, 1, 0, H, 0, 0, a, b, f, g)
-        _line(C, wv, t_k, S, H - 1, x, -1, 0, H, 1, 0, a, b, f, g)  # edge (y, y+1): wv[y+1, x]
+        if vertical:  # edge (y, y+1) has weight w[y+1, x]
+            _line(C, w, t_k, S, 0, i, 1, 0, H, 0, 0, a, b, f, g)
+            _line(C, w, t_k, S, H - 1, i, -1, 0, H, 1, 0, a, b, f, g)
+        else:  # edge (x, x+1) has weight w[y, x+1]
+            _line(C, w, t_k, S, i, 0, 0, 1, W, 0, 0, a, b, f, g)
+            _line(C, w, t_k, S, i, W - 1, 0, -1, W, 0, 1, a, b, f, g)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
@@ -143,11 +139,11 @@ def _columns(C, wv, wd1, wd2, t_k, diag, S):
 def aggregate(C: np.ndarray, w: dict[str, np.ndarray], t_k: int, paths: int = 8) -> np.ndarray:
     """S = sum over paths of L_r (H, W, n int32, in C's units)."""
     S = np.zeros(C.shape, np.int32)
-    _rows(C, w["h"], int(t_k), S)
+    _straight(C, w["h"], int(t_k), S, False)
     if paths == 8:
         _columns(C, w["v"], w["d1"], w["d2"], int(t_k), True, S)
     else:
-        _cols(C, w["v"], int(t_k), S)
+        _straight(C, w["v"], int(t_k), S, True)
     return S
 
 
