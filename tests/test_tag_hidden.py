@@ -30,12 +30,13 @@ def test_hide_u8_leaves_an_untagged_image_alone():
 
 
 def test_overlay_shows_no_tag(tmp_path):
-    from rigd.process.overlay import write_overlay
+    from processing.overlay import write_overlay
 
     rgb = np.full((480, 1280, 3), 40, np.uint8)
     rgb[8:, :, 1] = 60  # a dark scene, as under the flash
     tagging.encode_u8(rgb, 5, 1)
-    out = cv2.imread(str(write_overlay(tmp_path / "o.png", rgb, np.zeros((480, 1280), np.int32), [])))
+    out = cv2.imread(str(write_overlay(tmp_path / "o.png", rgb, np.zeros((480, 1280), np.int32), [],
+                                       shown=tagging.hide_u8)))
     rows, cols = tagging.tag_region(rgb)
     assert np.array_equal(out[rows, cols], np.broadcast_to(out[rows.stop, cols], out[rows, cols].shape))
     assert not (out[rows, cols] == 255).all(axis=-1).any()  # no white stripe

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
-
-from drivers import tagging
-
 
 def _colour(k: int) -> tuple[int, int, int]:
     hue = (k * 47) % 180
@@ -16,8 +14,12 @@ def _colour(k: int) -> tuple[int, int, int]:
     return int(bgr[0]), int(bgr[1]), int(bgr[2])
 
 
-def write_overlay(path: Path, rgb: np.ndarray, labels: np.ndarray, leaves: list[dict]) -> Path:
-    img = cv2.cvtColor(tagging.hide_u8(rgb), cv2.COLOR_RGB2BGR)  # a fake's trigger tag is for tests, not people
+def write_overlay(path: Path, rgb: np.ndarray, labels: np.ndarray, leaves: list[dict],
+                  shown: Callable[[np.ndarray], np.ndarray] | None = None) -> Path:
+    """``shown`` turns the stored frame into what people see (the CLI passes
+    ``drivers.tagging.hide_u8``, which paints a fake's trigger tag over: processing may not
+    import drivers)."""
+    img = cv2.cvtColor(shown(rgb) if shown else rgb, cv2.COLOR_RGB2BGR)
     # The plants are dark under the flash; brighten so people can see them.
     img = cv2.convertScaleAbs(img, alpha=3.0)
     for lf in leaves:
