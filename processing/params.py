@@ -78,6 +78,22 @@ class Params(BaseModel):
     smooth_sigma: float = _p(8.0, "", "px", "20", "width of the local linear depth smoothing", ge=0)
     outlier_cm: float = _p(1.0, "", "cm", "20", "depth this far from its 5x5 median is left out of the fit",
                            gt=0)
+    surface: Literal["loess", "local-linear", "raw"] = _p(
+        "loess", "", "", "20", "leaf surface: loess (linear LOESS, span by eq. 20), local-linear (fixed "
+        "Gaussian width smooth_sigma), raw (no smoothing, the 'rice terrace')")
+    loess_b: float = _p(0.2, "b", "cm", "20", "residual-histogram bin width of the span rule", gt=0)
+    loess_T_h: float = _p(0.1, "T_h", "", "20", "span rule: stop growing beta once "
+                          "min(h(0)-h(-b), h(0)-h(b))/h(0) < T_h", gt=0, le=1)
+    loess_span_min: float = _p(0.05, "beta", "share of px", "20", "smallest LOESS span tried (smaller "
+                               "spans follow stereo noise: +3.6 % area at 0.03 on a terraced test leaf)", ge=0, le=1)
+    # --- fuse: leaves across views, plants (section 7) ---
+    link_cm: float = _p(4.0, "", "cm", "", "two detections in trolley coordinates this close (centroids) "
+                        "can be one leaf", gt=0)
+    link_area_ratio: float = _p(2.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
+    facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
+                           "plane is at least this", ge=0, le=1)
+    label_z_cm: float = _p(77.0, "", "cm", "", "depth of the pot labels (plant positions from the "
+                           "trigger a label was first read at)", gt=0)
 
     def energy_key(self) -> tuple:
         return (self.T_d, self.T_e, self.T_k, self.alpha_v, self.n_v)

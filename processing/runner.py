@@ -73,9 +73,13 @@ def open_reader(session: Path):
 
 
 def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Params | None = None):
-    """One reference image -> (DepthImage, labels, leaves list of dicts, area_s)."""
+    """One reference image -> (DepthImage, labels, leaves list of dicts, area_s).
+
+    Pure per-image work (detection + surface + area): the rows carry everything the
+    cross-view step (:mod:`processing.fuse`) needs, in camera-local cm."""
     from processing.depth.pipeline import depth_image
-    from processing.measure.area import leaf_area_cm2
+    from processing.measure.area import leaf_surface
+    from processing.measure.pose import leaf_pose
     from processing.segment.leaves import segment
 
     p = params or Params()
@@ -86,10 +90,12 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     rows = []
     for lf in leaves:
         x0, y0, x1, y1 = lf.bbox
-        rows.append(dict(leaf=lf.label, area_cm2=leaf_area_cm2(z, lf.mask, cm, sigma=p.smooth_sigma,
-                                                               outlier_cm=p.outlier_cm),
-                         pixels=lf.pixels, mean_z_cm=float(np.nanmean(z[lf.mask])),
-                         median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1))
+        srf = leaf_surface(z, lf.mask, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
+                           b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True)
+        rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
+                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(z[lf.mask])),
+                         median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
+                         **leaf_pose(z, lf.mask, cm)))
     return dep, labels, rows, time.perf_counter() - t1
 
 
@@ -148,6 +154,15 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
             image_rows.append(res)
             if progress:
                 progress(done, len(plan))
+        # Row level: leaves across views, then plants (session metadata + calibration only).
+        from processing.fuse import row_results
+
+        position_cm = np.asarray(reader.triggers["position_mm"], float) / 10.0
+        plant_list = reader.plant_list()
+        label_rig = plant_list[0]["rig"] if plant_list and plant_list[0]["rig"] in cal.rigs else names[0]
+        cml = cal.rig(label_rig).colour_model()
+        leaf_rows, physical, plant_rows = row_results(leaf_rows, position_cm, plant_list,
+                                                      cml.xm * p.label_z_cm / cml.f, p)
         from importlib.metadata import version
 
         __version__ = version("rigd")
@@ -155,7 +170,7 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
             write_results(out, leaf_rows, image_rows, attrs=dict(
                 session=str(session), session_id=reader.info.session_id, row_id=reader.info.row_id,
                 software_version=__version__, params=p.model_dump(),
-                plan=[j.as_dict() for j in plan]))
+                plan=[j.as_dict() for j in plan]), physical=physical, plants=plant_rows)
         except OSError as exc:
             raise ProcessError(f"-o {out}: cannot write ({exc.strerror or exc})") from None
     per_rig = {}
@@ -169,4 +184,5 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
                 total_area_cm2=round(float(sum(x["area_cm2"] for x in leaf_rows)), 2),
                 skipped=[dict(rig=x["rig"], trigger=x["trigger"], status=x["status"])
                          for x in image_rows if x["status"] != "ok"],
-                overlays=overlays, params=p.model_dump())
+                overlays=overlays, params=p.model_dump(), physical_leaves=len(physical),
+                plants=[{k: v for k, v in r.items() if k != "areas"} for r in plant_rows])

@@ -20,6 +20,8 @@ import numpy as np
 
 from calibration.models import ColourModel
 
+from processing.depth.occlusion import nearest_fill
+from processing.measure.quadric import fit_quadric
 from processing.params import Params
 
 # Defaults live in processing.params. SMOOTH_SIGMA: bench/process.py tried 2-12 px, 8 gives the
@@ -86,12 +88,29 @@ def _tri_area(a, b, c):
 
 
 def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: bool = True,
-                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM) -> float:
+                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, surface: str = "local-linear",
+                  b: float = 0.2, t_h: float = 0.1, span_min: float = 0.05) -> float:
     """Surface area (cm²) of the leaf ``mask`` given per-pixel depth ``z`` (cm)."""
+    return leaf_surface(z, mask, cm, surface=surface if smooth else "raw", sigma=sigma, outlier_cm=outlier_cm,
+                        b=b, t_h=t_h, span_min=span_min)["area_cm2"]
+
+
+def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: str = "loess",
+                 sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, b: float = 0.2, t_h: float = 0.1,
+                 span_min: float = 0.05, with_raw: bool = False, robust: bool = True,
+                 robust_cm: float = 1.5) -> dict:
+    """``{"area_cm2", "span", "area_raw_cm2" (with_raw)}`` of the leaf ``mask``.
+
+    surface: ``loess`` (eq. 20 span rule, :mod:`processing.measure.loess`), ``local-linear``
+    (Gaussian-weighted local planes of fixed width sigma, the first version), ``raw`` (no
+    smoothing: the 'rice terrace' mesh)."""
     with np.errstate(invalid="ignore"):
         mask = mask & ~(z <= 0)
+    out = dict(area_cm2=0.0, span=float("nan"))
+    if with_raw:
+        out["area_raw_cm2"] = 0.0
     if not (mask & np.isfinite(z)).any():
-        return 0.0
+        return out
     ys, xs = np.nonzero(mask)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     pad = int(3 * sigma) + 2
@@ -99,12 +118,42 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
     y1, x1 = min(y1 + pad, z.shape[0]), min(x1 + pad, z.shape[1])
     m = mask[y0:y1, x0:x1]
     zs = z[y0:y1, x0:x1]
-    if smooth:
-        # Stereo mismatches are spikes: fit the plane only to depths near their 5x5 median.
-        med = cv2.medianBlur(np.where(m & np.isfinite(zs), zs, 0).astype(np.float32), 5)
-        zc = smooth_depth(zs, m, sigma, fit=np.abs(zs - med) <= outlier_cm)
+    if with_raw:
+        out["area_raw_cm2"] = _mesh_area(np.where(m, zs, np.nan), m, cm, x0, y0)
+    if surface == "raw":
+        out["area_cm2"] = out.get("area_raw_cm2") or _mesh_area(np.where(m, zs, np.nan), m, cm, x0, y0)
+        return out
+    # Stereo mismatches are spikes: fit only to depths near their 5x5 median.
+    med = cv2.medianBlur(np.where(m & np.isfinite(zs), zs, 0).astype(np.float32), 5)
+    with np.errstate(invalid="ignore"):
+        fit = np.abs(zs - med) <= outlier_cm
+    known = m & np.isfinite(zs)
+    if robust and np.count_nonzero(known & fit) >= 30:
+        # Patches matched to the wrong surface are far from the leaf's robust quadric: left out.
+        qy, qx = np.nonzero(known & fit)
+        _, inl = fit_quadric(qx, qy, zs[qy, qx], floor_cm=robust_cm)
+        fit = fit.copy()
+        fit[qy[~inl], qx[~inl]] = False
+    if surface == "loess" and np.count_nonzero(m & np.isfinite(zs) & fit) >= 30:
+        from processing.measure.loess import loess_eq20
+
+        use = m & np.isfinite(zs) & fit
+        fy, fx = np.nonzero(use)
+        vals, span = loess_eq20(fx, fy, zs[use], b=b, t_h=t_h, span_min=span_min)
+        zc = np.full(m.shape, np.nan, np.float32)
+        zc[use] = vals
+        # Pixels left out of the fit (no depth, spikes): the nearest fitted value.
+        filled = nearest_fill(zc)
+        zc = np.where(m, filled, np.nan).astype(np.float32)
+        out["span"] = float(span)
     else:
-        zc = np.where(m, zs, np.nan)
+        zc = smooth_depth(zs, m, sigma, fit=fit)
+    out["area_cm2"] = _mesh_area(zc, m, cm, x0, y0)
+    return out
+
+
+def _mesh_area(zc: np.ndarray, m: np.ndarray, cm: ColourModel, x0: int, y0: int) -> float:
+    """Two triangles per leaf pixel between its corners (corner depth: mean of its leaf pixels)."""
     # Corner depth: mean of the leaf pixels around each corner (corner (i, j) is between
     # pixel rows i-1, i and columns j-1, j).
     h, w = m.shape

@@ -1,0 +1,196 @@
+"""Leaves and plants on a simulated row: detection, per-view and fused leaf areas, per-plant totals.
+
+    .venv/bin/python bench/leaf_area.py [--preset greenhouse|clean] [--seed N] [--plants P]
+        [--sunlight X] [--triggers A:B] [--rigs 0,1,2,3]
+
+Renders the row in-process (rigd.sim), runs the per-image step (processing.runner.process_image:
+depth, leaves, surface, area) and the row step (processing.fuse.row_results: trolley
+coordinates, linking, fusion, plants) exactly as `rigd process` does, and scores them
+against the simulator's truth over the leaves fully visible (truth ``complete``) in at
+least one view:
+
+* detected: share of those leaves matched (IoU >= 0.5) by a detection in one of their complete views;
+* per view: measured vs true area of every matched complete view (smoothed and raw);
+* fused: each physical leaf's fused area vs the truth leaf most of its detections matched;
+* plants: per plant, the sum of the fused areas of its (assigned) physical leaves that are
+  truth-complete leaves, against the true total of those leaves;
+* speed: seconds per image of detection + surface + area (depth printed beside).
+
+The /plants table comes from the truth label sightings of the lowest rig (first trigger a
+label is wholly in view, as the daemon reads it). Last line:
+``detected=<fraction> r=<r> rmse_pct=<x> plant_err_pct=<y> s_per_image=<z>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+
+from calibration.models import ColourModel
+from processing.fuse import row_results
+from processing.params import Params
+from processing.runner import process_image
+from rigd.sim.params import TrolleyParams
+from rigd.sim.presets import PRESETS, PROCESSING_DEFAULT, make_scene
+from rigd.sim.render import render_trigger
+
+
+def rstats(m, t) -> tuple[float, float, float]:
+    """(r, RMSE cm², RMSE as % of the mean true area)."""
+    m, t = np.asarray(m, float), np.asarray(t, float)
+    if m.size < 2:
+        return float("nan"), float("nan"), float("nan")
+    r = float(np.corrcoef(m, t)[0, 1])
+    rmse = float(np.sqrt(np.mean((m - t) ** 2)))
+    return r, rmse, 100 * rmse / float(t.mean())
+
+
+def fmt(name, m, t) -> str:
+    r, rmse, pct = rstats(m, t)
+    return f"{name:<28} n={len(m):4d}  r={r:.3f}  RMSE={rmse:6.2f} cm² ({pct:.1f} % of mean {np.mean(t):.1f})"
+
+
+def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | None, rigs: list[int],
+        params: Params, log=print) -> dict:
+    tp = TrolleyParams(sunlight=sunlight)
+    scene = make_scene(seed, preset, tp, n_plants=plants)
+    if triggers:
+        lo, hi = map(int, triggers.split(":"))
+    else:  # the whole row: from the first plant entering the view to the last one leaving it
+        lo, hi = 0, int(np.ceil((scene.plants[-1].x_cm + 60) / tp.baseline_cm)) if scene.plants else 8
+    true_area = {lf.id: lf.area_cm2 for lf in scene.leaves}
+    plant_of = {lf.id: lf.plant_index for lf in scene.leaves}
+    frames = {}
+    dets, t_area, t_depth = [], [], []
+    truth_of_det, view_scores = [], []  # per detection: matched truth leaf id (or 0)
+    complete_views: dict[int, list[tuple[str, int]]] = {}
+    found_in_complete: set[int] = set()
+    label_first: dict[int, int] = {}
+    n_img = (hi - lo) * len(rigs)
+    done = 0
+    for i in range(lo, hi):
+        for t in (i, i + 1):
+            if t not in frames:
+                frames[t] = render_trigger(scene, t, depthcam=False, rigs=rigs)
+        frames.pop(i - 1, None)
+        for ri in rigs:
+            name = tp.rigs[ri].name
+            cp = tp.rigs[ri].camera
+            cm, tm = ColourModel(cp.f), cp.tof_model()
+            f0, f1 = frames[i].rigs[name], frames[i + 1].rigs[name]
+            dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
+                                                   tp.baseline_cm, params)
+            t_depth.append(dep.seconds)
+            t_area.append(as_)
+            truth = frames[i].truth.rigs[name]
+            if ri == min(rigs):
+                for s in truth.labels:
+                    if s.in_frame and s.plant_index not in label_first:
+                        label_first[s.plant_index] = i
+            tid = truth.colour_leaf_id
+            for row in rows:
+                lm = labels == row["leaf"]
+                ids, cnt = np.unique(tid[lm], return_counts=True)
+                best, best_iou = 0, 0.0
+                for lid, c in zip(ids, cnt):
+                    if lid == 0:
+                        continue
+                    iou = c / (lm | (tid == lid)).sum()
+                    if iou > best_iou:
+                        best, best_iou = int(lid), iou
+                match = best if best_iou >= 0.5 else 0
+                dets.append(dict(row, rig=name, trigger=i, baseline_cm=tp.baseline_cm))
+                truth_of_det.append(match)
+                if match and truth.leaves[match].complete:
+                    found_in_complete.add(match)
+                    view_scores.append((row["area_cm2"], row["area_raw_cm2"], true_area[match]))
+            for lid, s in truth.leaves.items():
+                if s.complete:
+                    complete_views.setdefault(lid, []).append((name, i))
+            done += 1
+            print(f"\r  image {done}/{n_img}", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    # The session's /plants table as the daemon would write it (labels read in the lowest rig).
+    order = sorted(label_first, key=lambda k: label_first[k])
+    plant_rows = [dict(plant_id=scene.plants[k].id, first_trigger=label_first[k]) for k in order]
+    position_cm = np.array([scene.shift_cm(t) for t in range(hi + 1)])
+    cm0 = ColourModel(tp.rigs[min(rigs)].camera.f)
+    t0 = time.perf_counter()
+    placed, phys, plants_out = row_results(dets, position_cm, plant_rows, cm0.xm * params.label_z_cm / cm0.f,
+                                           params, start=lo)
+    fuse_s = time.perf_counter() - t0
+    # Truth of each physical leaf: the truth leaf most of its detections matched.
+    votes: dict[int, Counter] = {}
+    for d, lid in zip(placed, truth_of_det):
+        votes.setdefault(d["physical"], Counter())[lid] += 1
+    targets = set(complete_views)
+    fm, fr, ft, seen = [], [], [], Counter()
+    phys_truth = {}
+    for pl in phys:
+        lid, _ = votes[pl["leaf_id"]].most_common(1)[0]
+        phys_truth[pl["leaf_id"]] = lid
+        if lid in targets and lid in found_in_complete:
+            seen[lid] += 1
+            fm.append(pl["area_cm2"])
+            fr.append(pl["area_raw_cm2"])
+            ft.append(true_area[lid])
+    # Plants: measured = fused areas assigned to the plant (our assignment), over truth-complete leaves.
+    id_of = {pl.index: pl.id for pl in scene.plants}
+    plant_err = []
+    lines = []
+    for prow in plants_out:
+        pid = prow["plant_id"]
+        k = next((i for i, v in id_of.items() if v == pid), None)
+        true_set = {lid for lid in targets if plant_of.get(lid) == k}
+        meas = sum(pl["area_cm2"] for pl in phys if pl["plant_id"] == pid and phys_truth[pl["leaf_id"]] in true_set)
+        tru = sum(true_area[lid] for lid in true_set)
+        if tru > 0:
+            plant_err.append(100 * abs(meas / tru - 1))
+        lines.append(f"  plant {pid or '(none)':<18} leaves {prow['n_leaves']:3d}  total {prow['total_area_cm2']:8.1f} cm²"
+                     f"  | complete leaves: measured {meas:8.1f} true {tru:8.1f} cm²")
+    vm, vr, vt = (np.array(x) for x in zip(*view_scores)) if view_scores else (np.zeros(0),) * 3
+    detected = len(found_in_complete & targets) / max(len(targets), 1)
+    r, rmse, pct = rstats(fm, ft)
+    s_img = float(np.median(t_area)) if t_area else float("nan")
+    log(f"{n_img} images ({preset} preset, seed {seed}, {plants} plants, sunlight {sunlight}, triggers {lo}..{hi - 1}, "
+        f"rigs {rigs}); surface {params.surface}")
+    log(f"depth: median {np.median(t_depth):.2f} s/image; detection + surface + area: median {s_img:.2f} s/image "
+        f"(paper 1 s + 44 s); row step (fuse + plants) {fuse_s:.2f} s")
+    log(f"leaves complete in >= 1 view: {len(targets)}; detected (IoU >= 0.5 in a complete view): "
+        f"{len(found_in_complete & targets)} ({100 * detected:.1f} %)")
+    log(f"physical leaves: {len(phys)} tracks from {len(dets)} detections; complete truth leaves split over "
+        f"several tracks: {sum(1 for v in seen.values() if v > 1)}")
+    log(fmt("single view, smoothed", vm, vt))
+    log(fmt("single view, raw", vr, vt))
+    log(fmt("fused per leaf, smoothed", fm, ft))
+    log(fmt("fused per leaf, raw", fr, ft))
+    for ln in lines:
+        log(ln)
+    pe = float(np.mean(plant_err)) if plant_err else float("nan")
+    log(f"per-plant total over complete leaves: mean |error| {pe:.1f} %, max {max(plant_err, default=float('nan')):.1f} %")
+    return dict(detected=detected, r=r, rmse_pct=pct, plant_err_pct=pe, s_per_image=s_img,
+                view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--preset", choices=PRESETS, default=PROCESSING_DEFAULT)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--plants", type=int, default=3)
+    ap.add_argument("--sunlight", type=float, default=0.0)
+    ap.add_argument("--triggers", default=None, help="START:END (default: the whole row)")
+    ap.add_argument("--rigs", default="0,1,2,3")
+    ap.add_argument("--surface", default=None, help="loess (default), local-linear, raw")
+    a = ap.parse_args()
+    p = Params(surface=a.surface) if a.surface else Params()
+    res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p)
+    print(f"detected={res['detected']:.3f} r={res['r']:.3f} rmse_pct={res['rmse_pct']:.1f} "
+          f"plant_err_pct={res['plant_err_pct']:.1f} s_per_image={res['s_per_image']:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,137 @@
+"""Leaves across views: one physical leaf from the detections of many triggers (and rigs).
+
+A row-level step over the merged detection table (:func:`processing.runner.process_image`
+rows with ``rig`` and ``trigger``), so it runs the same after one process or after parts
+computed elsewhere are merged:
+
+1. :func:`place` — trolley coordinates: the leaf's camera-local centroid plus the trigger's
+   encoder travel (``/triggers`` position_mm) along the row; rigs keep their own vertical
+   frame (the calibration does not hold the rigs' heights), so leaves are linked within a rig.
+2. :func:`link` — detections of one rig are taken trigger by trigger; each joins the track
+   whose last centroid is nearest within ``link_cm`` with an area within ``link_area_ratio``
+   (at most one detection per track per image), else starts a new track.
+3. :func:`fuse` — one area per track: the median over its *preferred* views (whole — not cut
+   by the frame — and camera-facing, |n_z| >= ``facing_min``), else over its whole views,
+   else the largest partial view (flagged ``whole = False``); with the number of views and
+   their spread (relative std of the preferred views).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from processing.params import Params
+
+
+def place(detections: list[dict], position_cm: np.ndarray) -> list[dict]:
+    """Add ``x_cm`` (along the row, trolley frame), ``y_cm``, ``z_cm`` to every detection."""
+    out = []
+    for d in detections:
+        out.append(dict(d, x_cm=float(position_cm[d["trigger"]]) + d["cx_cm"], y_cm=d["cy_cm"], z_cm=d["cz_cm"]))
+    return out
+
+
+def link(placed: list[dict], params: Params | None = None) -> list[int]:
+    """Track id (0..) of every detection, in input order."""
+    p = params or Params()
+    track = [-1] * len(placed)
+    n_tracks = 0
+    by_rig: dict[str, list[int]] = {}
+    for i, d in enumerate(placed):
+        by_rig.setdefault(d["rig"], []).append(i)
+    for rig, idx in by_rig.items():
+        last: dict[int, tuple[np.ndarray, float, int]] = {}  # track -> (centroid, area, trigger)
+        for t in sorted({placed[i]["trigger"] for i in idx}):
+            here = [i for i in idx if placed[i]["trigger"] == t and np.isfinite(placed[i]["x_cm"])]
+            pairs = []
+            for i in here:
+                c = np.array([placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]])
+                for k, (ck, ak, tk) in last.items():
+                    if tk == t:
+                        continue
+                    dist = float(np.linalg.norm(c - ck))
+                    ai = max(placed[i]["area_cm2"], 1e-6)
+                    ratio = max(ai, ak) / max(min(ai, ak), 1e-6)
+                    # A partial view (cut by the frame) may be much smaller than the whole leaf.
+                    ok_area = ratio <= p.link_area_ratio or not placed[i]["whole"]
+                    if dist <= p.link_cm and ok_area:
+                        pairs.append((dist, i, k))
+            used_i, used_k = set(), set()
+            for dist, i, k in sorted(pairs):
+                if i in used_i or k in used_k:
+                    continue
+                used_i.add(i)
+                used_k.add(k)
+                track[i] = k
+            for i in here:
+                if track[i] < 0:
+                    track[i] = n_tracks
+                    n_tracks += 1
+                d = placed[i]
+                # The track's reference area comes from whole views (a partial one is any size).
+                prev = last.get(track[i])
+                area = d["area_cm2"] if d["whole"] or prev is None else prev[1]
+                last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t)
+            for i in idx:
+                if placed[i]["trigger"] == t and track[i] < 0:  # no position: a track of its own
+                    track[i] = n_tracks
+                    n_tracks += 1
+    return track
+
+
+def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[dict]:
+    """One row per physical leaf: ``leaf_id``, rig, area_cm2, area_raw_cm2, n_views, n_used,
+    spread, whole, x_cm, y_cm, z_cm, first_trigger, last_trigger, best_trigger, best_leaf."""
+    p = params or Params()
+    groups: dict[int, list[dict]] = {}
+    for d, k in zip(placed, tracks):
+        groups.setdefault(k, []).append(d)
+    out = []
+    for k in sorted(groups):
+        views = groups[k]
+        whole = [v for v in views if v["whole"]]
+        pref = [v for v in whole if v["facing"] >= p.facing_min] or whole
+        if pref:
+            areas = np.array([v["area_cm2"] for v in pref])
+            area = float(np.median(areas))
+            raw = float(np.median([v["area_raw_cm2"] for v in pref]))
+            spread = float(areas.std() / area) if area > 0 and len(areas) > 1 else 0.0
+            best = min(pref, key=lambda v: abs(v["area_cm2"] - area))
+        else:
+            best = max(views, key=lambda v: v["area_cm2"])
+            area, raw, spread, pref = float(best["area_cm2"]), float(best["area_raw_cm2"]), 0.0, [best]
+        out.append(dict(leaf_id=k, rig=views[0]["rig"], area_cm2=area, area_raw_cm2=raw, n_views=len(views),
+                        n_used=len(pref), spread=spread, whole=bool(whole),
+                        x_cm=float(np.median([v["x_cm"] for v in views])),
+                        y_cm=float(np.median([v["y_cm"] for v in views])),
+                        z_cm=float(np.median([v["z_cm"] for v in views])),
+                        first_trigger=int(min(v["trigger"] for v in views)),
+                        last_trigger=int(max(v["trigger"] for v in views)),
+                        best_trigger=int(best["trigger"]), best_leaf=int(best["leaf"])))
+    return out
+
+
+def physical_leaves(detections: list[dict], position_cm: np.ndarray,
+                    params: Params | None = None) -> tuple[list[dict], list[int]]:
+    """place + link + fuse: (physical-leaf rows, track id of every detection)."""
+    placed = place(detections, position_cm)
+    tracks = link(placed, params)
+    return fuse(placed, tracks, params), tracks
+
+
+def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[dict], half_view_cm: float,
+                params: Params | None = None, start: int = 0) -> tuple[list[dict], list[dict], list[dict]]:
+    """The row-level step after all images: (detections with ``x_cm`` and ``physical``,
+    physical leaves with ``plant_id``, plants). ``plants``: the session's ``/plants`` rows
+    (``plant_id``, ``first_trigger``); ``half_view_cm``: half the colour view's width at the
+    labels' depth."""
+    from processing.plants import assign_plants, label_positions
+
+    p = params or Params()
+    phys, tracks = physical_leaves(detections, position_cm, p)
+    step = float(np.median(np.abs(np.diff(position_cm)))) if len(position_cm) > 1 else 0.0
+    label_x = label_positions(plants, position_cm, half_view_cm, step, start)
+    phys, plant_rows = assign_plants(phys, plants, label_x)
+    placed = place(detections, position_cm)
+    dets = [dict(d, physical=k) for d, k in zip(placed, tracks)]
+    return dets, phys, plant_rows

@@ -1,0 +1,64 @@
+"""Physical leaves -> plants, by position along the row, from the session's ``/plants`` table.
+
+The daemon gives every trigger to the plant whose QR label was read last, so a plant's
+``first_trigger`` is where its label was first read. Labels are read once wholly in view:
+at that trigger the label sits near the leading edge of the view, so its position along
+the row is ``x(first_trigger) + travel_sign * (half the view width at label_z_cm -
+half a step)``. Each plant owns the stretch of row nearer its label than any other label
+(boundaries half-way between neighbouring labels). A plant whose row starts the session
+(``first_trigger`` = the first trigger: triggers back-filled before the first label) is
+placed one median plant spacing before the next label.
+
+``unknown-N`` plants (labels seen but unreadable) keep their id and are marked
+``known = False``; a leaf with no plant row at all belongs to plant ``""`` (none), never a
+guessed id.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+UNKNOWN_PREFIX = "unknown-"  # the daemon's name rule for unreadable labels (rigd.plants)
+
+
+def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: float,
+                    step_cm: float, start: int = 0) -> list[float]:
+    """Estimated label position along the row (cm, trolley frame) of every plant row
+    (``start``: the first trigger of the scan; a plant starting there was back-filled)."""
+    sign = 1.0 if len(position_cm) < 2 or position_cm[-1] >= position_cm[0] else -1.0
+    lead = sign * (half_view_cm - step_cm / 2)
+    xs = [float(position_cm[min(max(pl["first_trigger"], 0), len(position_cm) - 1)]) + lead for pl in plants]
+    order = np.argsort([pl["first_trigger"] for pl in plants], kind="stable")
+    if len(plants) >= 2:
+        first = order[0]
+        if plants[first]["first_trigger"] <= start:
+            rest = sorted(xs[i] for i in order[1:])
+            gaps = np.diff(rest)
+            spacing = float(np.median(np.abs(gaps))) if len(gaps) else abs(rest[0] - xs[first]) * 2
+            xs[first] = rest[0] - sign * spacing if sign > 0 else rest[-1] - sign * spacing
+    return xs
+
+
+def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float]) -> tuple[list[dict], list[dict]]:
+    """(leaves with ``plant_id``, plant rows). Plant row: plant_id, known, x_cm, n_leaves,
+    total_area_cm2, mean_area_cm2, mean_height_cm (-mean y of its leaves, in the rig frame), areas."""
+    out = []
+    for lf in leaves:
+        pid = ""
+        if plants:
+            i = int(np.argmin([abs(lf["x_cm"] - x) for x in label_x]))
+            pid = plants[i]["plant_id"]
+        out.append(dict(lf, plant_id=pid))
+    rows = []
+    entries = [(pl["plant_id"], x) for pl, x in zip(plants, label_x)]
+    if any(lf["plant_id"] == "" for lf in out):
+        entries.append(("", float("nan")))
+    for pid, x in entries:
+        mine = [lf for lf in out if lf["plant_id"] == pid]
+        areas = [lf["area_cm2"] for lf in mine]
+        rows.append(dict(plant_id=pid, known=bool(pid) and not pid.startswith(UNKNOWN_PREFIX), x_cm=x,
+                         n_leaves=len(mine), total_area_cm2=float(sum(areas)),
+                         mean_area_cm2=float(np.mean(areas)) if areas else 0.0,
+                         mean_height_cm=float(-np.mean([lf["y_cm"] for lf in mine])) if mine else float("nan"),
+                         areas=[round(a, 2) for a in areas]))
+    return out, rows

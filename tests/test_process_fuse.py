@@ -1,0 +1,148 @@
+"""Issue 11: eq. 20 LOESS surface, robust quadric, leaves across views, plants (pure, fast)."""
+
+import numpy as np
+import pytest
+
+from calibration.models import ColourModel
+from processing.fuse import link, physical_leaves, place, row_results
+from processing.measure.area import leaf_surface
+from processing.measure.loess import SPANS, loess_eq20, loess_fit, terrace_score
+from processing.measure.quadric import eval_quadric, fit_quadric
+from processing.params import Params
+from processing.plants import UNKNOWN_PREFIX, assign_plants, label_positions
+
+
+def _grid(nx=60, ny=40):
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    return xx.ravel().astype(float), yy.ravel().astype(float)
+
+
+def test_loess_recovers_a_known_plane_and_paraboloid():
+    # Guards scikit-misc's predictor layout: an (n, 2) C array would be read column-major.
+    x, y = _grid()
+    plane = 80 + 0.05 * x - 0.02 * y
+    assert np.abs(loess_fit(x, y, plane, 0.1) - plane).max() < 1e-6
+    bowl = 80 + 0.002 * (x - 30) ** 2 + 0.003 * (y - 20) ** 2
+    # A linear local fit on a curved surface: small bias only (a wrong layout is off by cm).
+    assert np.abs(loess_fit(x, y, bowl, 0.05) - bowl).mean() < 0.05
+
+
+def test_eq20_grows_the_span_on_terraces_and_stops_on_smooth_noise():
+    x, y = _grid(80, 60)
+    true = 80 + 0.03 * x + 0.01 * y
+    terrace = np.round(true / 1.0) * 1.0  # 1 cm depth steps: the 'rice terrace'
+    assert terrace_score(np.zeros(100), 0.2) == 1.0  # all residuals in the 0 bin
+    fit_t, span_t = loess_eq20(x, y, terrace)
+    assert span_t > SPANS[0]
+    assert terrace_score(terrace - fit_t, 0.2) < 0.1 or span_t == SPANS[-1]
+    noisy = true + np.random.default_rng(0).normal(0, 0.5, true.size)
+    _, span_n = loess_eq20(x, y, noisy)
+    assert span_n == SPANS[0]  # no peak at 0: eq. 20 holds at once
+
+
+def test_robust_quadric_ignores_a_patch_matched_to_the_background():
+    x, y = _grid()
+    z = 70 + 0.001 * (x - 30) ** 2 + 0.02 * y
+    bad = (x > 40) & (y > 25)
+    zb = np.where(bad, 250.0, z)
+    model, inl = fit_quadric(x, y, zb)
+    assert not inl[bad].any() and inl[~bad].mean() > 0.99
+    assert np.abs(eval_quadric(model, x, y) - z).max() < 1e-6
+
+
+def _tilted_leaf(step_cm=None, patch=False):
+    """A 200 x 150 px rectangle on a plane tilted 40 degrees about the vertical axis, at ~80 cm."""
+    cm = ColourModel(1100.0)
+    h, w = 480, 1280
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    t = np.tan(np.radians(40))
+    # Plane Z = 80 + t X with X = (x - xm) Z / f  ->  Z = 80 / (1 - t (x - xm) / f)
+    z = 80.0 / (1 - t * (xx - cm.xm) / cm.f)
+    mask = (xx >= 500) & (xx < 700) & (yy >= 150) & (yy < 300)
+    # True area: the pixel-corner quad outline back-projected onto the plane.
+    xs0, xs1 = 499.5, 699.5
+    z0, z1 = (80.0 / (1 - t * (xs - cm.xm) / cm.f) for xs in (xs0, xs1))
+    X0, X1 = ((xs - cm.xm) * zc / cm.f for xs, zc in ((xs0, z0), (xs1, z1)))
+    width = np.hypot(X1 - X0, z1 - z0)
+    # Height varies with Z along the leaf: integrate 150 px * Z / f over the width.
+    s = np.linspace(0, 1, 2001)
+    zz = z0 + s * (z1 - z0)
+    true = float(np.trapezoid(150 * zz / cm.f, s) * width)
+    if step_cm:
+        z = np.round(z / step_cm) * step_cm
+    if patch:
+        z = z.copy()
+        z[200:240, 520:560] = 250.0
+    return cm, z.astype(np.float32), mask, true
+
+
+@pytest.mark.parametrize("surface", ["loess", "local-linear"])
+def test_smoothed_area_of_a_terraced_tilted_leaf_is_right_and_raw_is_worse(surface):
+    cm, z, mask, true = _tilted_leaf(step_cm=1.2, patch=True)
+    out = leaf_surface(z, mask, cm, surface=surface, with_raw=True)
+    assert out["area_cm2"] == pytest.approx(true, rel=0.03)
+    assert abs(out["area_raw_cm2"] - true) > 5 * abs(out["area_cm2"] - true)
+    if surface == "loess":
+        assert out["span"] in SPANS
+
+
+def _det(rig, trigger, cx, area, whole=True, facing=0.9, leaf=1):
+    return dict(rig=rig, trigger=trigger, leaf=leaf, area_cm2=area, area_raw_cm2=area * 1.3, cx_cm=cx, cy_cm=-5.0,
+                cz_cm=80.0, facing=facing, whole=whole, pixels=1000)
+
+
+def test_leaves_are_linked_across_triggers_and_fused_from_whole_facing_views():
+    pos = np.arange(10) * 5.0
+    dets = []
+    for t in range(6):
+        # Leaf A at row x = 30 cm, leaf B at x = 45 cm; both move -5 cm per trigger in the camera frame.
+        dets.append(_det("rig0", t, 30 - pos[t], 100.0 + t, whole=t < 5, leaf=1))
+        dets.append(_det("rig0", t, 45 - pos[t], 60.0, facing=0.2 if t == 0 else 0.9, leaf=2))
+    dets[2]["area_cm2"] = 300.0  # a bad view of A: the median is robust to it
+    dets[2]["whole"] = False
+    phys, tracks = physical_leaves(dets, pos, Params())
+    assert len(phys) == 2
+    assert tracks[0::2] == [tracks[0]] * 6 and tracks[1::2] == [tracks[1]] * 6
+    a = next(p for p in phys if abs(p["x_cm"] - 30) < 1)
+    b = next(p for p in phys if abs(p["x_cm"] - 45) < 1)
+    assert a["n_views"] == 6 and a["n_used"] == 4  # trigger 1 partial, trigger 5 cut by the frame
+    assert a["area_cm2"] == pytest.approx(np.median([100, 102, 103, 104]))
+    assert b["n_used"] == 5 and b["area_cm2"] == 60.0 and b["spread"] == 0.0
+
+
+def test_other_rigs_and_far_detections_are_not_linked():
+    pos = np.arange(4) * 5.0
+    dets = [_det("rig0", 0, 10.0, 50), _det("rig1", 0, 10.0, 50), _det("rig0", 1, 10.0 - 5 + 6, 50)]
+    assert len(set(link(place(dets, pos), Params()))) == 3
+
+
+def test_plants_by_label_position_unknown_marked_and_no_guessing():
+    pos = np.arange(40) * 5.0
+    plants = [dict(plant_id="P01", first_trigger=0), dict(plant_id="unknown-1", first_trigger=8),
+              dict(plant_id="P03", first_trigger=16)]
+    xs = label_positions(plants, pos, half_view_cm=45.0, step_cm=5.0)
+    assert xs[1] == pytest.approx(40 + 42.5) and xs[2] == pytest.approx(80 + 42.5)
+    assert xs[0] == pytest.approx(xs[1] - 40)  # back-filled first plant: one spacing before
+    leaves = [dict(x_cm=x, y_cm=-50.0, area_cm2=10.0) for x in (40.0, 50.0, 85.0, 130.0)]
+    out, rows = assign_plants(leaves, plants, xs)
+    assert [lf["plant_id"] for lf in out] == ["P01", "P01", "unknown-1", "P03"]
+    by = {r["plant_id"]: r for r in rows}
+    assert by["unknown-1"]["known"] is False and by["P01"]["known"] is True
+    assert by["P01"]["n_leaves"] == 2 and by["P01"]["total_area_cm2"] == 20.0
+    assert by["P01"]["mean_height_cm"] == 50.0
+    out, rows = assign_plants(leaves, [], [])
+    assert {lf["plant_id"] for lf in out} == {""} and rows[0]["known"] is False and rows[0]["n_leaves"] == 4
+
+
+def test_unknown_prefix_is_the_daemons():
+    from rigd.plants import UNKNOWN_PREFIX as daemon_rule
+
+    assert UNKNOWN_PREFIX == daemon_rule
+
+
+def test_row_results_ties_detections_to_physical_leaves_and_plants():
+    pos = np.arange(10) * 5.0
+    dets = [_det("rig0", t, 30 - pos[t], 80.0) for t in range(4)]
+    placed, phys, plants = row_results(dets, pos, [dict(plant_id="P01", first_trigger=0)], 45.0)
+    assert {d["physical"] for d in placed} == {0} and phys[0]["plant_id"] == "P01"
+    assert plants[0]["n_leaves"] == 1 and plants[0]["total_area_cm2"] == 80.0
