@@ -128,6 +128,8 @@ def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[di
     from processing.plants import assign_plants, label_positions
 
     p = params or Params()
+    # Along the row from the session's first trigger (the simulator's world X, trigger 0 at 0).
+    position_cm = np.asarray(position_cm, float) - float(position_cm[0]) if len(position_cm) else position_cm
     phys, tracks = physical_leaves(detections, position_cm, p)
     step = float(np.median(np.abs(np.diff(position_cm)))) if len(position_cm) > 1 else 0.0
     label_x = label_positions(plants, position_cm, half_view_cm, step, start)

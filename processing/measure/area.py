@@ -134,19 +134,23 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
         _, inl = fit_quadric(qx, qy, zs[qy, qx], floor_cm=robust_cm)
         fit = fit.copy()
         fit[qy[~inl], qx[~inl]] = False
+    zc = None
     if surface == "loess" and np.count_nonzero(m & np.isfinite(zs) & fit) >= 30:
         from processing.measure.loess import loess_eq20
 
         use = m & np.isfinite(zs) & fit
         fy, fx = np.nonzero(use)
-        vals, span = loess_eq20(fx, fy, zs[use], b=b, t_h=t_h, span_min=span_min)
-        zc = np.full(m.shape, np.nan, np.float32)
-        zc[use] = vals
-        # Pixels left out of the fit (no depth, spikes): the nearest fitted value.
-        filled = nearest_fill(zc)
-        zc = np.where(m, filled, np.nan).astype(np.float32)
-        out["span"] = float(span)
-    else:
+        try:
+            vals, span = loess_eq20(fx, fy, zs[use], b=b, t_h=t_h, span_min=span_min)
+        except ValueError:  # dloess refuses degenerate point sets (a sliver, one row): local planes
+            vals = None
+        if vals is not None:
+            zc = np.full(m.shape, np.nan, np.float32)
+            zc[use] = vals
+            # Pixels left out of the fit (no depth, spikes): the nearest fitted value.
+            zc = np.where(m, nearest_fill(zc), np.nan).astype(np.float32)
+            out["span"] = float(span)
+    if zc is None:
         zc = smooth_depth(zs, m, sigma, fit=fit)
     out["area_cm2"] = _mesh_area(zc, m, cm, x0, y0)
     return out

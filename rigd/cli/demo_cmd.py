@@ -22,6 +22,8 @@ def demo(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     preset: Preset = typer.Option(Preset.clean, "--preset", help="Simulated scene: clean or greenhouse "
                                   "(dense canopy, sun, sensor artefacts; see docs/simulator.md)."),
+    process: bool = typer.Option(True, "--process/--no-process", help="After the scan, process rig1 (leaves, "
+                                 "areas, plants) and print each plant beside the simulator's truth."),
 ) -> None:
     """Start the fake trolley, scan a simulated row through the real daemon and drivers, print what it captured.
 
@@ -37,7 +39,8 @@ def demo(
     temporary = out is None
     workdir = Path(tempfile.mkdtemp(prefix="rigd-demo-")) if temporary else out
     try:
-        s = run_demo(workdir, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam, preset=preset.value)
+        s = run_demo(workdir, triggers=triggers, seed=seed, speed_mm_s=speed, depthcam=depthcam, preset=preset.value,
+                     process=process)
         typer.echo(json.dumps(s.as_dict(), indent=2) if json_out else s.text())
     finally:
         size_mb = sum(p.stat().st_size for p in workdir.rglob("*") if p.is_file()) / 1e6 if workdir.exists() else 0

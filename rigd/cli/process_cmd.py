@@ -49,6 +49,13 @@ def process(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     params: Path = typer.Option(None, "--params", help="Parameters file (JSON, e.g. from `rigd process tune`)."),
     method: str = typer.Option(None, "--method", help="Stereo optimiser: sgm (default), guided, expansion."),
+    csv_dir: Path = typer.Option(None, "--csv", help="Directory for leaves.csv (one row per physical leaf) "
+                                                     "and plants.csv."),
+    plots: Path = typer.Option(None, "--plots", help="Directory for PNG plots: plants.png (area per plant) and, "
+                                                     "with --truth, truth_scatter.png."),
+    truth: Path = typer.Option(None, "--truth", help="The simulator's truth.json of this session's scene "
+                                                     "(`rigd sim`, `rigd demo`): adds the measured-vs-true "
+                                                     "scatter to --plots and r / RMSE to the summary."),
 ) -> None:
     """Depth over the whole image (stereo, ToF search range where the ToF sees), leaves and 3-D areas (seed 000 s. 4-6).
 
@@ -63,6 +70,16 @@ def process(
     from processing.runner import process_session
 
     check_results_target(session, out)
+    from processing.report import load_truth
+
+    for opt, d in (("--csv", csv_dir), ("--plots", plots)):
+        if d is not None:
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UserError(f"{opt} {d}: cannot create ({exc.strerror})") from None
+    with user_errors():
+        truth_doc = load_truth(truth) if truth is not None else None
 
     bar = tqdm(total=0, desc="processing", unit="image", file=sys.stderr, leave=False, disable=None)
 
@@ -77,6 +94,9 @@ def process(
                                 shown=tagging.hide_u8)
     finally:
         bar.close()
+    with user_errors():
+        extra = _reports(Path(s["results"]), csv_dir, plots, truth_doc)
+    s.update(extra)
     if json_out:
         typer.echo(json.dumps(s, indent=2))
         return
@@ -87,8 +107,47 @@ def process(
     typer.echo(f"  total: {s['leaves']} leaves, {s['total_area_cm2']:.1f} cm²")
     for k in s["skipped"]:
         typer.echo(f"  skipped {k['rig']} trigger {k['trigger']}: {k['status']}")
+    typer.echo(f"  physical leaves: {s['physical_leaves']} (linked across triggers)")
+    for pl in s["plants"]:
+        mark = "" if pl["known"] else "  (unknown: label not read)" if pl["plant_id"] else "  (no plant row)"
+        typer.echo(f"  plant {pl['plant_id'] or '-':<20} {pl['n_leaves']:3d} leaves  "
+                   f"{pl['total_area_cm2']:8.1f} cm²{mark}")
+    if "truth" in s:
+        t = s["truth"]
+        typer.echo(f"  vs truth: {t['n']} leaves matched, r = {t['r']}, RMSE = {t['rmse_cm2']} cm² "
+                   f"({t['rmse_pct']} % of the mean true area)")
     if s["overlays"]:
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
+    for k in ("csv", "plots"):
+        if s.get(k):
+            typer.echo(f"  {k}: {', '.join(s[k])}")
+
+
+def _reports(results: Path, csv_dir: Path | None, plots: Path | None, truth: dict | None) -> dict:
+    """CSV tables, PNG plots and the truth comparison from the written results file."""
+    import numpy as np
+
+    from processing.report import match_truth, write_csv, write_plots
+    from processing.results import read_results
+
+    if csv_dir is None and plots is None and truth is None:
+        return {}
+    res = read_results(results)
+    out: dict = {}
+    if csv_dir is not None:
+        out["csv"] = [str(p) for p in write_csv(res, csv_dir)]
+    if truth is not None:
+        pairs = match_truth(res, truth)
+        m = np.array([a["area_cm2"] for a, _ in pairs])
+        t = np.array([b["area_cm2"] for _, b in pairs])
+        ok = len(t) > 1
+        rmse = float(np.sqrt(np.mean((m - t) ** 2))) if len(t) else float("nan")
+        out["truth"] = dict(n=len(t), r=round(float(np.corrcoef(m, t)[0, 1]), 3) if ok else None,
+                            rmse_cm2=round(rmse, 2) if len(t) else None,
+                            rmse_pct=round(100 * rmse / float(t.mean()), 1) if len(t) else None)
+    if plots is not None:
+        out["plots"] = [str(p) for p in write_plots(res, plots, truth)]
+    return out
 
 
 def check_results_target(session: Path, out: Path) -> None:

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import json
+
 import sys
 import tempfile
 import time
@@ -34,6 +36,7 @@ class DemoSummary:
     render_s: float
     preview: Path | None = None
     problems: list[str] = field(default_factory=list)
+    processed: dict[str, Any] | None = None  # `rigd process` of the leaf rig, per plant beside the truth
 
     @property
     def plant_ids(self) -> list[str]:
@@ -43,7 +46,8 @@ class DemoSummary:
         return {"session": str(self.session), "triggers": self.triggers, "rigs": self.rigs,
                 "depthcam": self.depthcam, "plants": self.plants, "plants_truth": self.plants_truth,
                 "events": self.events, "scan_s": round(self.scan_s, 2), "render_s": round(self.render_s, 2),
-                "preview": str(self.preview) if self.preview else None, "problems": self.problems}
+                "preview": str(self.preview) if self.preview else None, "problems": self.problems,
+                "processed": self.processed}
 
     def text(self) -> str:
         lines = [f"session   {self.session}",
@@ -68,6 +72,18 @@ class DemoSummary:
         if missed:
             lines.append(f"  missed: {', '.join(missed)}")
         lines.append("events    " + ", ".join(f"{k} {v}" for k, v in sorted(self.events.items())))
+        if self.processed:
+            pr = self.processed
+            lines.append(f"leaves    {pr['rig']}: {pr['physical_leaves']} leaves from {pr['detections']} detections "
+                         f"in {pr['images']} images ({pr['seconds']:.0f} s); per plant, measured | truth of the "
+                         f"same leaves:")
+            for pl in pr["plants"]:
+                mark = "" if pl["known"] else "  (unknown)"
+                lines.append(f"  {pl['plant_id'] or '(no plant)':18} {pl['n_leaves']:3d} leaves {pl['total_area_cm2']:7.1f} cm²"
+                             f"  | {pl['truth_leaves']:3d} matched {pl['truth_area_cm2']:7.1f} cm², "
+                             f"{pl['right_plant']} on the right plant{mark}")
+            if pr.get("r") is not None:
+                lines.append(f"  per leaf vs truth: n={pr['n_matched']}  r={pr['r']:.3f}  RMSE={pr['rmse_cm2']:.1f} cm²")
         if self.preview:
             lines.append(f"preview   {self.preview}")
         for p in self.problems:
@@ -84,7 +100,8 @@ def _progress(total: int, desc: str):
 
 def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, speed_mm_s: float = 250.0,
              depthcam: bool = True, row: str = "DEMO-R1", preview: bool = True,
-             timeout_s: float | None = None, quiet: bool = False, preset: str = "clean") -> DemoSummary:
+             timeout_s: float | None = None, quiet: bool = False, preset: str = "clean",
+             process: bool = True, process_rig: str = "rig1") -> DemoSummary:
     from rigd.daemon.client import Client
     from rigd.demo.bank import FrameBank
     from rigd.demo.trolley import FakeTrolley
@@ -149,6 +166,8 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
         trolley.stop()
     session = Path(last.get("session") or started.get("session", ""))
     summary = summarise(session, bank, scan_s=scan_s, render_s=render_s, problems=problems)
+    if process and session.exists() and not problems:
+        summary.processed = process_row(session, out, bank.scene, rig=process_rig, quiet=quiet)
     if preview:
         from rigd.session.preview import contact_sheet
 
@@ -173,3 +192,47 @@ def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, probl
                        plants_truth=bank.plants_seen(n), events=events, positions_mm=positions,
                        scan_s=scan_s, render_s=render_s, problems=problems)
 
+
+
+def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool = False) -> dict[str, Any]:
+    """`rigd process` of one rig of the demo session, each plant beside the simulator's truth.
+
+    Writes ``out/truth.json`` (the scene's truth) and ``out/results.h5``; the truth of a plant
+    is that of the truth leaves its physical leaves matched (processing.report.match_truth)."""
+    import numpy as np
+
+    from processing.report import match_truth
+    from processing.results import read_results
+    from processing.runner import process_session
+    from rigd.sim.output import truth_document, write_json
+
+    write_json(out / "truth.json", truth_document(scene, []))
+    t0 = time.monotonic()
+    bar = None if quiet else _progress(0, f"processing {rig}")
+
+    def progress(done: int, total: int) -> None:
+        if bar:
+            bar.total = total
+            bar.update(done - bar.n)
+
+    res_path = out / "results.h5"
+    res_path.unlink(missing_ok=True)
+    s = process_session(session, res_path, rigs=[rig], progress=progress)
+    if bar:
+        bar.close()
+    res = read_results(res_path)
+    truth = json.loads((out / "truth.json").read_text())
+    pairs = match_truth(res, truth, where="demo truth")
+    plant_of = {p["index"]: p["id"] for p in truth["plants"]}
+    plants = []
+    for pl in s["plants"]:
+        mine = [(a, b) for a, b in pairs if a["plant_id"] == pl["plant_id"]]
+        plants.append(dict(pl, truth_leaves=len(mine), truth_area_cm2=float(sum(b["area_cm2"] for _, b in mine)),
+                           right_plant=sum(plant_of.get(b["plant_index"]) == pl["plant_id"] for _, b in mine)))
+    m = np.array([a["area_cm2"] for a, _ in pairs])
+    t = np.array([b["area_cm2"] for _, b in pairs])
+    ok = len(t) > 1
+    return dict(rig=rig, images=s["rigs"][rig]["images"], detections=s["leaves"], physical_leaves=s["physical_leaves"],
+                seconds=time.monotonic() - t0, plants=plants, n_matched=len(t),
+                r=float(np.corrcoef(m, t)[0, 1]) if ok else None,
+                rmse_cm2=float(np.sqrt(np.mean((m - t) ** 2))) if ok else None, results=str(res_path))
