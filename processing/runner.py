@@ -119,7 +119,9 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
             if r not in reader.rigs:
                 raise ProcessError(f"--rig {r!r}: the session has rigs {', '.join(reader.rigs)}")
             if r not in cal.rigs:
-                raise ProcessError(f"--rig {r!r}: the calibration has no such rig ({', '.join(cal.rigs)})")
+                what = f"--rig {r!r}" if rigs else f"the session's rig {r!r}"
+                raise ProcessError(f"{what}: the calibration has no such rig ({', '.join(cal.rigs)}); give the "
+                                   "calibration of this trolley (--calibration FILE) or choose rigs with --rig")
         n = reader.n_triggers
         rows_range = parse_triggers(triggers, n)
         if n < 2:

@@ -41,6 +41,13 @@ def test_demo_cli_json(cli, tmp_path):
     assert all(c["ok"] == 3 for c in out["rigs"].values())
     assert (tmp_path / "preview.png").stat().st_size > 10_000
     assert "Traceback" not in r.stderr
+    # The demo ends with the processed row: rig1's leaves per plant, each beside the truth.
+    pr = out["processed"]
+    assert pr["rig"] == "rig1" and pr["images"] == 3 and pr["physical_leaves"] >= 1
+    decoded = {p["plant_id"] for p in out["plants"]}
+    assert {p["plant_id"] for p in pr["plants"]} <= decoded | {""}
+    assert sum(p["n_leaves"] for p in pr["plants"]) == pr["physical_leaves"]
+    assert pr["n_matched"] >= 1 and all(p["right_plant"] <= p["truth_leaves"] for p in pr["plants"])
 
 
 def test_calibration_in_force_is_copied_into_the_session_and_a_bad_one_refused(tmp_path):
@@ -78,13 +85,13 @@ def test_calibration_in_force_is_copied_into_the_session_and_a_bad_one_refused(t
 @pytest.mark.slow  # two short demo runs (~10 s each): the default and --keep, as an operator runs them
 def test_demo_says_where_it_wrote_and_removes_its_temporary_directory(cli, tmp_path):
     env = {"TMPDIR": str(tmp_path)}
-    r = cli("demo", "--triggers", "2", "--no-depthcam", "--json", env=env, timeout=120)
+    r = cli("demo", "--triggers", "2", "--no-depthcam", "--no-process", "--json", env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     session = Path(json.loads(r.stdout)["session"])
     assert session.parent.parent.parent == tmp_path.resolve() and session.parent.parent.name.startswith("rigd-demo-")
     assert f"to {session.parent.parent} and removed it" in r.stderr
     assert list(tmp_path.iterdir()) == []  # nothing left behind
-    r = cli("demo", "--triggers", "2", "--no-depthcam", "--json", "--keep", env=env, timeout=120)
+    r = cli("demo", "--triggers", "2", "--no-depthcam", "--no-process", "--json", "--keep", env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     session = Path(json.loads(r.stdout)["session"])
     assert session.is_file() and f"are in {session.parent.parent}" in r.stderr

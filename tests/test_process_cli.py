@@ -34,7 +34,7 @@ def test_process_writes_results_and_overlays(cli, demo, tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     got = read_results(res)
-    assert got["attrs"]["format_version"] == 2
+    assert got["attrs"]["format_version"] == 3
     im = got["images"]
     assert [int(x) for x in im["trigger"]] == [1, 2] and (im["status"] == b"ok").all()
     # Baselines are the measured travel: trigger 2 is the last, matched backwards with 1.
@@ -111,3 +111,70 @@ def test_tune_on_truth_labels_then_process_with_the_params(cli, demo, tmp_path):
                                          str(tuned)))
     assert "cannot tune" in _one_line_error(cli("process", "tune", str(session), "--labels", str(labels),
                                                 "-o", str(tuned), "--only", "gamma"))
+
+
+def test_csv_plots_and_truth(cli, demo, tmp_path):
+    out, session = demo
+    res, csvd, plots = tmp_path / "res.h5", tmp_path / "csv", tmp_path / "plots"
+    r = cli("process", str(session), "-o", str(res), "--rig", "rig1", "--csv", str(csvd), "--plots", str(plots),
+            "--truth", str(out / "truth.json"), "--json", timeout=180)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    got = read_results(res)
+    phys, plants = got["physical_leaves"], got["plants"]
+    assert len(phys) == s["physical_leaves"] >= 1
+    # Every detection belongs to one physical leaf; each physical leaf's views are its detections.
+    assert sorted(set(got["leaves"]["physical"].tolist())) == sorted(phys["leaf_id"].tolist())
+    for p in phys:
+        assert p["n_views"] == int((got["leaves"]["physical"] == p["leaf_id"]).sum())
+    with open_session(session) as rd:
+        decoded = {p["plant_id"] for p in rd.plant_list()}
+    assert {x.decode() for x in plants["plant_id"]} <= decoded | {""}
+    assert int(plants["n_leaves"].sum()) == len(phys)
+    assert float(plants["total_area_cm2"].sum()) == pytest.approx(float(phys["area_cm2"].sum()), rel=1e-4)
+    lines = (csvd / "leaves.csv").read_text().splitlines()
+    assert lines[0].startswith("leaf_id,plant_id") and len(lines) == len(phys) + 1
+    assert len((csvd / "plants.csv").read_text().splitlines()) == len(plants) + 1
+    assert (plots / "plants.png").stat().st_size > 5_000 and (plots / "truth_scatter.png").stat().st_size > 5_000
+    # Matched against the simulator's leaves by position: most physical leaves find theirs.
+    assert s["truth"]["n"] >= 0.5 * len(phys)
+
+
+def test_bad_truth_labels_and_calibration(cli, demo, tmp_path):
+    out, session = demo
+    res = str(tmp_path / "r.h5")
+    truth = json.loads((out / "truth.json").read_text())
+    for p in truth["plants"]:
+        p["id"] = "OTHER-" + p["id"]
+    other = tmp_path / "other_truth.json"
+    other.write_text(json.dumps(truth))
+    err = _one_line_error(cli("process", str(session), "-o", res, "--rig", "rig1", "--triggers", "0:2",
+                              "--truth", str(other), timeout=120))
+    assert "another scene" in err
+    (tmp_path / "bad.json").write_text("{")
+    assert "not JSON" in _one_line_error(cli("process", str(session), "-o", res, "--truth",
+                                             str(tmp_path / "bad.json")))
+    # A calibration of other rigs than the session's: named, exit 2.
+    cal = json.loads((out / "calibration.json").read_text())
+    cal["rigs"] = {"x" + k: dict(v, name="x" + k) for k, v in cal["rigs"].items()}
+    calf = tmp_path / "cal.json"
+    calf.write_text(json.dumps(cal))
+    err = _one_line_error(cli("process", str(session), "-o", res, "--calibration", str(calf), "--triggers", "0:2"))
+    assert "rig0" in err and "calibration" in err
+    # No readable labels: the session's unknown-N plant is kept and marked, never a guessed id.
+    unk = tmp_path / "unknown.h5"
+    shutil.copy(session, unk)
+    with h5py.File(unk, "r+") as f:
+        rows = f["plants"][()]
+        used = np.flatnonzero(rows["plant_id"] != b"")
+        rows["plant_id"][used] = b""
+        rows["plant_id"][used[0]] = b"unknown-1"
+        rows["first_trigger"][used[0]] = 0
+        f["plants"][...] = rows
+    r = cli("process", str(unk), "-o", str(tmp_path / "u.h5"), "--rig", "rig1", "--triggers", "0:2", "--json",
+            timeout=120)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert [p["plant_id"] for p in s["plants"]] == ["unknown-1"] and s["plants"][0]["known"] is False
+    assert "unknown" in cli("process", str(unk), "-o", str(tmp_path / "u2.h5"), "--rig", "rig1", "--triggers", "0:2",
+                            timeout=120).stdout

@@ -101,7 +101,7 @@ def _progress(total: int, desc: str):
 def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, speed_mm_s: float = 250.0,
              depthcam: bool = True, row: str = "DEMO-R1", preview: bool = True,
              timeout_s: float | None = None, quiet: bool = False, preset: str = "clean",
-             process: bool = True, process_rig: str = "rig1") -> DemoSummary:
+             process: bool = False, process_rig: str = "rig1") -> DemoSummary:
     from rigd.daemon.client import Client
     from rigd.demo.bank import FrameBank
     from rigd.demo.trolley import FakeTrolley
@@ -166,6 +166,10 @@ def run_demo(out: Path | None = None, *, triggers: int = 20, seed: int = 1, spee
         trolley.stop()
     session = Path(last.get("session") or started.get("session", ""))
     summary = summarise(session, bank, scan_s=scan_s, render_s=render_s, problems=problems)
+    from rigd.sim.output import truth_document, write_json
+
+    # The scene's truth beside the session: `rigd process --truth out/truth.json`.
+    write_json(out / "truth.json", truth_document(bank.scene, []))
     if process and session.exists() and not problems:
         summary.processed = process_row(session, out, bank.scene, rig=process_rig, quiet=quiet)
     if preview:
@@ -197,16 +201,13 @@ def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, probl
 def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool = False) -> dict[str, Any]:
     """`rigd process` of one rig of the demo session, each plant beside the simulator's truth.
 
-    Writes ``out/truth.json`` (the scene's truth) and ``out/results.h5``; the truth of a plant
+    Reads ``out/truth.json`` (the scene's truth), writes ``out/results.h5``; the truth of a plant
     is that of the truth leaves its physical leaves matched (processing.report.match_truth)."""
     import numpy as np
 
     from processing.report import match_truth
     from processing.results import read_results
     from processing.runner import process_session
-    from rigd.sim.output import truth_document, write_json
-
-    write_json(out / "truth.json", truth_document(scene, []))
     t0 = time.monotonic()
     bar = None if quiet else _progress(0, f"processing {rig}")
 
