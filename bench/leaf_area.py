@@ -31,6 +31,7 @@ from collections import Counter
 import numpy as np
 
 from calibration.models import ColourModel
+from processing.errors import ProcessingError
 from processing.fuse import row_results
 from processing.params import Params
 from processing.runner import process_image
@@ -71,6 +72,7 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     found_in_complete: set[int] = set()
     label_first: dict[int, int] = {}
     n_img = (hi - lo) * len(rigs)
+    failed: list[str] = []
     done = 0
     for i in range(lo, hi):
         for t in (i, i + 1):
@@ -82,10 +84,16 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
             cp = tp.rigs[ri].camera
             cm, tm = ColourModel(cp.f), cp.tof_model()
             f0, f1 = frames[i].rigs[name], frames[i + 1].rigs[name]
-            dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
-                                                   tp.baseline_cm, params)
-            t_depth.append(dep.seconds)
-            t_area.append(as_)
+            try:
+                dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
+                                                       tp.baseline_cm, params)
+            except ProcessingError as exc:  # the depth stage refused the image: counted, not hidden
+                failed.append(f"{name} trigger {i}: {exc}")
+                rows, labels = [], None
+                dep = None
+            if dep is not None:
+                t_depth.append(dep.seconds)
+                t_area.append(as_)
             truth = frames[i].truth.rigs[name]
             if ri == min(rigs):
                 for s in truth.labels:
@@ -160,6 +168,8 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         f"rigs {rigs}); surface {params.surface}")
     log(f"depth: median {np.median(t_depth):.2f} s/image; detection + surface + area: median {s_img:.2f} s/image "
         f"(paper 1 s + 44 s); row step (fuse + plants) {fuse_s:.2f} s")
+    for f in failed:
+        log(f"depth failed: {f}")
     log(f"leaves complete in >= 1 view: {len(targets)}; detected (IoU >= 0.5 in a complete view): "
         f"{len(found_in_complete & targets)} ({100 * detected:.1f} %)")
     log(f"physical leaves: {len(phys)} tracks from {len(dets)} detections; complete truth leaves split over "

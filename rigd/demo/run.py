@@ -74,9 +74,9 @@ class DemoSummary:
         lines.append("events    " + ", ".join(f"{k} {v}" for k, v in sorted(self.events.items())))
         if self.processed:
             pr = self.processed
-            lines.append(f"leaves    {pr['rig']}: {pr['physical_leaves']} leaves from {pr['detections']} detections "
-                         f"in {pr['images']} images ({pr['seconds']:.0f} s); per plant, measured | truth of the "
-                         f"same leaves:")
+            lines.append(f"leaves    {pr['rig']} triggers {pr['triggers'][0]}–{pr['triggers'][1] - 1}: "
+                         f"{pr['physical_leaves']} leaves from {pr['detections']} detections in {pr['images']} "
+                         f"images ({pr['seconds']:.0f} s); per plant, measured | truth of the same leaves:")
             for pl in pr["plants"]:
                 mark = "" if pl["known"] else "  (unknown)"
                 lines.append(f"  {pl['plant_id'] or '(no plant)':18} {pl['n_leaves']:3d} leaves {pl['total_area_cm2']:7.1f} cm²"
@@ -198,6 +198,9 @@ def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, probl
 
 
 
+PROCESS_TRIGGERS = 8
+
+
 def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool = False) -> dict[str, Any]:
     """`rigd process` of one rig of the demo session, each plant beside the simulator's truth.
 
@@ -206,6 +209,7 @@ def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool =
     import numpy as np
 
     from processing.report import match_truth
+    from rigd.session import open_session
     from processing.results import read_results
     from processing.runner import process_session
     t0 = time.monotonic()
@@ -218,7 +222,13 @@ def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool =
 
     res_path = out / "results.h5"
     res_path.unlink(missing_ok=True)
-    s = process_session(session, res_path, rigs=[rig], progress=progress)
+    # At most PROCESS_TRIGGERS consecutive triggers from the middle of the row: the demo stays
+    # within its time budget while showing the plants (`rigd process` does the whole row).
+    with open_session(session) as r:
+        n = r.n_triggers
+    lo = max(0, (n - PROCESS_TRIGGERS) // 2)
+    s = process_session(session, res_path, rigs=[rig], triggers=f"{lo}:{min(n, lo + PROCESS_TRIGGERS)}",
+                        progress=progress)
     if bar:
         bar.close()
     res = read_results(res_path)
@@ -233,7 +243,7 @@ def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool =
     m = np.array([a["area_cm2"] for a, _ in pairs])
     t = np.array([b["area_cm2"] for _, b in pairs])
     ok = len(t) > 1
-    return dict(rig=rig, images=s["rigs"][rig]["images"], detections=s["leaves"], physical_leaves=s["physical_leaves"],
+    return dict(rig=rig, triggers=s["triggers"], images=s["rigs"][rig]["images"], detections=s["leaves"], physical_leaves=s["physical_leaves"],
                 seconds=time.monotonic() - t0, plants=plants, n_matched=len(t),
                 r=float(np.corrcoef(m, t)[0, 1]) if ok else None,
                 rmse_cm2=float(np.sqrt(np.mean((m - t) ** 2))) if ok else None, results=str(res_path))
