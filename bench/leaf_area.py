@@ -95,10 +95,6 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
                 t_depth.append(dep.seconds)
                 t_area.append(as_)
             truth = frames[i].truth.rigs[name]
-            if ri == min(rigs):
-                for s in truth.labels:
-                    if s.in_frame and s.plant_index not in label_first:
-                        label_first[s.plant_index] = i
             tid = truth.colour_leaf_id
             for row in rows:
                 lm = labels == row["leaf"]
@@ -122,7 +118,18 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
             done += 1
             print(f"\r  image {done}/{n_img}", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
-    # The session's /plants table as the daemon would write it (labels read in the lowest rig).
+    # The session's /plants table as the daemon would write it: a label is read at the first
+    # trigger its card is wholly inside the lowest rig's colour view (geometry; occlusion ignored).
+    low = min(range(len(tp.rigs)), key=lambda r: tp.rigs[r].height_cm)
+    cml = ColourModel(tp.rigs[low].camera.f)
+    for pl in scene.plants:
+        for t in range(lo, hi):
+            cx, cy, _ = scene.colour_centre(low, t)
+            c = pl.label_corners()
+            u, v = cml.project(c[:, 0] - cx, c[:, 1] - cy, c[:, 2])
+            if (u >= 0).all() and (u <= 2 * cml.xm).all() and (v >= 0).all() and (v <= 2 * cml.ym).all():
+                label_first[pl.index] = t
+                break
     order = sorted(label_first, key=lambda k: label_first[k])
     plant_rows = [dict(plant_id=scene.plants[k].id, first_trigger=label_first[k]) for k in order]
     position_cm = np.array([scene.shift_cm(t) for t in range(hi + 1)])
@@ -138,11 +145,13 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     targets = set(complete_views)
     fm, fr, ft, seen = [], [], [], Counter()
     phys_truth = {}
+    worst = []
     for pl in phys:
         lid, _ = votes[pl["leaf_id"]].most_common(1)[0]
         phys_truth[pl["leaf_id"]] = lid
-        if lid in targets and lid in found_in_complete:
+        if lid in targets and lid in found_in_complete and pl["whole"]:
             seen[lid] += 1
+            worst.append((abs(pl["area_cm2"] - true_area[lid]), pl, lid))
             fm.append(pl["area_cm2"])
             fr.append(pl["area_raw_cm2"])
             ft.append(true_area[lid])
@@ -178,6 +187,10 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     log(fmt("single view, raw", vr, vt))
     log(fmt("fused per leaf, smoothed", fm, ft))
     log(fmt("fused per leaf, raw", fr, ft))
+    for err, pl, lid in sorted(worst, key=lambda w: -w[0])[:5]:
+        views = [round(d["area_cm2"], 1) for d in placed if d["physical"] == pl["leaf_id"]]
+        log(f"  worst fused: truth leaf {lid} {true_area[lid]:.1f} cm², fused {pl['area_cm2']:.1f} "
+            f"({pl['n_used']}/{pl['n_views']} views used) views {views}")
     for ln in lines:
         log(ln)
     pe = float(np.mean(plant_err)) if plant_err else float("nan")

@@ -89,7 +89,7 @@ class Params(BaseModel):
     # --- fuse: leaves across views, plants (section 7) ---
     link_cm: float = _p(4.0, "", "cm", "", "two detections in trolley coordinates this close (centroids) "
                         "can be one leaf", gt=0)
-    link_area_ratio: float = _p(2.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
+    link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
     facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
                            "plane is at least this", ge=0, le=1)
     label_z_cm: float = _p(77.0, "", "cm", "", "depth of the pot labels (plant positions from the "

@@ -19,6 +19,11 @@ def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel) -> dict:
     if len(ys) < 3:
         return dict(cx_cm=float("nan"), cy_cm=float("nan"), cz_cm=float("nan"), facing=0.0, whole=not border)
     Z = z[ys, xs].astype(float)
+    # Depths matched to another surface would tip the plane: keep those near the median depth.
+    med = np.median(Z)
+    near = np.abs(Z - med) <= 3 * 1.4826 * np.median(np.abs(Z - med)) + 1.0
+    if near.sum() >= 3:
+        ys, xs, Z = ys[near], xs[near], Z[near]
     X, Y = cm.backproject(xs, ys, Z)
     P = np.stack([X, Y, Z], 1)
     c = np.median(P, 0)
