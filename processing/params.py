@@ -71,6 +71,8 @@ class Params(BaseModel):
     min_grey: float = _p(5.0, "", "grey levels", "5", "minimum brightness of a plant pixel", ge=0)
     edge_i: float = _p(120.0, "", "Lab / px", "19", "colour Sobel magnitude that counts as a full edge", gt=0)
     edge_d: float = _p(1.5, "", "px / px", "19", "disparity Sobel magnitude that counts as a full edge", gt=0)
+    plant_z_max_cm: float = _p(200.0, "", "cm", "5", "farthest plant depth: green pixels whose stereo depth is "
+                               "farther are background (greenhouse wall, other rows)", gt=0)
     min_px: int = _p(300, "", "px", "5", "smallest leaf interior", ge=1)
     open_r: int = _p(8, "", "px", "5", "opening radius that cuts stems off the interiors", ge=0)
     grow_px: int = _p(8, "", "px", "5", "how far a leaf grows back over edge pixels", ge=0)

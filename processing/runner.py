@@ -86,7 +86,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     dep = depth_image(ref, partner, dist_m, cm, tm, baseline_cm, p)
     t1 = time.perf_counter()
     disp, z = dep.disparity, dep.z_cm
-    labels, leaves = segment(ref, disp, params=p)
+    labels, leaves = segment(ref, disp, params=p, d_far=abs(baseline_cm) * cm.f / p.plant_z_max_cm)
     rows = []
     for lf in leaves:
         x0, y0, x1, y1 = lf.bbox

@@ -71,21 +71,28 @@ def combined_edges(rgb: np.ndarray, disp: np.ndarray, gamma: float = GAMMA, edge
     return gamma * np.minimum(mi / edge_i, 1) + (1 - gamma) * np.minimum(md / edge_d, 1)
 
 
-def plant_mask(rgb: np.ndarray, disp: np.ndarray, exg_t: float = EXG_T, min_grey: float = MIN_GREY) -> np.ndarray:
+def plant_mask(rgb: np.ndarray, disp: np.ndarray, exg_t: float = EXG_T, min_grey: float = MIN_GREY,
+               d_far: float | None = None) -> np.ndarray:
+    """Green, lit pixels; with ``d_far`` (the disparity of the farthest plant depth) a pixel whose
+    disparity says it is farther is background — the greenhouse's green far wall and other rows."""
     grey = rgb.astype(np.float32).mean(axis=2)
     # Disparity is not required: pixels the left-right check marked are plant pixels by colour.
-    return (excess_green(rgb) > exg_t) & (grey > min_grey)
+    m = (excess_green(rgb) > exg_t) & (grey > min_grey)
+    if d_far is not None:
+        with np.errstate(invalid="ignore"):
+            m &= ~(disp < d_far)
+    return m
 
 
 def segment(rgb: np.ndarray, disp: np.ndarray, *, gamma: float = GAMMA, t_c: float = T_C,
             min_px: int = MIN_PX, grow_px: int = GROW_PX, open_r: int = OPEN_R,
-            params: Params | None = None) -> tuple[np.ndarray, list[Leaf]]:
+            params: Params | None = None, d_far: float | None = None) -> tuple[np.ndarray, list[Leaf]]:
     """Label image (int32, 0 = no leaf) and the leaves, nearest first (``params`` overrides the keywords)."""
     exg_t, min_grey, edge_i, edge_d = EXG_T, MIN_GREY, EDGE_I, EDGE_D
     if params is not None:
         gamma, t_c, min_px, grow_px, open_r = params.gamma, params.T_c, params.min_px, params.grow_px, params.open_r
         exg_t, min_grey, edge_i, edge_d = params.exg_t, params.min_grey, params.edge_i, params.edge_d
-    plant = plant_mask(rgb, disp, exg_t, min_grey)
+    plant = plant_mask(rgb, disp, exg_t, min_grey, d_far)
     edges = combined_edges(rgb, disp, gamma, edge_i, edge_d)
     interior = (plant & (edges < t_c)).astype(np.uint8)
     if open_r > 0:
