@@ -34,6 +34,7 @@ from calibration.models import ColourModel
 from processing.errors import ProcessingError
 from processing.fuse import row_results
 from processing.params import Params
+from processing.report import area_stats
 from processing.runner import process_image
 from rigd.sim.params import TrolleyParams
 from rigd.sim.presets import PRESETS, PROCESSING_DEFAULT, make_scene
@@ -41,13 +42,9 @@ from rigd.sim.render import render_trigger
 
 
 def rstats(m, t) -> tuple[float, float, float]:
-    """(r, RMSE cm², RMSE as % of the mean true area)."""
-    m, t = np.asarray(m, float), np.asarray(t, float)
-    if m.size < 2:
-        return float("nan"), float("nan"), float("nan")
-    r = float(np.corrcoef(m, t)[0, 1])
-    rmse = float(np.sqrt(np.mean((m - t) ** 2)))
-    return r, rmse, 100 * rmse / float(t.mean())
+    """(r, RMSE cm², RMSE as % of the mean true area); NaN where undefined."""
+    st = area_stats(m, t)
+    return tuple(float("nan") if st[k] is None else st[k] for k in ("r", "rmse_cm2", "rmse_pct"))
 
 
 def fmt(name, m, t) -> str:

@@ -36,6 +36,32 @@ def _rows(table) -> list[dict]:
             for r in table]
 
 
+def area_stats(measured, true) -> dict:
+    """``n``, Pearson ``r``, ``rmse_cm2`` and ``rmse_pct`` (of the mean true area); None where undefined."""
+    m, t = np.asarray(measured, float), np.asarray(true, float)
+    out = dict(n=int(t.size), r=None, rmse_cm2=None, rmse_pct=None)
+    if t.size:
+        rmse = float(np.sqrt(np.mean((m - t) ** 2)))
+        out.update(rmse_cm2=rmse, rmse_pct=100 * rmse / float(t.mean()))
+    if t.size > 1 and m.std() > 0 and t.std() > 0:
+        out["r"] = float(np.corrcoef(m, t)[0, 1])
+    return out
+
+
+def pair_stats(pairs: list[tuple[dict, dict]]) -> dict:
+    """:func:`area_stats` of (physical leaf, truth leaf) pairs."""
+    return area_stats([a["area_cm2"] for a, _ in pairs], [b["area_cm2"] for _, b in pairs])
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_csv(res: dict, out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     paths = []
@@ -114,11 +140,7 @@ def write_plots(res: dict, out_dir: Path, truth: dict | None = None) -> list[Pat
                        rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("leaf area, cm² (one block per leaf; count on top)")
     ax.set_title("Leaf area per plant")
-    fig.tight_layout()
-    p = out_dir / "plants.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out_dir / "plants.png"))
     if truth is not None:
         pairs = match_truth(res, truth)
         m = np.array([a["area_cm2"] for a, _ in pairs])
@@ -130,18 +152,13 @@ def write_plots(res: dict, out_dir: Path, truth: dict | None = None) -> list[Pat
             ax.plot(lim, lim, "k--", lw=0.8)
             ax.scatter(t, r_, s=10, c="tab:orange", alpha=0.6, label="raw (no smoothing)")
             ax.scatter(t, m, s=14, c="tab:green", label="smoothed, fused")
-            title = f"n={len(t)}"
-            if len(t) > 1:
-                r = np.corrcoef(m, t)[0, 1]
-                rmse = np.sqrt(np.mean((m - t) ** 2))
-                title += f"  r={r:.3f}  RMSE={rmse:.1f} cm² ({100 * rmse / t.mean():.1f} %)"
+            st = pair_stats(pairs)
+            title = f"n={st['n']}"
+            if st["r"] is not None:
+                title += f"  r={st['r']:.3f}  RMSE={st['rmse_cm2']:.1f} cm² ({st['rmse_pct']:.1f} %)"
             ax.set_title(title, fontsize=9)
             ax.legend(fontsize=8)
         ax.set_xlabel("true leaf area, cm²")
         ax.set_ylabel("measured leaf area, cm²")
-        fig.tight_layout()
-        p = out_dir / "truth_scatter.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(_save(fig, out_dir / "truth_scatter.png"))
     return paths

@@ -125,9 +125,7 @@ def process(
 
 def _reports(results: Path, csv_dir: Path | None, plots: Path | None, truth: dict | None) -> dict:
     """CSV tables, PNG plots and the truth comparison from the written results file."""
-    import numpy as np
-
-    from processing.report import match_truth, write_csv, write_plots
+    from processing.report import match_truth, pair_stats, write_csv, write_plots
     from processing.results import read_results
 
     if csv_dir is None and plots is None and truth is None:
@@ -137,14 +135,8 @@ def _reports(results: Path, csv_dir: Path | None, plots: Path | None, truth: dic
     if csv_dir is not None:
         out["csv"] = [str(p) for p in write_csv(res, csv_dir)]
     if truth is not None:
-        pairs = match_truth(res, truth)
-        m = np.array([a["area_cm2"] for a, _ in pairs])
-        t = np.array([b["area_cm2"] for _, b in pairs])
-        ok = len(t) > 1
-        rmse = float(np.sqrt(np.mean((m - t) ** 2))) if len(t) else float("nan")
-        out["truth"] = dict(n=len(t), r=round(float(np.corrcoef(m, t)[0, 1]), 3) if ok else None,
-                            rmse_cm2=round(rmse, 2) if len(t) else None,
-                            rmse_pct=round(100 * rmse / float(t.mean()), 1) if len(t) else None)
+        st = pair_stats(match_truth(res, truth))
+        out["truth"] = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in st.items()}
     if plots is not None:
         out["plots"] = [str(p) for p in write_plots(res, plots, truth)]
     return out

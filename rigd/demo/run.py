@@ -206,9 +206,7 @@ def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool =
 
     Reads ``out/truth.json`` (the scene's truth), writes ``out/results.h5``; the truth of a plant
     is that of the truth leaves its physical leaves matched (processing.report.match_truth)."""
-    import numpy as np
-
-    from processing.report import match_truth
+    from processing.report import match_truth, pair_stats
     from rigd.session import open_session
     from processing.results import read_results
     from processing.runner import process_session
@@ -240,10 +238,7 @@ def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool =
         mine = [(a, b) for a, b in pairs if a["plant_id"] == pl["plant_id"]]
         plants.append(dict(pl, truth_leaves=len(mine), truth_area_cm2=float(sum(b["area_cm2"] for _, b in mine)),
                            right_plant=sum(plant_of.get(b["plant_index"]) == pl["plant_id"] for _, b in mine)))
-    m = np.array([a["area_cm2"] for a, _ in pairs])
-    t = np.array([b["area_cm2"] for _, b in pairs])
-    ok = len(t) > 1
-    return dict(rig=rig, triggers=s["triggers"], images=s["rigs"][rig]["images"], detections=s["leaves"], physical_leaves=s["physical_leaves"],
-                seconds=time.monotonic() - t0, plants=plants, n_matched=len(t),
-                r=float(np.corrcoef(m, t)[0, 1]) if ok else None,
-                rmse_cm2=float(np.sqrt(np.mean((m - t) ** 2))) if ok else None, results=str(res_path))
+    st = pair_stats(pairs)
+    return dict(rig=rig, triggers=s["triggers"], images=s["rigs"][rig]["images"], detections=s["leaves"],
+                physical_leaves=s["physical_leaves"], seconds=time.monotonic() - t0, plants=plants,
+                n_matched=st["n"], r=st["r"], rmse_cm2=st["rmse_cm2"], results=str(res_path))
