@@ -171,7 +171,7 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     r, rmse, pct = rstats(fm, ft)
     s_img = float(np.median(t_area)) if t_area else float("nan")
     log(f"{n_img} images ({preset} preset, seed {seed}, {plants} plants, sunlight {sunlight}, triggers {lo}..{hi - 1}, "
-        f"rigs {rigs}); surface {params.surface}")
+        f"rigs {rigs}); surface {params.surface}, stereo {params.method}")
     log(f"depth: median {np.median(t_depth):.2f} s/image; detection + surface + area: median {s_img:.2f} s/image "
         f"(paper 1 s + 44 s); row step (fuse + plants) {fuse_s:.2f} s")
     for f in failed:
@@ -205,8 +205,9 @@ def main() -> None:
     ap.add_argument("--triggers", default=None, help="START:END (default: the whole row)")
     ap.add_argument("--rigs", default="0,1,2,3")
     ap.add_argument("--surface", default=None, help="loess (default), local-linear, raw")
+    ap.add_argument("--method", default=None, help="stereo optimiser (default: the params default)")
     a = ap.parse_args()
-    p = Params(surface=a.surface) if a.surface else Params()
+    p = Params(**{k: v for k, v in (("surface", a.surface), ("method", a.method)) if v})
     res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p)
     print(f"detected={res['detected']:.3f} r={res['r']:.3f} rmse_pct={res['rmse_pct']:.1f} "
           f"plant_err_pct={res['plant_err_pct']:.1f} s_per_image={res['s_per_image']:.2f}")
