@@ -7,7 +7,8 @@ the row is ``x(first_trigger) + travel_sign * (half the view width at label_z_cm
 half a step)``. Each plant owns the stretch of row nearer its label than any other label
 (boundaries half-way between neighbouring labels). A plant whose row starts the session
 (``first_trigger`` = the first trigger: triggers back-filled before the first label) is
-placed one median plant spacing before the next label.
+placed one median plant spacing before the next label (the nominal ``pot_spacing_cm``
+when fewer than three labels were read).
 
 ``unknown-N`` plants (labels seen but unreadable) keep their id and are marked
 ``known = False``; a leaf with no plant row at all belongs to plant ``""`` (none), never a
@@ -22,7 +23,7 @@ UNKNOWN_PREFIX = "unknown-"  # the daemon's name rule for unreadable labels (rig
 
 
 def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: float,
-                    step_cm: float, start: int = 0) -> list[float]:
+                    step_cm: float, start: int = 0, spacing_cm: float = 40.0) -> list[float]:
     """Estimated label position along the row (cm, trolley frame) of every plant row
     (``start``: the first trigger of the scan; a plant starting there was back-filled)."""
     sign = 1.0 if len(position_cm) < 2 or position_cm[-1] >= position_cm[0] else -1.0
@@ -34,7 +35,8 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
         if plants[first]["first_trigger"] <= start:
             rest = sorted(xs[i] for i in order[1:])
             gaps = np.diff(rest)
-            spacing = float(np.median(np.abs(gaps))) if len(gaps) else abs(rest[0] - xs[first]) * 2
+            # Fewer than two other labels: the row's nominal pot spacing.
+            spacing = float(np.median(np.abs(gaps))) if len(gaps) else spacing_cm
             xs[first] = rest[0] - sign * spacing if sign > 0 else rest[-1] - sign * spacing
     return xs
 

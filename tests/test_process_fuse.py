@@ -146,3 +146,10 @@ def test_row_results_ties_detections_to_physical_leaves_and_plants():
     placed, phys, plants = row_results(dets, pos, [dict(plant_id="P01", first_trigger=0)], 45.0)
     assert {d["physical"] for d in placed} == {0} and phys[0]["plant_id"] == "P01"
     assert plants[0]["n_leaves"] == 1 and plants[0]["total_area_cm2"] == 80.0
+
+
+def test_back_filled_first_plant_with_one_other_label_uses_the_nominal_spacing():
+    pos = np.arange(20) * 5.0
+    plants = [dict(plant_id="P01", first_trigger=0), dict(plant_id="P02", first_trigger=4)]
+    xs = label_positions(plants, pos, half_view_cm=45.0, step_cm=5.0, spacing_cm=40.0)
+    assert xs == [pytest.approx(20 + 42.5 - 40), pytest.approx(20 + 42.5)]
