@@ -198,7 +198,7 @@ def summarise(session: Path, bank: Any, *, scan_s: float, render_s: float, probl
 
 
 
-PROCESS_TRIGGERS = 8
+PROCESS_TRIGGERS = 6
 
 
 def process_row(session: Path, out: Path, scene: Any, *, rig: str, quiet: bool = False) -> dict[str, Any]:
