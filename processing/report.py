@@ -90,7 +90,8 @@ def load_truth(path: Path) -> dict:
 
 
 def match_truth(res: dict, truth: dict, where: str = "--truth") -> list[tuple[dict, dict]]:
-    """(physical leaf, truth leaf) pairs; raises when the truth is of another scene."""
+    """(physical leaf, truth leaf) pairs over the physical leaves with a whole view; raises when
+    the truth is of another scene."""
     phys = _rows(res["physical_leaves"])
     plants = {r["plant_id"] for r in _rows(res["plants"]) if r["known"]}
     truth_ids = {p["id"] for p in truth["plants"]}
@@ -102,6 +103,8 @@ def match_truth(res: dict, truth: dict, where: str = "--truth") -> list[tuple[di
     if not leaves or not phys:
         return []
     C = np.array([lf["centroid_cm"] for lf in leaves], float)
+    # Leaves seen only cut by the frame are left out (their area is a part; the paper ignores them too).
+    phys = [p for p in phys if p["whole"]]
     pairs = []
     for p in phys:
         if p["rig"] not in heights:

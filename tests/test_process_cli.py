@@ -136,8 +136,8 @@ def test_csv_plots_and_truth(cli, demo, tmp_path):
     assert lines[0].startswith("leaf_id,plant_id") and len(lines) == len(phys) + 1
     assert len((csvd / "plants.csv").read_text().splitlines()) == len(plants) + 1
     assert (plots / "plants.png").stat().st_size > 5_000 and (plots / "truth_scatter.png").stat().st_size > 5_000
-    # Matched against the simulator's leaves by position: most physical leaves find theirs.
-    assert s["truth"]["n"] >= 0.5 * len(phys)
+    # Matched against the simulator's leaves by position: most whole physical leaves find theirs.
+    assert s["truth"]["n"] >= 0.5 * int(phys["whole"].sum()) >= 1
 
 
 def test_bad_truth_labels_and_calibration(cli, demo, tmp_path):
