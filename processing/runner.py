@@ -92,6 +92,8 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
         x0, y0, x1, y1 = lf.bbox
         srf = leaf_surface(z, lf.mask, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
                            b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True)
+        if not srf["area_cm2"] > 0:
+            continue  # a green region with no depth at all (every pixel failed the check): not measurable
         rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
                          span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(z[lf.mask])),
                          median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
