@@ -26,12 +26,11 @@ from pydantic import (
 )
 
 from rigd.errors import ConfigError
+from rigd.session.codecs import DEFAULT as DEFAULT_CODEC
+from rigd.session.codecs import NAMES as CODEC_NAMES
 
 DEFAULT_CONFIG_PATH = Path("/etc/rigd/rigd.toml")
 ENV_CONFIG = "RIGD_CONFIG"
-
-# O3D201 modulation-frequency index -> MHz (index 3 = double-frequency mode).
-MODULATION_FREQUENCIES_MHZ = {0: 23.0, 1: 20.4, 2: 20.6, 3: None}
 
 
 class _Model(BaseModel):
@@ -174,6 +173,9 @@ class StorageConfig(_Model):
     )
     min_free_mb: int = Field(2048, ge=0, description="refuse to start / stop cleanly below this")
     queue_size: int = Field(64, ge=1, le=100_000, description="triggers buffered for the writer")
+    compression: Literal[CODEC_NAMES] = Field(  # type: ignore[valid-type]
+        DEFAULT_CODEC, description="lossless filter of the image datasets (docs/session-format.md: sizes, speeds, "
+                                 "reading with plain h5py / h5dump)")
 
 
 class ControlConfig(_Model):

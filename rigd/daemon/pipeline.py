@@ -388,6 +388,11 @@ class Pipeline:
         self.assembler = Assembler(self._finalise, event, clock)
         self.workers = {role: DeviceWorker(spec, dev, self.assembler.post, event, clock, reconnect_max_s)
                         for role, (spec, dev) in cameras.items()}
+        # rig name -> {"colour": role, "tof": role}, from what each device's spec says it is
+        self.rig_roles: dict[str, dict[str, str]] = {}
+        for role, (spec, _) in cameras.items():
+            if spec.rig is not None:
+                self.rig_roles.setdefault(spec.rig, {})[spec.kind] = role
         self.frame_counts = {role: {"ok": 0, "late": 0, "missing": 0, "corrupt": 0} for role in self.workers}
         self.rig_counts = {rig.name: {"ok": 0, "late": 0, "missing": 0, "corrupt": 0, "flash_missed": 0}
                            for rig in rigs}
@@ -442,7 +447,7 @@ class Pipeline:
         return status
 
     def _finalise(self, p: _Pending) -> None:
-        from rigd.session import DepthRecord, RigFrame, TriggerRecord
+        from rigd.session import DepthRecord, TriggerRecord, rig_frame
 
         ev = p.fired.event
         flashes = tuple(ev.flashes or ())
@@ -451,19 +456,17 @@ class Pipeline:
         self.skew.series.add(skew_us)
         frames: dict[str, Any] = {}
         for rig in self.rigs:
-            c_role, t_role = f"{rig.name}.colour", f"{rig.name}.tof"
+            roles = self.rig_roles.get(rig.name, {})
+            c_role, t_role = roles.get("colour"), roles.get("tof")
             c, t = p.results.get(c_role), p.results.get(t_role)
-            statuses = [self._note(c, c_role, p.index) if c_role in self.workers else "ok",
-                        self._note(t, t_role, p.index) if t_role in self.workers else "ok"]
+            statuses = [self._note(c, c_role, p.index) if c_role else "ok",
+                        self._note(t, t_role, p.index) if t_role else "ok"]
             status = max(statuses, key=_STATUS_RANK.__getitem__)
             ch = rig.flash.channel
             fired = bool(flashes[ch]) if ch < len(flashes) else False
-            rf = RigFrame(status=status, flash_fired=fired)
-            if c is not None and c.frame is not None:
-                rf.colour = c.frame.image
-            if t is not None and t.frame is not None:
-                rf.tof_distance, rf.tof_amplitude, rf.tof_header = t.frame.distance, t.frame.amplitude, t.frame.header
-            rf.t_ns = max([x.t_ns for x in (c, t) if x is not None and x.frame is not None], default=0)
+            rf = rig_frame(c.frame if c is not None else None, t.frame if t is not None else None,
+                           status=status, flash_fired=fired,
+                           t_ns=max([x.t_ns for x in (c, t) if x is not None and x.frame is not None], default=0))
             frames[rig.name] = rf
             rc = self.rig_counts[rig.name]
             rc[status] += 1
@@ -489,7 +492,7 @@ class Pipeline:
             if not ok:
                 self.refused += 1
         if self.qr is not None and self.qr_rig:
-            c = p.results.get(f"{self.qr_rig}.colour")
+            c = p.results.get(self.rig_roles.get(self.qr_rig, {}).get("colour"))
             self.qr.offer(p.index, c.frame.image if c is not None and c.frame is not None else None)
 
     def health(self) -> dict[str, Any]:

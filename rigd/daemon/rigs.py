@@ -34,6 +34,11 @@ class DeviceSpec:
     offset_us: int = 0             # trigger offset (ToF exposure stagger)
 
 
+def camera_role(rig: str, kind: str) -> str:
+    """The role of rig ``rig``'s camera of ``kind`` ("colour" | "tof"): the one place the name is made."""
+    return f"{rig}.{kind}"
+
+
 def tof_offset_us(tof_cfg) -> int:
     return tof_cfg.exposure_slot * (tof_cfg.integration_time_us + tof_cfg.integration_time2_us)
 
@@ -41,10 +46,10 @@ def tof_offset_us(tof_cfg) -> int:
 def device_specs(cfg: TrolleyConfig) -> list[DeviceSpec]:
     specs = [DeviceSpec("controller", "controller", config=cfg.controller)]
     for i, rig in enumerate(cfg.rigs):
-        specs.append(DeviceSpec(f"{rig.name}.colour", "colour", rig.name, i, rig.colour))
+        specs.append(DeviceSpec(camera_role(rig.name, "colour"), "colour", rig.name, i, rig.colour))
         t = rig.tof
         specs.append(DeviceSpec(
-            f"{rig.name}.tof", "tof", rig.name, i, t,
+            camera_role(rig.name, "tof"), "tof", rig.name, i, t,
             settings=dict(modulation_frequency=t.modulation_frequency, integration_time_us=t.integration_time_us,
                           integration_time2_us=t.integration_time2_us, trigger_mode="software",
                           median_filter=t.median_filter, mean_filter=t.mean_filter),

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import threading
 import time
 from collections import deque
@@ -32,19 +31,13 @@ from rigd.daemon.control import CommandError, ControlServer, PeerPolicy
 from rigd.daemon.notify import Notifier
 from rigd.daemon.pipeline import Pipeline, QRWorker
 from rigd.daemon.qrproc import QRDecoder
-from rigd.daemon.rigs import DeviceFactory, DeviceSpec, bring_up, build_devices, safe_close
+from rigd.daemon.rigs import DeviceFactory, DeviceSpec, bring_up, build_devices, camera_role, safe_close
 from rigd.daemon.scheduler import ControllerTimeSource, DistanceSource, TimeScheduler, TimeSource
 from rigd.daemon.state import IllegalTransition, State, StateMachine
 from rigd.daemon.stats import IntervalStats, Series
+from rigd.session.writer import below_floor, default_free_bytes, writer_options
 
 log = logging.getLogger("rigd.daemon")
-
-def disk_free_bytes(path: Path) -> int:
-    p = Path(path)
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    return shutil.disk_usage(p).free
-
 
 class Daemon:
     """The acquisition daemon, constructible in-process.
@@ -76,7 +69,7 @@ class Daemon:
         self.session_dir = Path(session_dir) if session_dir is not None else Path(cfg.storage.directory)
         self._writer_factory = writer_factory
         self._writer_kwargs = dict(writer_kwargs or {})
-        self.free_bytes = free_bytes or disk_free_bytes
+        self.free_bytes = free_bytes or default_free_bytes
         if free_bytes is not None:
             self._writer_kwargs.setdefault("free_bytes", free_bytes)
         self.notifier = notifier or Notifier(address="")
@@ -392,10 +385,9 @@ class _Scan:
         d, cfg = self.d, self.d.cfg
         self.prepare_utc_ns = d.utc_ns()
         d.session_dir.mkdir(parents=True, exist_ok=True)
-        free = d.free_bytes(d.session_dir) / 1e6
-        if free < cfg.storage.min_free_mb:
-            raise CommandError(P.BAD_ARGS, f"only {free:.0f} MB free in {d.session_dir} "
-                                           f"(storage.min_free_mb = {cfg.storage.min_free_mb}); free some space")
+        low = below_floor(d.session_dir, cfg.storage.min_free_mb, d.free_bytes)  # before opening any device
+        if low:
+            raise CommandError(P.BAD_ARGS, f"{low}; free some space")
         problems = d.bring_up_all()
         if problems:
             raise CommandError(P.DEVICE, "devices not answering: " + "; ".join(problems))
@@ -472,13 +464,14 @@ class _Scan:
         import json
 
         from rigd.session import RigSpec, SessionSpec, SessionWriter
+        from rigd.session.layout import TOF_SHAPE
 
         d, cfg = self.d, self.d.cfg
         rigs = []
         for rig in cfg.rigs:
-            ids = {k: _safe_identity(d.devices[f"{rig.name}.{k}"][1]) for k in ("colour", "tof")}
+            ids = {k: _safe_identity(d.devices[camera_role(rig.name, k)][1]) for k in ("colour", "tof")}
             rigs.append(RigSpec(name=rig.name, height_cm=rig.height_cm,
-                                colour_shape=(rig.colour.height, rig.colour.width, 3), tof_shape=(50, 64),
+                                colour_shape=(rig.colour.height, rig.colour.width, 3), tof_shape=TOF_SHAPE,
                                 identities_json=json.dumps(ids, default=str),
                                 modulation_frequency=rig.tof.modulation_frequency))
         interval = cfg.trigger.interval_s if isinstance(cfg.trigger, TimeTrigger) else cfg.trigger.interval_mm
@@ -486,13 +479,10 @@ class _Scan:
         spec = SessionSpec(row_id=self.row, operator=self.operator, note=self.note,
                            config_json=cfg.snapshot_json(), calibration_json=cal.to_json() if cal else None,
                            calibration_id=cal.id if cal else None, calibration_date=cal.date if cal else None,
-                           trigger_mode=self.mode,
+                           trigger_mode=self.mode, compression=cfg.storage.compression,
                            interval=interval, rigs=rigs, depthcam=cfg.depthcam is not None)
-        s = cfg.storage
         factory = d._writer_factory or SessionWriter
-        w = factory(d.session_dir, spec, flush_every=1 if s.flush == "per-trigger" else s.flush_every,
-                    fsync_every=s.fsync_every, min_free_mb=s.min_free_mb, queue_size=s.queue_size,
-                    **d._writer_kwargs)
+        w = factory(d.session_dir, spec, **writer_options(cfg.storage), **d._writer_kwargs)
         w.start()
         return w
 

@@ -6,7 +6,7 @@ Layout and compatibility rules: docs/session-format.md.
 from rigd.session.errors import SessionError
 from rigd.session.layout import FORMAT, FORMAT_VERSION, STATUS_CODES, STATUS_NAMES, RigSpec, SessionSpec
 from rigd.session.reader import SessionInfo, SessionReader, open_session
-from rigd.session.records import DepthRecord, RigFrame, TriggerRecord, depth_record, rig_frame
+from rigd.session.records import DepthRecord, RigFrame, TriggerRecord, rig_frame
 from rigd.session.writer import SessionWriter, writer_options
 
 open = open_session  # the spelling: rigd.session.open(path)
@@ -14,5 +14,5 @@ open = open_session  # the issue's spelling: rigd.session.open(path)
 __all__ = [
     "FORMAT", "FORMAT_VERSION", "STATUS_CODES", "STATUS_NAMES", "DepthRecord", "RigFrame", "RigSpec",
     "SessionError", "SessionInfo", "SessionReader", "SessionSpec", "SessionWriter", "TriggerRecord",
-    "TriggerRecord", "depth_record", "open", "open_session", "rig_frame", "writer_options",
+    "TriggerRecord", "open", "open_session", "rig_frame", "writer_options",
 ]

@@ -14,6 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drivers.o3d201.protocol import COLS as TOF_COLS
+from drivers.o3d201.protocol import ROWS as TOF_ROWS
+from drivers.o3d201.protocol import VALID_ROWS as TOF_VALID_ROWS
+
+TOF_SHAPE = (TOF_ROWS, TOF_COLS)  # the O3D201's image as it sends it; its protocol module owns the numbers
+
 FORMAT = "rigd-session"
 # Integer major version. Readers open files whose major <= their own; additive
 # changes (new datasets, fields, attributes) keep the major. See the doc.
@@ -121,7 +127,7 @@ class RigSpec:
     name: str
     height_cm: float = 0.0
     colour_shape: tuple[int, int, int] = (480, 1280, 3)
-    tof_shape: tuple[int, int] = (50, 64)
+    tof_shape: tuple[int, int] = TOF_SHAPE
     identities_json: str = "{}"
     modulation_frequency: int = 0
     tof_header_len: int = 94
@@ -144,6 +150,7 @@ class SessionSpec:
     depth_shape: tuple[int, int] = (235, 237)
     calibration_id: str | None = None  # calibration.calib.Calibration.id of calibration_json
     calibration_date: str | None = None  # when it was solved (Calibration.date)
+    compression: str = "none"  # rigd.session.codecs name for the image datasets (config storage.compression)
 
 
 # Rows per chunk of the small per-trigger datasets. The writer rewrites the
@@ -159,10 +166,12 @@ def fixed_bytes(text: str, size: int) -> bytes:
     return raw[:size].decode("utf-8", "ignore").encode("utf-8")
 
 
-def _per_trigger(group, name, shape, dtype, fill=None, chunk_rows=None):
-    """An (0, *shape) dataset growing along axis 0."""
+def _per_trigger(group, name, shape, dtype, fill=None, chunk_rows=None, codec: str = "none"):
+    """An (0, *shape) dataset growing along axis 0; ``codec``: the filter of an image dataset."""
+    from rigd.session.codecs import codec as _codec
+
     rows = chunk_rows or (1 if int(np.prod(shape or (1,))) * np.dtype(dtype).itemsize > 4096 else ROW_CHUNK)
-    kw = {}
+    kw = dict(_codec(codec).filter_kwargs(np.dtype(dtype).itemsize))
     if fill is not None:
         kw["fillvalue"] = fill
     return group.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
@@ -193,6 +202,7 @@ def create_layout(f, spec: SessionSpec, *, session_id: str, started_utc: str, st
     a["interval"] = np.float64(spec.interval)
     a["rigs"] = json.dumps([r.name for r in spec.rigs])
     a["depthcam"] = np.int8(bool(spec.depthcam))
+    a["compression"] = spec.compression  # additive (format 1): absent in older files = "none"
     # Overwritten in place at close / recovery: fixed-size on purpose.
     a["stopped_utc"] = np.bytes_(b"".ljust(UTC_LEN, b"\0"))
     a["stopped_reason"] = np.bytes_(b"".ljust(REASON_LEN, b"\0"))
@@ -220,16 +230,17 @@ def create_layout(f, spec: SessionSpec, *, session_id: str, started_utc: str, st
 
     rigs = f.create_group("rigs")
     sdt = status_dtype()
+    z = spec.compression
     for r in spec.rigs:
         g = rigs.create_group(r.name)
         g.attrs["height_cm"] = np.float64(r.height_cm)
         g.attrs["identities"] = r.identities_json
         g.attrs["modulation_frequency"] = np.int64(r.modulation_frequency)
-        g.attrs["valid_tof_rows"] = np.int64(min(48, r.tof_shape[0]))
-        _per_trigger(g, "colour", tuple(r.colour_shape), "u1", fill=0, chunk_rows=1)
+        g.attrs["valid_tof_rows"] = np.int64(min(TOF_VALID_ROWS, r.tof_shape[0]))
+        _per_trigger(g, "colour", tuple(r.colour_shape), "u1", fill=0, chunk_rows=1, codec=z)
         tof = g.create_group("tof")
-        _per_trigger(tof, "distance", tuple(r.tof_shape), "<f4", fill=np.nan, chunk_rows=1)
-        _per_trigger(tof, "amplitude", tuple(r.tof_shape), "<f4", fill=np.nan, chunk_rows=1)
+        _per_trigger(tof, "distance", tuple(r.tof_shape), "<f4", fill=np.nan, chunk_rows=1, codec=z)
+        _per_trigger(tof, "amplitude", tuple(r.tof_shape), "<f4", fill=np.nan, chunk_rows=1, codec=z)
         _per_trigger(tof, "header", (r.tof_header_len,), "<f4", fill=np.nan, chunk_rows=1)
         _per_trigger(g, "status", (), sdt, fill=STATUS_CODES["missing"])
         _per_trigger(g, "t_ns", (), "<i8")
@@ -237,9 +248,9 @@ def create_layout(f, spec: SessionSpec, *, session_id: str, started_utc: str, st
 
     if spec.depthcam:
         d = f.create_group("depthcam")
-        _per_trigger(d, "rgb", tuple(spec.depth_rgb_shape), "u1", fill=0, chunk_rows=1)
-        _per_trigger(d, "depth_mm", tuple(spec.depth_shape), "<f4", fill=np.nan, chunk_rows=1)
-        _per_trigger(d, "levels", tuple(spec.depth_shape), "u1", fill=0, chunk_rows=1)
+        _per_trigger(d, "rgb", tuple(spec.depth_rgb_shape), "u1", fill=0, chunk_rows=1, codec=z)
+        _per_trigger(d, "depth_mm", tuple(spec.depth_shape), "<f4", fill=np.nan, chunk_rows=1, codec=z)
+        _per_trigger(d, "levels", tuple(spec.depth_shape), "u1", fill=0, chunk_rows=1, codec=z)
         _per_trigger(d, "status", (), sdt, fill=STATUS_CODES["missing"])
         _per_trigger(d, "t_ns", (), "<i8")
         _per_trigger(d, "frame_id", (), "<i8")

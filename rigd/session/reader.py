@@ -111,6 +111,10 @@ def open_h5(path, mode: str = "r"):
     """Open an HDF5 file the way the session tools need, mapping failures to SessionError."""
     import h5py
 
+    from rigd.session.codecs import load_plugins
+
+    load_plugins()  # compressed image datasets (storage.compression) read without the caller's import
+
     p = Path(path)
     if not p.exists():
         raise SessionError(f"{p}: no such file")

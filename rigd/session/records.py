@@ -57,15 +57,17 @@ class DepthRecord:
     t_ns: int = 0
 
 
-def rig_frame(colour_frame=None, tof_frame=None, *, status: str | None = None, flash_fired: bool = False) -> RigFrame:
-    """A RigFrame from a driver's ``ColourFrame`` / ``ToFFrame`` (either may be None = missing).
+def rig_frame(colour_frame=None, tof_frame=None, *, status: str | None = None, flash_fired: bool = False,
+              t_ns: int | None = None) -> RigFrame:
+    """A RigFrame from a driver's ``ColourFrame`` / ``ToFFrame`` (either may be None = missing);
+    the capture pipeline builds every rig's record with it.
 
     ``status`` defaults to ``ok`` when both frames are there, else ``missing``;
-    ``t_ns`` is the later of the two arrival times.
+    ``t_ns`` defaults to the later of the two frames' arrival times.
     """
     if status is None:
         status = "ok" if colour_frame is not None and tof_frame is not None else "missing"
-    times = [f.t_host_ns for f in (colour_frame, tof_frame) if f is not None]
+    times = [f.t_host_ns for f in (colour_frame, tof_frame) if f is not None] if t_ns is None else [t_ns]
     return RigFrame(status=status,
                     colour=None if colour_frame is None else colour_frame.image,
                     tof_distance=None if tof_frame is None else tof_frame.distance,
@@ -73,10 +75,3 @@ def rig_frame(colour_frame=None, tof_frame=None, *, status: str | None = None, f
                     tof_header=None if tof_frame is None else tof_frame.header,
                     t_ns=max(times) if times else 0, flash_fired=flash_fired)
 
-
-def depth_record(frame=None, *, status: str | None = None) -> DepthRecord | None:
-    """A DepthRecord from a driver's ``DepthFrame`` (None = missing)."""
-    if frame is None:
-        return DepthRecord(status=status or "missing")
-    return DepthRecord(status=status or "ok", rgb=frame.rgb, depth_mm=frame.depth_mm, levels=frame.levels,
-                       frame_id=frame.frame_id, t_device_us=frame.t_device_us, t_ns=frame.t_host_ns)

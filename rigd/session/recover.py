@@ -138,6 +138,10 @@ def recover(path) -> RecoverReport:
     """Make a crashed session openable by plain h5py/h5dump; see module docstring."""
     import h5py
 
+    from rigd.session.codecs import load_plugins
+
+    load_plugins()
+
     p = Path(path)
     holder = is_locked(lock_path_for(p))
     if holder:

@@ -4,8 +4,12 @@ h5py's ``ds[n] = x`` builds selections in Python (~0.1-0.2 ms a call); a
 trigger touches ~30 datasets, which cost more than writing the pixels. Here
 each dataset keeps its current chunk in memory and hands whole chunks to
 ``write_direct_chunk`` (no selection, no chunk cache, no conversion), and the
-extent is grown with the low-level ``set_extent``. Requires: no filters, the
-numpy dtype identical to the file's (layout.py guarantees both).
+extent is grown with the low-level ``set_extent``. Requires the numpy dtype
+identical to the file's (layout.py guarantees it). A dataset with a filter
+(``storage.compression``, rigd/session/codecs.py) takes its one-row chunks
+through HDF5's filter pipeline instead (a low-level write of one hyperslab),
+so the chunks are compressed by the filter itself and read back by any reader
+that has it.
 """
 
 from __future__ import annotations
@@ -22,12 +26,22 @@ class ChunkRows:
         self.dtype = ds.dtype
         self.base = 0
         self.buf = np.zeros((self.rows, *self.shape), dtype=self.dtype) if self.rows > 1 else None
+        self.filtered = ds.id.get_create_plist().get_nfilters() > 0
+        if self.filtered:
+            import h5py
+
+            self._mspace = h5py.h5s.create_simple((1, *self.shape))
 
     def extend(self, n: int) -> None:
         self.id.set_extent((n, *self.shape))
 
     def frame(self, n: int, arr: np.ndarray) -> None:
         """Write row ``n`` of a one-row-per-chunk dataset straight from ``arr`` (no copy if contiguous)."""
+        if self.filtered:
+            fspace = self.id.get_space()
+            fspace.select_hyperslab((n, *self.tail), (1, *self.shape))
+            self.id.write(self._mspace, fspace, np.ascontiguousarray(arr, dtype=self.dtype).reshape(1, *self.shape))
+            return
         self.id.write_direct_chunk((n, *self.tail), np.ascontiguousarray(arr))
 
     def put(self, n: int, value) -> None:

@@ -60,12 +60,25 @@ def reserve_path(directory: Path, session_id: str) -> Path:
 
 
 def default_free_bytes(directory: Path) -> int:
-    return shutil.disk_usage(directory).free
+    """Free bytes on the filesystem that holds (or will hold) ``directory``: the one free-space query."""
+    p = Path(directory)
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return shutil.disk_usage(p).free
+
+
+def below_floor(directory: Path, min_free_mb: float, free_bytes: Callable[[Path], int] | None = None
+                ) -> str | None:
+    """The one start-of-session disk check: None when at least ``min_free_mb`` is free, else why not."""
+    free = (free_bytes or default_free_bytes)(directory) / 1e6
+    if free >= min_free_mb:
+        return None
+    return f"{directory}: only {free:.0f} MB free, below the floor of {min_free_mb:.0f} MB (storage.min_free_mb)"
 
 
 def writer_options(storage) -> dict:
-    """``SessionWriter`` keyword arguments from a ``rigd.config.StorageConfig``."""
-    flush_every = 1 if getattr(storage, "flush", "per-trigger") == "per-trigger" else int(storage.flush_every)
+    """``SessionWriter`` keyword arguments from a ``rigd.config.StorageConfig`` (the daemon's one mapping)."""
+    flush_every = 1 if storage.flush == "per-trigger" else int(storage.flush_every)
     return dict(flush_every=flush_every, fsync_every=int(storage.fsync_every),
                 min_free_mb=float(storage.min_free_mb), queue_size=int(storage.queue_size))
 
@@ -232,9 +245,8 @@ class SessionWriter:
             raise SessionError(f"{self.directory}: session directory is not writable")
         free = self._check_free()
         if free < self.min_free_mb:
-            raise SessionError(
-                f"{self.directory}: only {free:.0f} MB free, below the floor of {self.min_free_mb:.0f} MB",
-                hint="free some space or lower storage.min_free_mb")
+            raise SessionError(below_floor(self.directory, self.min_free_mb, lambda d: int(free * 1e6)),
+                               hint="free some space or lower storage.min_free_mb")
 
         t_utc = time.time_ns()
         sid = self._requested_id
