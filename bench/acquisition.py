@@ -36,10 +36,12 @@ from rigd.demo.trolley import FakeTrolley  # noqa: E402
 from rigd.session import open_session  # noqa: E402
 
 
-def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue_size: int = 256) -> dict:
+def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue_size: int = 256,
+        compression: str | None = None) -> dict:
     workdir.mkdir(parents=True, exist_ok=True)
+    storage = {} if compression is None else {"storage": {"compression": compression}}
     trolley = FakeTrolley(bank, workdir, depthcam=True, queue_size=queue_size,
-                          trigger={"mode": "time", "interval_s": interval_s}).start()
+                          trigger={"mode": "time", "interval_s": interval_s}, overrides=storage).start()
     daemon = trolley.daemon(qr=True)
     try:
         daemon.start()
@@ -77,17 +79,22 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--hz", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=None, help="work directory (default: temporary, removed)")
+    ap.add_argument("--compression", default=None,
+                    help="storage.compression of the sessions (default: the config's default; 'none' = uncompressed)")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="rigd-bench-acq-"))
     try:
         print("rendering 8 simulated triggers for the fakes to serve …", file=sys.stderr)
         bank = FrameBank(1, 8, depthcam=True)
+        from rigd.config import StorageConfig
+
+        print(f"storage.compression = {args.compression or StorageConfig().compression}", file=sys.stderr)
         runs = 0
 
         def attempt(hz: float, seconds: float) -> tuple[bool, dict]:
             nonlocal runs
             runs += 1
-            r = run(bank, work / f"fast{runs}", 1.0 / hz, seconds)
+            r = run(bank, work / f"fast{runs}", 1.0 / hz, seconds, compression=args.compression)
             shutil.rmtree(work / f"fast{runs}", ignore_errors=True)
             clean = r["drops"] == 0 and not any(r["missing"].values())
             print(f"{'probe' if seconds < args.seconds else 'run'} at {hz:5.1f} Hz for {seconds:g} s: "
@@ -115,7 +122,7 @@ def main() -> int:
             if clean:
                 break
             good *= 0.9
-        t = run(bank, work / "timed", 1.0 / args.hz, args.seconds)
+        t = run(bank, work / "timed", 1.0 / args.hz, args.seconds, compression=args.compression)
         lat = t["late_ms"]
         p50, p99, mx = (float(np.percentile(lat, 50)), float(np.percentile(lat, 99)), float(lat.max())) \
             if lat.size else (float("nan"),) * 3
