@@ -82,6 +82,18 @@ class Controller(Device, Protocol):
 
 
 @runtime_checkable
+class FaultReporting(Protocol):
+    """A device that collects what went wrong on its line between calls (the trigger controller:
+    its ``EVT`` lines, garbled lines, ``ERR -``) and counts it. Optional: a daemon asks
+    ``isinstance(dev, FaultReporting)`` before draining it."""
+
+    def take_faults(self) -> list[Any]: ...  # protocol records (with .code/.text) or ProtocolError
+
+    @property
+    def counters(self) -> dict[str, int]: ...
+
+
+@runtime_checkable
 class FakeEndpoint(Protocol):
     """A fake device: serve it, point a real driver at it, take it away."""
 

@@ -3,7 +3,8 @@
 import pytest
 
 from rigd.plants import PlantTracker
-from rigd.qr import decode_report, pot_band, trigger_labels
+from rigd.daemon.labels import Reading
+from rigd.qr import decode_report, pot_band
 
 sim_render = pytest.importorskip("rigd.sim.render")
 sim_scene = pytest.importorskip("rigd.sim.scene")
@@ -22,7 +23,7 @@ def test_simulated_scan_gives_each_plant_its_triggers():
         for lab in r.truth.rigs["rig0"].labels:
             if lab.in_frame and lab.fraction > 0.95:
                 visible.setdefault(lab.plant_id, []).append(t)
-        events += tracker.observe(trigger_labels(t, rep, "rig0"))
+        events += tracker.observe(Reading.of(rep).for_trigger(t, "rig0"))
     ids = [p.id for p in sorted(scene.plants, key=lambda p: p.x_cm)]
     assert set(visible) == set(ids), "the scan must pass both labels fully"
     rows = tracker.rows()

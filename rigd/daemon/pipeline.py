@@ -10,10 +10,9 @@ Threads (none of them is the timing thread, which only calls :meth:`Pipeline.dis
   within ``frame_deadline_s`` of the trigger is ``ok``, within a further
   ``late_grace_s`` it is kept as ``late``, after that ``missing`` (and the
   straggler is discarded with an event). It submits ``(TriggerRecord, frames)``
-  to ``SessionWriter.submit()``, which never blocks;
-- the :class:`QRWorker`: rig0's colour frame (lower band, where the pots are)
-  through a bounded queue to ``rigd.qr`` + ``PlantTracker``; when it falls
-  behind, frames are skipped and counted.
+  to ``SessionWriter.submit()``, which never blocks, then to each
+  :class:`FrameHandler` (the label path, ``rigd.daemon.labels``, which queues
+  rig0's colour frame for decoding and never blocks either).
 
 Every wait has a finite timeout.
 """
@@ -24,9 +23,9 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from drivers.backoff import Backoff
 from drivers.clock import REAL_CLOCK, Clock
@@ -319,57 +318,11 @@ class Assembler:
                 self._cond.wait(0.01 if len(self._book) else 0.2)
 
 
-class QRWorker:
-    """Decodes pot labels off the timing path. Bounded queue: when behind, frames are skipped and counted."""
+class FrameHandler(Protocol):
+    """Something that takes every assembled trigger after the session has it (e.g. the label path,
+    :class:`rigd.daemon.labels.LabelPath`). Called on the assembler's thread: must not block."""
 
-    def __init__(self, process: Callable[[int, Any], None], queue_size: int = 2,
-                 on_skip: Callable[[int], None] | None = None):
-        self.process = process
-        self.on_skip = on_skip or (lambda index: None)
-        self._q: queue.Queue[tuple[int, Any] | None] = queue.Queue(maxsize=queue_size)
-        self._thread: threading.Thread | None = None
-        self.skipped = 0
-        self.done = 0
-        self.errors = 0
-
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="rigd-qr", daemon=True)
-        self._thread.start()
-
-    def offer(self, index: int, image: Any) -> bool:
-        """Queue a frame for decoding; None (no frame) or a full queue -> ``on_skip(index)`` at once."""
-        if image is not None:
-            try:
-                self._q.put_nowait((index, image))
-                return True
-            except queue.Full:
-                self.skipped += 1
-        self.on_skip(index)
-        return False
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        # Let queued frames finish (bounded by the queue size), then end.
-        try:
-            self._q.put(None, timeout=timeout_s)
-        except queue.Full:
-            pass
-        if self._thread:
-            self._thread.join(timeout_s)
-
-    def _run(self) -> None:
-        while True:
-            try:
-                item = self._q.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            if item is None:
-                return
-            try:
-                self.process(*item)
-                self.done += 1
-            except Exception:  # noqa: BLE001
-                self.errors += 1
-                log.exception("QR decode of trigger %d failed", item[0])
+    def frames(self, index: int, frames: dict[str, Any], depth: Any) -> None: ...
 
 
 class Pipeline:
@@ -377,14 +330,14 @@ class Pipeline:
 
     def __init__(self, cameras: dict[str, tuple[DeviceSpec, Camera]], rigs: list[Any], *, frame_deadline_s: float,
                  late_grace_s: float | None = None, reconnect_max_s: float = 10.0, ticks_per_mm: float = 1.0,
-                 event: EventSink, submit: Callable[..., bool], qr: QRWorker | None = None,
-                 qr_rig: str | None = None, clock: Clock = REAL_CLOCK):
+                 event: EventSink, submit: Callable[..., bool], handlers: Sequence[FrameHandler] = (),
+                 clock: Clock = REAL_CLOCK):
         self.clock = clock
         self.rigs = rigs  # RigConfig list (name, flash.channel)
         self.soft_ns = int(frame_deadline_s * 1e9)
         self.hard_ns = self.soft_ns + int((frame_deadline_s if late_grace_s is None else late_grace_s) * 1e9)
         self.ticks_per_mm = ticks_per_mm
-        self.event, self.submit, self.qr, self.qr_rig = event, submit, qr, qr_rig
+        self.event, self.submit, self.handlers = event, submit, tuple(handlers)
         self.assembler = Assembler(self._finalise, event, clock)
         self.workers = {role: DeviceWorker(spec, dev, self.assembler.post, event, clock, reconnect_max_s)
                         for role, (spec, dev) in cameras.items()}
@@ -491,9 +444,36 @@ class Pipeline:
             self.submitted += 1
             if not ok:
                 self.refused += 1
-        if self.qr is not None and self.qr_rig:
-            c = p.results.get(self.rig_roles.get(self.qr_rig, {}).get("colour"))
-            self.qr.offer(p.index, c.frame.image if c is not None and c.frame is not None else None)
+        for h in self.handlers:
+            h.frames(p.index, frames, depth)
+
+    # -- the stats a scan reports (so nobody reaches into the workers) ---------------------------
+    def mark_up(self) -> None:
+        """Every camera was just brought up (scan start)."""
+        for w in self.workers.values():
+            w.mark_up()
+
+    def down_roles(self) -> list[str]:
+        """Cameras that are not up (dropped out and not reconnected)."""
+        return [role for role, w in self.workers.items() if not w.up]
+
+    def pending(self) -> int:
+        return self.assembler.pending()
+
+    def rig_summary(self) -> dict[str, dict[str, int]]:
+        return {k: dict(v) for k, v in self.rig_counts.items()}
+
+    def frame_rates(self) -> dict[str, float | None]:
+        """Per camera: frames per second over the recent window."""
+        return {r: w.frames.rate.hz() for r, w in self.workers.items()}
+
+    def frame_intervals(self) -> dict[str, dict[str, Any]]:
+        """Per camera: the spread of the time between its frames, ms."""
+        return {r: w.frames.series.summary() for r, w in self.workers.items()}
+
+    def skew_summary(self) -> dict[str, Any]:
+        """The spread of the frames' arrival times within one trigger, µs."""
+        return self.skew.series.summary()
 
     def health(self) -> dict[str, Any]:
         return {role: {**w.health(), "frames": dict(self.frame_counts[role])} for role, w in self.workers.items()}

@@ -24,25 +24,12 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
+from rigd.daemon.labels import Reading, read_band
+
 _LEN = struct.Struct("<I")
-
-
-@dataclass(frozen=True)
-class Decoded:
-    codes: tuple[tuple[str, float], ...]  # (text, quality)
-    detected_but_unread: bool
-    ms: float
-
-
-def decode_band(band: np.ndarray, budget_ms: float) -> Decoded:
-    from rigd.qr import decode_report
-
-    rep = decode_report(band, budget_ms=budget_ms)
-    return Decoded(tuple((c.text, float(c.quality)) for c in rep.codes), bool(rep.detected_but_unread), rep.ms)
 
 
 class QRWorkerError(Exception):
@@ -50,7 +37,8 @@ class QRWorkerError(Exception):
 
 
 class QRDecoder:
-    """``decode(image) -> Decoded``: the pot band of ``image`` through the worker process."""
+    """``decode(image) -> Reading``: the pot band of ``image`` through the worker process
+    (part of the label path, :mod:`rigd.daemon.labels`, which is what the daemon uses)."""
 
     def __init__(self, budget_ms: float = 250.0, nice: int = 10, timeout_s: float = 10.0, in_process: bool = False):
         self.budget_ms, self.nice, self.timeout_s, self.in_process = budget_ms, nice, timeout_s, in_process
@@ -73,13 +61,13 @@ class QRDecoder:
             with self._lock:
                 self._ensure()
 
-    def decode(self, image: np.ndarray) -> Decoded:
+    def decode(self, image: np.ndarray) -> Reading:
         from rigd.qr import pot_band
 
         x, y, w, h = pot_band(image.shape)
         band = np.ascontiguousarray(image[y:y + h, x:x + w])
         if self.in_process:
-            return decode_band(band, self.budget_ms)
+            return read_band(band, self.budget_ms)
         with self._lock:
             try:
                 p = self._ensure()
@@ -166,14 +154,14 @@ def _serve(nice: int) -> None:
         except EOFError:
             return
         try:
-            res: object = decode_band(band, budget)
+            res: object = read_band(band, budget)
         except Exception as exc:  # noqa: BLE001 - report, keep serving
             res = QRWorkerError(f"{type(exc).__name__}: {exc}")
         _write_msg(out, res)
 
 
 if __name__ == "__main__":
-    # Serve through the importable module so replies pickle as rigd.daemon.qrproc.Decoded, not __main__.Decoded.
+    # Serve through the importable module (not __main__), so its names pickle under their real module.
     from rigd.daemon import qrproc
 
     qrproc._serve(int(sys.argv[1]) if len(sys.argv) > 1 else 10)

@@ -24,18 +24,18 @@ from pathlib import Path
 from typing import Any
 
 from drivers.clock import REAL_CLOCK, Clock
+from drivers.contract import Camera, Controller
 from drivers.errors import DeviceError
-from rigd.config import TimeTrigger, TrolleyConfig
+from rigd.config import TrolleyConfig
 from rigd.daemon import protocol as P
 from rigd.daemon.control import CommandError, ControlServer, PeerPolicy
 from rigd.daemon.notify import Notifier
-from rigd.daemon.pipeline import Pipeline, QRWorker
+from rigd.daemon.labels import LabelPath
 from rigd.daemon.qrproc import QRDecoder
-from rigd.daemon.rigs import DeviceFactory, DeviceSpec, bring_up, build_devices, camera_role, safe_close
-from rigd.daemon.scheduler import ControllerTimeSource, DistanceSource, TimeScheduler, TimeSource
+from rigd.daemon.rigs import DeviceFactory, DeviceSpec, bring_up, build_devices, safe_close
+from rigd.daemon.scan import Scan
 from rigd.daemon.state import IllegalTransition, State, StateMachine
-from rigd.daemon.stats import IntervalStats, Series
-from rigd.session.writer import below_floor, default_free_bytes, writer_options
+from rigd.session.writer import default_free_bytes, writer_options
 
 log = logging.getLogger("rigd.daemon")
 
@@ -85,8 +85,8 @@ class Daemon:
         self._events_lock = threading.Lock()
         self._stop = threading.Event()
         self._scan_lock = threading.Lock()  # one scan start/stop at a time
-        self._scan: _Scan | None = None
-        self._last_scan_obj: _Scan | None = None
+        self._scan: Scan | None = None
+        self._last_scan_obj: Scan | None = None
         self.last_scan: dict[str, Any] | None = None
         self.server: ControlServer | None = None
         if socket_path is not False:
@@ -206,7 +206,7 @@ class Daemon:
                 self.sm.to(State.STARTING)
             except IllegalTransition as exc:
                 raise CommandError(P.ILLEGAL_STATE, exc.message) from None
-            scan = _Scan(self, row, operator, note, max_triggers=max_triggers)
+            scan = Scan(self, row, operator, note, max_triggers=max_triggers)
             try:
                 scan.prepare()
             except CommandError as exc:
@@ -309,9 +309,8 @@ class Daemon:
             out["disk_error"] = str(exc)
         if scan is not None:
             out.update(scan.status())
-            for role, h in scan.pipeline.health().items():
+            for role, h in scan.device_health().items():
                 out["devices"][role].update(h)
-            out["devices"]["controller"].update(scan.controller_health())
         if self.last_scan is not None:
             out["last_scan"] = self.last_scan
         with self._events_lock:
@@ -329,394 +328,60 @@ class Daemon:
         scan = self._scan or self._last_scan_obj  # after a stop: the figures of the scan just ended
         if scan is None:
             return {"state": self.sm.state.value, "trigger_hz": None, "devices": {}}
-        return {"state": self.sm.state.value, "row": scan.row, "trigger_hz": scan.triggers.rate.hz(),
-                "target_hz": scan.target_hz,
-                "devices": {r: w.frames.rate.hz() for r, w in scan.pipeline.workers.items()}}
+        return {"state": self.sm.state.value, **scan.hz()}
 
     def jitter(self) -> dict[str, Any]:
         scan = self._scan or self._last_scan_obj
         if scan is None:
             return {"state": self.sm.state.value}
-        return {"state": self.sm.state.value, "row": scan.row, "mode": scan.mode,
-                "lateness_ms": scan.lateness.summary(),
-                "trigger_interval_ms": scan.triggers.series.summary(),
-                "controller_interval_ms": scan.controller_intervals.series.summary(),
-                "skipped_slots": scan.scheduler.skipped if scan.scheduler else 0,
-                "skew_us": scan.pipeline.skew.series.summary(),
-                "frame_interval_ms": {r: w.frames.series.summary() for r, w in scan.pipeline.workers.items()}}
+        return {"state": self.sm.state.value, **scan.jitter()}
 
+    # -- what a scan may use of the daemon (rigd.daemon.scan.ScanContext) ------------------------
+    def events_since(self, t_utc_ns: int) -> list[dict[str, Any]]:
+        with self._events_lock:
+            return [e for e in self.events if e["t_utc_ns"] >= t_utc_ns]
 
-class _Scan:
-    """One scan: its writer, pipeline, trigger source and trigger thread."""
+    def cameras(self) -> dict[str, tuple[DeviceSpec, Camera]]:
+        return {r: v for r, v in self.devices.items() if v[0].kind != "controller"}
 
-    def __init__(self, d: Daemon, row: str, operator: str, note: str, max_triggers: int | None = None):
-        self.d, self.row, self.operator, self.note = d, row, operator, note
-        self.max_triggers = max_triggers  # stop by itself after this many triggers (None = until told)
-        cfg = d.cfg
-        self.mode = cfg.trigger.mode
-        self.index = 0
-        self.heartbeat = time.monotonic()
-        self.writer: Any = None
-        self.path: Path | None = None
-        self.scheduler: TimeScheduler | None = None
-        self.triggers = IntervalStats()             # host time between triggers
-        self.controller_intervals = IntervalStats()  # controller µs clock between triggers
-        self.lateness = Series()
-        self.controller_errors = 0
-        self.controller_consecutive = 0
-        self.plants: dict[int, dict[str, Any]] = {}  # slot -> plant row
-        self.qr: QRWorker | None = None
-        self.tracker: Any = None
-        self._stop = threading.Event()
-        self._wake = threading.Event()
-        self._paused = False
-        self._thread: threading.Thread | None = None
-        self._done = threading.Event()
-        self.stopped_reason = ""
-        if isinstance(cfg.trigger, TimeTrigger):
-            self.interval_s = cfg.trigger.interval_s
-            self.target_hz = 1.0 / cfg.trigger.interval_s
-        else:
-            self.interval_s = 10.0  # unknown: depends on the trolley's speed
-            self.target_hz = None
+    def controller(self) -> Controller:
+        return self.devices["controller"][1]
 
-    # -- setup -------------------------------------------------------------------------------
-    def prepare(self) -> None:
-        d, cfg = self.d, self.d.cfg
-        self.prepare_utc_ns = d.utc_ns()
-        d.session_dir.mkdir(parents=True, exist_ok=True)
-        low = below_floor(d.session_dir, cfg.storage.min_free_mb, d.free_bytes)  # before opening any device
-        if low:
-            raise CommandError(P.BAD_ARGS, f"{low}; free some space")
-        problems = d.bring_up_all()
-        if problems:
-            raise CommandError(P.DEVICE, "devices not answering: " + "; ".join(problems))
-        ctl = d.devices["controller"][1]
-        self.controller = ctl
-        try:
-            for rig in cfg.rigs:
-                ctl.set_flash(rig.flash.channel, rig.flash.pulse_us)
-        except DeviceError as exc:
-            d._up.discard("controller")
-            raise CommandError(P.DEVICE, f"controller refused the flash settings: {exc}") from None
-        ident = _safe_identity(ctl)
-        for role, (_, dev) in d.devices.items():  # what exactly scanned this row, into the session's events
-            i = _safe_identity(dev)
-            d.event("info", role, "identity: " + " ".join(str(i[k]) for k in ("model", "serial", "firmware")
-                                                          if i.get(k)))
-        if isinstance(cfg.trigger, TimeTrigger) and cfg.trigger.clock == "controller":
-            self.ticks_per_mm = float(ident.get("ticks_per_mm") or 1.0)
-            self.source: Any = ControllerTimeSource(ctl, round(cfg.trigger.interval_s * 1e6), REAL_CLOCK, d.utc_ns,
-                                                    idle_check_s=max(2.0, 2 * cfg.controller.timeout_s))
-        elif isinstance(cfg.trigger, TimeTrigger):
-            self.ticks_per_mm = float(ident.get("ticks_per_mm") or 1.0)
-            self.scheduler = TimeScheduler(int(cfg.trigger.interval_s * 1e9), d.clock)
-            self.source = TimeSource(ctl, self.scheduler, d.utc_ns)
-        else:
-            self.ticks_per_mm = cfg.trigger.ticks_per_mm
-            dev_tpm = ident.get("ticks_per_mm")
-            if dev_tpm and abs(float(dev_tpm) - self.ticks_per_mm) > 1e-6:
-                d.event("warning", "controller", f"controller reports {dev_tpm} ticks/mm, config says "
-                                                 f"{self.ticks_per_mm}: positions use the config value")
-            self.source = DistanceSource(ctl, cfg.trigger.interval_ticks, REAL_CLOCK, d.utc_ns,
-                                         idle_check_s=max(2.0, 2 * cfg.controller.timeout_s))
-        self.writer = self._make_writer(ident)
-        self.path = Path(getattr(self.writer, "path", "") or d.session_dir)
-        with d._events_lock:
-            early = [e for e in d.events if e["t_utc_ns"] >= self.prepare_utc_ns]
-        for e in early:  # what happened while the devices were checked belongs in the file too
-            self.writer.event(level=e["level"], source=e["source"], message=e["message"])
-        if d.qr_enabled and cfg.rigs:
-            from rigd.plants import PlantTracker
+    def identities(self) -> dict[str, dict[str, Any]]:
+        return {role: _safe_identity(dev) for role, (_, dev) in self.devices.items()}
 
-            self.tracker = PlantTracker()
-            self.qr = QRWorker(self._qr_process, on_skip=self._qr_skip)
-        cameras = {r: v for r, v in d.devices.items() if r != "controller"}
-        self.pipeline = Pipeline(cameras, cfg.rigs, frame_deadline_s=cfg.capture.frame_deadline_s,
-                                 late_grace_s=d.late_grace_s, reconnect_max_s=cfg.capture.reconnect_max_s,
-                                 ticks_per_mm=self.ticks_per_mm, event=d.event, submit=self.writer.submit,
-                                 qr=self.qr, qr_rig=cfg.rigs[0].name, clock=REAL_CLOCK)
-        for w in self.pipeline.workers.values():
-            w.mark_up()
+    def mark_down(self, role: str) -> None:
+        self._up.discard(role)
 
-    def abort(self) -> None:
-        """Undo a half-done prepare(): close the session file if it was opened."""
-        if self.writer is not None:
-            try:
-                self.writer.close()
-            except Exception:  # noqa: BLE001
-                log.exception("closing the aborted session failed")
+    def make_writer(self, spec: Any) -> Any:
+        from rigd.session import SessionWriter
 
-    def _calibration(self):
-        """The calibration in force (config ``calibration``), parsed once with its own model, or None."""
-        path = self.d.cfg.calibration
-        if path is None:
-            return None
-        from rigd.config import calibration_problem, load_calibration_for
-
-        try:
-            return load_calibration_for(path, [r.name for r in self.d.cfg.rigs])
-        except ValueError as exc:
-            raise CommandError(P.BAD_ARGS, f"calibration: {calibration_problem(exc)} (fix `calibration` in the "
-                                           "config, or run `rigd calibrate solve` again)") from None
-
-    def _make_writer(self, controller_identity: dict[str, Any]) -> Any:
-        import json
-
-        from rigd.session import RigSpec, SessionSpec, SessionWriter
-        from rigd.session.layout import TOF_SHAPE
-
-        d, cfg = self.d, self.d.cfg
-        rigs = []
-        for rig in cfg.rigs:
-            ids = {k: _safe_identity(d.devices[camera_role(rig.name, k)][1]) for k in ("colour", "tof")}
-            rigs.append(RigSpec(name=rig.name, height_cm=rig.height_cm,
-                                colour_shape=(rig.colour.height, rig.colour.width, 3), tof_shape=TOF_SHAPE,
-                                identities_json=json.dumps(ids, default=str),
-                                modulation_frequency=rig.tof.modulation_frequency))
-        interval = cfg.trigger.interval_s if isinstance(cfg.trigger, TimeTrigger) else cfg.trigger.interval_mm
-        cal = self._calibration()
-        spec = SessionSpec(row_id=self.row, operator=self.operator, note=self.note,
-                           config_json=cfg.snapshot_json(), calibration_json=cal.to_json() if cal else None,
-                           calibration_id=cal.id if cal else None, calibration_date=cal.date if cal else None,
-                           trigger_mode=self.mode, compression=cfg.storage.compression,
-                           interval=interval, rigs=rigs, depthcam=cfg.depthcam is not None)
-        factory = d._writer_factory or SessionWriter
-        w = factory(d.session_dir, spec, **writer_options(cfg.storage), **d._writer_kwargs)
+        factory = self._writer_factory or SessionWriter
+        w = factory(self.session_dir, spec, **writer_options(self.cfg.storage), **self._writer_kwargs)
         w.start()
         return w
 
-    # -- QR ------------------------------------------------------------------------------------
-    def _qr_process(self, index: int, image: Any) -> None:
-        from rigd.plants import SeenCode, TriggerLabels
+    def label_path(self, rig: str, *, event: Callable[[str, str, str], None],
+                   set_plant: Callable[..., None]) -> LabelPath | None:
+        if not self.qr_enabled:
+            return None
+        return LabelPath(self.qr_decoder, rig, event=event, set_plant=set_plant)
 
+    def transition(self, state: State, reason: str = "", expect: set[State] | None = None) -> bool:
         try:
-            rep = self.d.qr_decoder.decode(image)
-        except Exception:
-            self._qr_skip(index)  # the tracker must still see this trigger
-            raise
-        rig = self.d.cfg.rigs[0].name
-        labels = TriggerLabels(index, tuple(SeenCode(t, rig, q) for t, q in rep.codes), rep.detected_but_unread)
-        self._plants_apply(self.tracker.observe(labels))
-
-    def _qr_skip(self, index: int) -> None:
-        # Every trigger must reach the tracker (it applies them in order): no frame / no time = no label seen.
-        from rigd.plants import TriggerLabels
-
-        self._plants_apply(self.tracker.observe(TriggerLabels(index)))
-
-    def _plants_apply(self, events: list) -> None:
-        for ev in events:
-            self.d.event(*ev)
-        for slot, row in self.tracker.take_changed():
-            # Keyed by slot: an unknown-N plant folded back into its neighbour comes back blank.
-            if row.plant_id:
-                self.plants[slot] = {"slot": slot, **row.__dict__}
-            else:
-                self.plants.pop(slot, None)
-            try:
-                self.writer.set_plant(slot, row.plant_id, row.rig, row.first_trigger, row.last_trigger,
-                                      row.decode_count, row.quality)
-            except Exception as exc:  # noqa: BLE001 - e.g. more plants than the file has slots
-                self.d.event("error", "plants", f"could not record plant {row.plant_id}: {exc}")
-
-    # -- running -------------------------------------------------------------------------------
-    def start(self) -> None:
-        self.pipeline.start()
-        if self.qr:
-            self.qr.start()
-        self._thread = threading.Thread(target=self._run, name="rigd-trigger", daemon=True)
-        self._thread.start()
-
-    def request_stop(self) -> None:
-        self._stop.set()
-        self._wake.set()
-
-    def set_paused(self, paused: bool) -> None:
-        self._paused = paused
-        self._wake.set()
-
-    def join(self, timeout_s: float) -> bool:
-        return self._done.wait(timeout_s)
-
-    def _run(self) -> None:
-        fault = ""
-        paused_here = False
-        try:
-            self.source.begin()
-            while not self._stop.is_set():
-                self.heartbeat = time.monotonic()
-                # Clear before reading the flags: a pause/resume/stop after this line sets it again.
-                self._wake.clear()
-                if self._stop.is_set():
-                    break
-                if self._paused != paused_here:
-                    (self.source.pause if self._paused else self.source.resume)()
-                    paused_here = self._paused
-                if paused_here:
-                    self._wake.wait(0.5)
-                    continue
-                try:
-                    fired = self.source.next(self._wake)
-                except DeviceError as exc:
-                    fault = self._controller_failed(exc)
-                    if fault:
-                        break
-                    continue
-                if fired is None:
-                    continue
-                self.controller_consecutive = 0
-                self._record(fired)
-                why = _writer_stopped(self.writer)
-                if why:
-                    fault = self._storage_reason(why)
-                    break
-                if self.max_triggers is not None and self.index >= self.max_triggers:
-                    self._stop_at_limit()
-                    break
-        except Exception as exc:  # noqa: BLE001
-            log.exception("trigger loop crashed")
-            fault = f"trigger loop: {type(exc).__name__}: {exc}"
-        finally:
-            self._finish(fault)
-
-    def _stop_at_limit(self) -> None:
-        """The scan asked for a fixed number of triggers and has them: stop like an operator stop."""
-        self.d.event("info", "daemon", f"scan reached its {self.max_triggers} triggers")
-        try:
-            self.d.sm.to(State.STOPPING, f"reached {self.max_triggers} triggers",
-                         expect={State.SCANNING, State.PAUSED})
+            self.sm.to(state, reason, expect=expect)
+            return True
         except IllegalTransition:
-            pass  # an operator stop got there first
+            return False
 
-    def _storage_reason(self, why: str) -> str:
-        s = self.d.cfg.storage
-        if why == "disk-low":
-            return (f"storage: disk-low, less than storage.min_free_mb = {s.min_free_mb} MB (plus room for the "
-                    f"next triggers) free in {self.d.session_dir}; free some space, then `rigd scan start` again")
-        if why == "disk-full":
-            return (f"storage: disk-full, {self.d.session_dir} filled up between checks; the session is closed "
-                    f"with every committed trigger; free some space, then `rigd scan start` again")
-        err = getattr(self.writer, "error", None)
-        first = str(err).strip().splitlines()[0] if err and str(err).strip() else ""
-        return f"storage: {why}" + (f" ({type(err).__name__}: {first[:200]})" if err else "")
+    def scan_closed(self, summary: dict[str, Any]) -> None:
+        self.last_scan = summary
 
-    def _record(self, fired) -> None:
-        i = self.index
-        self.index += 1
-        self.triggers.mark(fired.t_monotonic_ns)
-        self.controller_intervals.mark(fired.event.t_us * 1000)
-        self.lateness.add(fired.late_ns / 1e6)
-        self._controller_faults()
-        if fired.skipped_before:
-            self.d.event("warning", "scheduler", f"trigger {i}: cycle overran, {fired.skipped_before} "
-                                                 "time slot(s) skipped")
-        self.pipeline.dispatch(i, fired)
-
-    def _controller_faults(self) -> None:
-        # EVT lines and garbled lines the controller's transport collected since the last trigger.
-        take = getattr(self.controller, "take_faults", None)
-        if take is None:
-            return
-        try:
-            faults = take()
-        except DeviceError:
-            return
-        for f in faults:
-            if hasattr(f, "code") and hasattr(f, "text") and not isinstance(f, Exception):
-                self.d.event("warning", "controller", f"controller reports {getattr(f, 'name', f.code)}: {f.text}")
-            else:
-                self.d.event("warning", "controller", f"garbled line from the controller: {f}")
-
-    def _controller_failed(self, exc: DeviceError) -> str:
-        self.controller_errors += 1
-        self.controller_consecutive += 1
-        n = self.controller_consecutive
-        self.d.event("error", "controller", f"{type(exc).__name__}: {exc} ({n} in a row)")
-        if n >= self.d.failures_to_fault:
-            return f"controller not answering: {exc}"
-        try:
-            self.controller.reconnect(attempts=2)
-            self.d.event("info", "controller", "reconnected")
-            if self.mode == "distance":
-                self.controller.arm()
-        except DeviceError as exc2:
-            self.d.event("error", "controller", f"reconnect failed: {exc2}")
-        return ""
-
-    def _finish(self, fault: str) -> None:
-        d = self.d
-        if fault:
-            self.stopped_reason = fault
-            d.event("error", "daemon", f"scan stopped: {fault}")
-            try:
-                d.sm.to(State.STOPPING, fault)
-            except IllegalTransition:
-                pass  # an operator stop is already in progress
-        try:
-            self.source.end()
-        except (DeviceError, Exception):  # noqa: BLE001 - the controller may be the thing that failed
-            pass
-        self.pipeline.stop(timeout_s=self.pipeline.hard_ns / 1e9 + 2.0)
-        if self.qr:
-            self.qr.stop()
-            self._plants_apply(self.tracker.flush())
-        stats: dict[str, Any] = {}
-        path = self.path
-        try:
-            path = Path(self.writer.close())
-            stats = dict(self.writer.stats())  # after the close: what the file holds
-        except Exception as exc:  # noqa: BLE001
-            log.exception("closing the session failed")
-            fault = fault or f"closing the session failed: {exc}"
-        self.path = path
-        why = _writer_stopped(self.writer)
-        if why and not fault:
-            fault = self._storage_reason(why)
-        if fault.startswith("controller"):
-            d._up.discard("controller")  # re-opened at the next scan start
-        for role, w in self.pipeline.workers.items():
-            if not w.up:
-                d._up.discard(role)
-        # "triggers" is what the closed file holds (a writer stopped by the disk holds fewer than fired)
-        written = stats.get("written")
-        d.last_scan = {"row": self.row, "session": str(path),
-                       "triggers": self.index if written is None else int(written), "fired": self.index,
-                       "submitted": self.pipeline.submitted, "dropped": stats.get("dropped", 0),
-                       "written": stats.get("written"), "stopped_reason": fault or "stopped by operator",
-                       "plants": len(self.plants)}
-        try:
-            d.sm.to(State.FAULT if fault else State.IDLE, fault or "stopped by operator")
-        except IllegalTransition:
-            pass
-        d.event("info" if not fault else "error", "daemon",
-                f"scan of row {self.row} closed: {self.index} triggers in {path}")
-        with d._scan_lock:
-            if d._scan is self:
-                d._scan = None
-                d._last_scan_obj = self
-        self._done.set()
-
-    # -- reporting -----------------------------------------------------------------------------
-    def status(self) -> dict[str, Any]:
-        w: dict[str, Any] = {}
-        try:
-            w = dict(self.writer.stats())
-        except Exception as exc:  # noqa: BLE001
-            w = {"error": str(exc)}
-        return {"row": self.row, "operator": self.operator, "session": str(self.path), "mode": self.mode,
-                "triggers": self.index, "rate_hz": self.triggers.rate.hz(), "target_hz": self.target_hz,
-                "late_triggers": self.scheduler.late if self.scheduler else 0,
-                "skipped_slots": self.scheduler.skipped if self.scheduler else 0,
-                "queue_depth": w.get("queue_depth"), "dropped": w.get("dropped", 0), "writer": w,
-                "pipeline_pending": self.pipeline.assembler.pending(),
-                "rigs": {k: dict(v) for k, v in self.pipeline.rig_counts.items()},
-                "plants_seen": len(self.plants),
-                "qr": {"done": self.qr.done, "skipped": self.qr.skipped, "errors": self.qr.errors} if self.qr else None}
-
-    def controller_health(self) -> dict[str, Any]:
-        c = getattr(self.controller, "counters", {})
-        return {"errors": self.controller_errors, "counters": c if isinstance(c, dict) else {}}
+    def scan_ended(self, scan: Scan) -> None:
+        with self._scan_lock:
+            if self._scan is scan:
+                self._scan = None
+                self._last_scan_obj = scan
 
 
 def _safe_identity(dev: Any) -> dict[str, Any]:
@@ -724,11 +389,3 @@ def _safe_identity(dev: Any) -> dict[str, Any]:
         return dev.identity().as_dict()
     except Exception:  # noqa: BLE001
         return {}
-
-
-def _writer_stopped(writer: Any) -> str:
-    """Why the writer stopped on its own (disk low, write error); "" while it runs or after a normal close."""
-    why = getattr(writer, "stopped_reason", None)
-    if why and why != "closed":
-        return str(why)
-    return ""

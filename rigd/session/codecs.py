@@ -7,7 +7,9 @@ tables stay unfiltered (the writer rewrites their current chunk every trigger).
 
 ``gzip`` and ``lzf`` are h5py's built-in filters; the ``blosc-*`` and ``zstd``
 codecs are HDF5 filter plugins shipped by the ``hdf5plugin`` package (MIT),
-which registers them with HDF5 when imported. :func:`load_plugins` does that,
+which registers them with HDF5 when imported. The writer makes the chunks of gzip and the
+blosc codecs itself (:meth:`Codec.encoder`: zlib, python-blosc, both without holding the GIL)
+and hands them to HDF5 as they are; the reading side is the HDF5 filter either way. :func:`load_plugins` does that,
 and the writer, the reader and recovery call it, so rigd's own tools read every
 codec; plain h5py needs ``import hdf5plugin`` first, h5dump needs
 ``HDF5_PLUGIN_PATH`` (docs/session-format.md). The default was chosen with
@@ -16,8 +18,12 @@ bench/session_write.py (figures in docs/session-format.md).
 
 from __future__ import annotations
 
+import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 DEFAULT = "blosc-lz4"
 
@@ -47,6 +53,44 @@ class Codec:
         if self.name == "zstd":
             return dict(hdf5plugin.Zstd(clevel=3))
         raise AssertionError(self.name)
+
+    def encoder(self, itemsize: int) -> Callable[[np.ndarray], bytes] | None:
+        """The chunk bytes the dataset's filter pipeline would store, made here without the GIL
+        (python-blosc with its GIL release on, zlib releases it itself); None = let HDF5's
+        pipeline filter the chunk (lzf, zstd: no such encoder at hand), which holds the GIL."""
+        if self.name == "gzip":
+            def gzip(a: np.ndarray) -> bytes:
+                raw = _byte_shuffle(a) if itemsize > 1 else memoryview(np.ascontiguousarray(a)).cast("B")
+                return zlib.compress(raw, 1)
+            return gzip
+        if self.name in ("blosc-lz4", "blosc-zstd"):
+            import blosc
+
+            _blosc_setup(blosc)
+            cname, clevel = ("lz4", 5) if self.name == "blosc-lz4" else ("zstd", 3)
+
+            def blosc_chunk(a: np.ndarray) -> bytes:
+                return blosc.compress(np.ascontiguousarray(a), typesize=itemsize, clevel=clevel,
+                                      shuffle=blosc.BITSHUFFLE, cname=cname)
+            return blosc_chunk
+        return None
+
+
+def _byte_shuffle(a: np.ndarray) -> bytes:
+    """HDF5's shuffle filter: byte k of every element, then byte k+1, ..."""
+    a = np.ascontiguousarray(a)
+    return a.view(np.uint8).reshape(-1, a.dtype.itemsize).T.tobytes()
+
+
+_blosc_ready = False
+
+
+def _blosc_setup(blosc) -> None:
+    global _blosc_ready
+    if not _blosc_ready:
+        blosc.set_releasegil(True)  # the trigger thread and the camera workers run while a chunk compresses
+        blosc.set_nthreads(1)       # one core for the writer; the cameras need the other
+        _blosc_ready = True
 
 
 CODECS: dict[str, Codec] = {c.name: c for c in (

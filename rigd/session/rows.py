@@ -6,10 +6,10 @@ each dataset keeps its current chunk in memory and hands whole chunks to
 ``write_direct_chunk`` (no selection, no chunk cache, no conversion), and the
 extent is grown with the low-level ``set_extent``. Requires the numpy dtype
 identical to the file's (layout.py guarantees it). A dataset with a filter
-(``storage.compression``, rigd/session/codecs.py) takes its one-row chunks
-through HDF5's filter pipeline instead (a low-level write of one hyperslab),
-so the chunks are compressed by the filter itself and read back by any reader
-that has it.
+(``storage.compression``, rigd/session/codecs.py) gets its one-row chunks
+encoded by the codec's ``encode`` (the bytes the filter pipeline would store,
+made without the GIL) or, for a codec without one, through HDF5's filter
+pipeline (a low-level write of one hyperslab).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 
 class ChunkRows:
-    def __init__(self, ds):
+    def __init__(self, ds, encode=None):
         self.id = ds.id
         self.rows = ds.chunks[0]
         self.shape = tuple(ds.shape[1:])
@@ -27,7 +27,8 @@ class ChunkRows:
         self.base = 0
         self.buf = np.zeros((self.rows, *self.shape), dtype=self.dtype) if self.rows > 1 else None
         self.filtered = ds.id.get_create_plist().get_nfilters() > 0
-        if self.filtered:
+        self.encode = encode if self.filtered else None  # array -> the chunk's bytes as the filters store them
+        if self.filtered and self.encode is None:
             import h5py
 
             self._mspace = h5py.h5s.create_simple((1, *self.shape))
@@ -37,6 +38,9 @@ class ChunkRows:
 
     def frame(self, n: int, arr: np.ndarray) -> None:
         """Write row ``n`` of a one-row-per-chunk dataset straight from ``arr`` (no copy if contiguous)."""
+        if self.encode is not None:
+            self.id.write_direct_chunk((n, *self.tail), self.encode(arr))
+            return
         if self.filtered:
             fspace = self.id.get_space()
             fspace.select_hyperslab((n, *self.tail), (1, *self.shape))

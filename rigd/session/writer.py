@@ -305,8 +305,11 @@ class SessionWriter:
         return partial
 
     def _bind(self, f) -> None:
+        from rigd.session.codecs import codec
+
         paths = L.per_trigger_paths(self._rig_names, self.spec.depthcam)
-        self._cols = {p: ChunkRows(f[p]) for p in paths}
+        z = codec(self.spec.compression)
+        self._cols = {p: ChunkRows(f[p], z.encoder(f[p].dtype.itemsize)) for p in paths}
         self._ds_status = f["status"]
         self._ds_events = f["events"]
         self._ds_plants = f["plants"]
