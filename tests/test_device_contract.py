@@ -149,3 +149,20 @@ def test_reconnect_template_unbounded_stops_on_the_stop_event():
     with pytest.raises(DeviceDisconnected, match="cancelled"):
         reconnect(dev, attempts=None, stop=stop)  # already stopped: no attempt at all
     assert dev.opens == 4
+
+
+def test_the_controller_reports_its_line_faults_through_the_contract():
+    from drivers.contract import FaultReporting
+
+    fake = FakeController()
+    fake.start()
+    try:
+        ctl = default_factory(_specs()["controller"], **fake.endpoint())
+        assert isinstance(ctl, FaultReporting)
+        with ctl:
+            ctl.set_time_mode(100_000)
+            ctl.fire()
+            assert ctl.take_faults() == [] and ctl.counters["garbled"] == 0
+    finally:
+        fake.stop()
+    assert not isinstance(object(), FaultReporting)

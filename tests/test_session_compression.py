@@ -43,7 +43,7 @@ def _write(directory, compression: str, n: int = 3):
 def test_every_codec_reads_back_exactly(tmp_path, name):
     path = _write(tmp_path, name)
     with open_session(path) as r:
-        assert r.n_triggers == 3
+        assert r.n_triggers == 3 and r.info.compression == name
         for i in range(3):
             c, d, a, h = _frames(i)
             rig = r.rig("rig0")

@@ -32,7 +32,7 @@ def summary(path: Path) -> dict:
             operator=i.operator, note=i.note, started_utc=i.started_utc, stopped_utc=i.stopped_utc,
             stopped_reason=i.stopped_reason, state=r.status["state"], recovered=i.recovered,
             software_version=i.software_version, host=i.host, trigger_mode=i.trigger_mode,
-            interval=i.interval, n_triggers=r.n_triggers, dropped=r.status["dropped"],
+            interval=i.interval, compression=i.compression, n_triggers=r.n_triggers, dropped=r.status["dropped"],
             events_lost=r.status["events_lost"], rigs=rigs, plants=int(len(r.plants)), events=r.n_events,
             calibration=(r.file["calibration"].attrs.get("id", "") or None) if r.calibration else None,
         )

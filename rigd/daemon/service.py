@@ -1,4 +1,7 @@
-"""The daemon: devices + pipeline + scheduler + state machine + control socket, tied together.
+"""The daemon: devices, state machine, control socket and sd_notify; scans run in rigd.daemon.scan.
+
+A scan (runner + engine + frame handlers, :mod:`rigd.daemon.scan`) sees the daemon only as a
+:class:`rigd.daemon.scan.ScanContext`; the methods under "what a scan may use" are that interface.
 
 In-process use (tests, the demo)::
 

@@ -184,6 +184,7 @@ class SessionInfo:
     recovered_utc: str | None
     rigs: list[str] = field(default_factory=list)
     depthcam: bool = False
+    compression: str = "none"  # storage.compression of the image datasets (rigd.session.codecs)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -332,7 +333,7 @@ class SessionReader:
             config=config, trigger_mode=_text(a.get("trigger_mode")),
             interval=float(a.get("interval", float("nan"))), recovered=bool(int(a.get("recovered", 0))),
             recovered_utc=_text(a.get("recovered_utc")) or None, rigs=rigs,
-            depthcam=bool(int(a.get("depthcam", 0))))
+            depthcam=bool(int(a.get("depthcam", 0))), compression=_text(a.get("compression")) or "none")
 
     def _read_counts(self) -> None:
         st = self._ds["status"][0]
