@@ -11,6 +11,12 @@ from typing import Any
 
 import numpy as np
 
+# The ToF image as the O3D201 sends it (drivers/o3d201/protocol.py speaks it; the session
+# layout stores it): rows 0..47 are the 64x48 optical image, rows 48..49 are kept raw.
+TOF_ROWS, TOF_COLS = 50, 64
+TOF_VALID_ROWS = 48
+TOF_HEADER_FLOATS = 94
+
 
 @dataclass(frozen=True)
 class Identity:

@@ -13,10 +13,11 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from drivers.errors import DeviceRefused, ProtocolError
+from drivers.frames import TOF_COLS as COLS  # the ToF image's shape lives in drivers.frames
+from drivers.frames import TOF_HEADER_FLOATS as HEADER_FLOATS
+from drivers.frames import TOF_ROWS as ROWS
+from drivers.frames import TOF_VALID_ROWS as VALID_ROWS  # rows 0..47 optical, 48..49 kept raw
 
-ROWS, COLS = 50, 64
-VALID_ROWS = 48  # rows 0..47 are the 64x48 optical image; rows 48..49 are kept raw
-HEADER_FLOATS = 94
 HEADER_BYTES = HEADER_FLOATS * 4  # 376
 PIXEL_BYTES = ROWS * COLS * 4  # 12800
 BLOCK_BYTES = HEADER_BYTES + PIXEL_BYTES  # 13176

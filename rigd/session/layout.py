@@ -14,11 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.o3d201.protocol import COLS as TOF_COLS
-from drivers.o3d201.protocol import ROWS as TOF_ROWS
-from drivers.o3d201.protocol import VALID_ROWS as TOF_VALID_ROWS
+from drivers.frames import TOF_COLS, TOF_HEADER_FLOATS, TOF_ROWS, TOF_VALID_ROWS
 
-TOF_SHAPE = (TOF_ROWS, TOF_COLS)  # the O3D201's image as it sends it; its protocol module owns the numbers
+TOF_SHAPE = (TOF_ROWS, TOF_COLS)  # the O3D201's image as it sends it (drivers.frames owns the numbers)
 
 FORMAT = "rigd-session"
 # Integer major version. Readers open files whose major <= their own; additive
@@ -130,7 +128,7 @@ class RigSpec:
     tof_shape: tuple[int, int] = TOF_SHAPE
     identities_json: str = "{}"
     modulation_frequency: int = 0
-    tof_header_len: int = 94
+    tof_header_len: int = TOF_HEADER_FLOATS
 
 
 @dataclass
