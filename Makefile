@@ -19,7 +19,7 @@ sysdeps:
 $(STAMP): pyproject.toml
 	@[ -x $(VPY) ] || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install -q --upgrade pip
-	$(VPY) -m pip install -q -e '.[test,gc]'  # gc: the GPL alpha-expansion reference, tests only
+	$(VPY) -m pip install -q -e '.[test,gc,scale]'  # gc: the GPL alpha-expansion reference, tests only; scale: dask (BSD)
 	@touch $(STAMP)
 
 venv: sysdeps $(STAMP)

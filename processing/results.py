@@ -36,34 +36,89 @@ IMAGE_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("partner", "<i4"), 
                         ("occluded_share", "<f4"), ("status", "S16")])
 
 
-def write_results(path: str | Path, leaves: list[dict], images: list[dict], *, attrs: dict) -> Path:
-    """Write atomically (``.tmp`` then rename) so a reader never sees half a file."""
+# Every table a results or part file may hold: name -> row dtype. Stages that add a table
+# (per-frame ToF leaves, fused plants) register its dtype here; merging copies any table.
+TABLES: dict[str, np.dtype] = {"leaves": LEAF_DTYPE, "images": IMAGE_DTYPE}
+# Columns that measure time, not results: an interrupted and resumed run (or one on another
+# executor) has the same rows and values everywhere else. ``comparable`` drops them.
+TIMING_COLUMNS = ("depth_s", "area_s")
+VOLATILE_ATTRS = ("created_utc",)
+
+
+def register_table(name: str, dtype: np.dtype) -> None:
+    TABLES[name] = np.dtype(dtype)
+
+
+def rows_to_array(name: str, rows: list[dict]) -> np.ndarray:
+    """Rows (dicts) -> the table's structured array; text fields are encoded, unknown keys ignored."""
+    dt = TABLES[name]
+    a = np.zeros(len(rows), dt)
+    for i, row in enumerate(rows):
+        for k in dt.names:
+            v = row[k]
+            a[i][k] = v.encode() if isinstance(v, str) else v
+    return a
+
+
+def write_tables(path: str | Path, tables: dict[str, np.ndarray], *, attrs: dict) -> Path:
+    """Write root datasets + attrs atomically (``.tmp`` then rename): a reader never sees half a file."""
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
-    la = np.zeros(len(leaves), LEAF_DTYPE)
-    for i, row in enumerate(leaves):
-        for k in LEAF_DTYPE.names:
-            la[i][k] = row[k].encode() if k == "rig" else row[k]
-    ia = np.zeros(len(images), IMAGE_DTYPE)
-    for i, row in enumerate(images):
-        for k in IMAGE_DTYPE.names:
-            ia[i][k] = row[k].encode() if k in ("rig", "status") else row[k]
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["created_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z")
         for k, v in attrs.items():
             f.attrs[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
-        f.create_dataset("leaves", data=la)
-        f.create_dataset("images", data=ia)
+        for name, arr in tables.items():
+            f.create_dataset(name, data=arr)
     tmp.replace(p)
     return p
 
 
-def read_results(path: str | Path) -> dict:
-    """``{"attrs": {...}, "leaves": structured array, "images": structured array}``."""
+def write_results(path: str | Path, leaves: list[dict], images: list[dict], *, attrs: dict) -> Path:
+    return write_tables(path, {"leaves": rows_to_array("leaves", leaves),
+                               "images": rows_to_array("images", images)}, attrs=attrs)
+
+
+def read_tables(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
     with h5py.File(path, "r") as f:
         if f.attrs.get("format") != FORMAT:
             raise ValueError(f"{path}: not a {FORMAT} file")
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-        return {"attrs": attrs, "leaves": f["leaves"][()], "images": f["images"][()]}
+        return attrs, {k: f[k][()] for k in f.keys() if isinstance(f[k], h5py.Dataset)}
+
+
+def read_results(path: str | Path) -> dict:
+    """``{"attrs": {...}, "leaves": structured array, "images": structured array, <other tables>}``."""
+    attrs, tables = read_tables(path)
+    return {"attrs": attrs, **tables}
+
+
+def merge_tables(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate each table over the parts, in the order given (the plan's: deterministic)."""
+    names: list[str] = []
+    for t in parts:
+        names += [n for n in t if n not in names]
+    out = {}
+    for n in names:
+        arrs = [t[n] for t in parts if n in t]
+        out[n] = np.concatenate(arrs) if arrs else np.zeros(0, TABLES[n])
+    for n, dt in TABLES.items():  # every known table is present, even when empty
+        if n in ("leaves", "images") and n not in out:
+            out[n] = np.zeros(0, dt)
+    return out
+
+
+def comparable(res: dict) -> dict:
+    """A results document without its timing columns and creation time (see TIMING_COLUMNS)."""
+    out = {}
+    for k, v in res.items():
+        if k == "attrs":
+            out[k] = {a: x for a, x in v.items() if a not in VOLATILE_ATTRS}
+        elif isinstance(v, np.ndarray) and v.dtype.names:
+            keep = [c for c in v.dtype.names if c not in TIMING_COLUMNS]
+            out[k] = v[keep].tolist()
+        else:
+            out[k] = v
+    return out

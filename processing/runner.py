@@ -93,80 +93,73 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     return dep, labels, rows, time.perf_counter() - t1
 
 
+def process_jobs(reader, cal, jobs, params: Params, *, overlay_dir: Path | None = None,
+                 shown: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, list[dict]]:
+    """THE per-image seam: one task's planned pairs -> table rows ``{table name: [row dict, ...]}``.
+
+    Everything an executor runs goes through here (embedded pool, Dask worker, --follow), so a
+    stage that adds per-image work or a table adds it here (and registers the table's dtype in
+    ``processing.results.TABLES``); merging copies every table a part file holds."""
+    from processing.overlay import write_overlay
+
+    leaf_rows, image_rows = [], []
+    models = {}
+    for job in jobs:
+        if job.rig not in models:
+            rc = cal.rig(job.rig)
+            models[job.rig] = (rc.colour_model(), rc.tof_model(), reader.rig(job.rig))
+        cm, tm, rd = models[job.rig]
+        res = dict(rig=job.rig, trigger=job.trigger, partner=job.partner, baseline_cm=job.baseline_cm,
+                   n_leaves=0, depth_s=0.0, area_s=0.0, tof_share=0.0, occluded_share=0.0, status=job.status)
+        if job.skip is None:
+            ref = rd.colour(job.trigger)
+            dep, labels, lrows, as_ = process_image(ref, rd.colour(job.partner), rd.tof_distance(job.trigger),
+                                                    cm, tm, job.baseline_cm, params)
+            res.update(n_leaves=len(lrows), depth_s=dep.seconds, area_s=as_, tof_share=dep.tof_share,
+                       occluded_share=float(dep.match.occluded.mean()))
+            for lr in lrows:
+                leaf_rows.append(dict(lr, rig=job.rig, trigger=job.trigger, baseline_cm=job.baseline_cm))
+            if overlay_dir is not None:
+                write_overlay(Path(overlay_dir) / f"{job.rig}_t{job.trigger:04d}.png", ref, labels, lrows, shown)
+        image_rows.append(res)
+    return {"leaves": leaf_rows, "images": image_rows}
+
+
 def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, triggers: str | None = None,
                     overlay_dir: Path | None = None, calibration: Path | None = None,
                     params: Params | None = None,
                     progress: Callable[[int, int], None] | None = None,
-                    shown: Callable[[np.ndarray], np.ndarray] | None = None) -> dict:
-    """Run the stage over a session and write ``out``; returns the summary document.
+                    shown: Callable[[np.ndarray], np.ndarray] | None = None, executor=None) -> dict:
+    """Run the stage over one session and write the results file ``out``; returns its summary.
 
+    ``executor``: see ``processing.execute.executors`` (default: in this process).
     ``shown``: what the overlays show of a frame (see :func:`processing.overlay.write_overlay`)."""
-    from processing.overlay import write_overlay
-    from processing.plan import plan_pairs
-    from processing.results import write_results
-    p = params or Params()
-    session = Path(session)
-    with open_reader(session) as reader:
-        cal = session_calibration(reader, calibration)
-        names = rigs or list(reader.rigs)
-        for r in names:
-            if r not in reader.rigs:
-                raise ProcessError(f"--rig {r!r}: the session has rigs {', '.join(reader.rigs)}")
-            if r not in cal.rigs:
-                raise ProcessError(f"--rig {r!r}: the calibration has no such rig ({', '.join(cal.rigs)})")
-        n = reader.n_triggers
-        rows_range = parse_triggers(triggers, n)
-        if n < 2:
-            raise ProcessError(f"{session}: stereo needs at least 2 triggers (the session has {n})")
-        if overlay_dir is not None:
-            try:
-                Path(overlay_dir).mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise ProcessError(f"--overlay {overlay_dir}: cannot create ({exc.strerror})") from None
-        plan = plan_pairs({name: reader.rig(name).status for name in names},
-                          reader.triggers["position_mm"], rows_range)
-        leaf_rows, image_rows, overlays = [], [], []
-        models = {}
-        for done, job in enumerate(plan, 1):
-            if job.rig not in models:
-                rc = cal.rig(job.rig)
-                models[job.rig] = (rc.colour_model(), rc.tof_model(), reader.rig(job.rig))
-            cm, tm, rd = models[job.rig]
-            res = dict(rig=job.rig, trigger=job.trigger, partner=job.partner, baseline_cm=job.baseline_cm,
-                       n_leaves=0, depth_s=0.0, area_s=0.0, tof_share=0.0, occluded_share=0.0, status=job.status)
-            if job.skip is None:
-                ref = rd.colour(job.trigger)
-                dep, labels, lrows, as_ = process_image(ref, rd.colour(job.partner), rd.tof_distance(job.trigger),
-                                                        cm, tm, job.baseline_cm, p)
-                res.update(n_leaves=len(lrows), depth_s=dep.seconds, area_s=as_, tof_share=dep.tof_share,
-                           occluded_share=float(dep.match.occluded.mean()))
-                for lr in lrows:
-                    leaf_rows.append(dict(lr, rig=job.rig, trigger=job.trigger, baseline_cm=job.baseline_cm))
-                if overlay_dir is not None:
-                    overlays.append(str(write_overlay(Path(overlay_dir) / f"{job.rig}_t{job.trigger:04d}.png",
-                                                      ref, labels, lrows, shown)))
-            image_rows.append(res)
-            if progress:
-                progress(done, len(plan))
-        from importlib.metadata import version
+    from processing.execute.run import run_processing
 
-        __version__ = version("rigd")
-        try:
-            write_results(out, leaf_rows, image_rows, attrs=dict(
-                session=str(session), session_id=reader.info.session_id, row_id=reader.info.row_id,
-                software_version=__version__, params=p.model_dump(),
-                plan=[j.as_dict() for j in plan]))
-        except OSError as exc:
-            raise ProcessError(f"-o {out}: cannot write ({exc.strerror or exc})") from None
+    run = run_processing([Path(session)], Path(out), rigs=rigs, triggers=triggers, params=params,
+                         calibration=calibration, overlay_dir=overlay_dir, shown=shown, executor=executor,
+                         progress=progress)
+    if run["failed"]:
+        f = run["failed"][0]
+        raise ProcessError(f"{f['session']} rig {f['rig']} triggers {f['triggers'][0]}..{f['triggers'][1]}: "
+                           f"{f['error']}")
+    return dict(run["sessions"][0], tasks=run["tasks"], executor=run["executor"])
+
+
+def summarize(session: str, out: str, rows_range: range, names: list[str], tables: dict, params: Params,
+              overlays: list[str]) -> dict:
+    """The summary document of one session's merged results (the CLI prints or --json's it)."""
+    leaves, images = tables["leaves"], tables["images"]
     per_rig = {}
     for name in names:
-        lr = [x for x in leaf_rows if x["rig"] == name]
-        ok = [x for x in image_rows if x["rig"] == name and x["status"] == "ok"]
-        per_rig[name] = dict(images=len(ok), leaves=len(lr), area_cm2=round(float(sum(x["area_cm2"] for x in lr)), 2),
-                             tof_share=round(float(np.mean([x["tof_share"] for x in ok])), 3) if ok else None)
-    return dict(session=str(session), results=str(out), triggers=[rows_range.start, rows_range.stop],
-                rigs=per_rig, leaves=len(leaf_rows),
-                total_area_cm2=round(float(sum(x["area_cm2"] for x in leaf_rows)), 2),
-                skipped=[dict(rig=x["rig"], trigger=x["trigger"], status=x["status"])
-                         for x in image_rows if x["status"] != "ok"],
-                overlays=overlays, params=p.model_dump())
+        b = name.encode()
+        lr = leaves[leaves["rig"] == b]
+        ok = images[(images["rig"] == b) & (images["status"] == b"ok")]
+        per_rig[name] = dict(images=int(len(ok)), leaves=int(len(lr)), area_cm2=round(float(lr["area_cm2"].sum()), 2),
+                             tof_share=round(float(np.mean(ok["tof_share"])), 3) if len(ok) else None)
+    return dict(session=session, results=out, triggers=[rows_range.start, rows_range.stop],
+                rigs=per_rig, leaves=int(len(leaves)),
+                total_area_cm2=round(float(leaves["area_cm2"].astype(float).sum()), 2),
+                skipped=[dict(rig=x["rig"].decode(), trigger=int(x["trigger"]), status=x["status"].decode())
+                         for x in images if x["status"] != b"ok"],
+                overlays=overlays, params=params.model_dump())

@@ -28,7 +28,7 @@ def user_errors():
     try:
         yield
     except ProcessingError as exc:
-        raise ProcessingUserError(exc.message, hint=exc.hint) from None
+        raise ProcessingUserError(exc.message, hint=exc.hint, exit_code=exc.exit_code) from None
 
 
 def _load_params(params: Path | None, method: str | None):
@@ -39,8 +39,10 @@ def _load_params(params: Path | None, method: str | None):
 
 
 def process(
-    session: Path = typer.Argument(..., help="Session file (.h5) to process."),
-    out: Path = typer.Option(..., "--out", "-o", help="Results file to write (HDF5; never the session)."),
+    sessions: list[Path] = typer.Argument(..., help="Session file(s) (.h5) to process, all from one trolley."),
+    out: Path = typer.Option(..., "--out", "-o", help="One session: a results file (R.h5). Several: an output "
+                                                      "directory (one <stem>.results.h5 each + parts/, "
+                                                      "manifest.json). Never a session."),
     rig: list[str] = typer.Option(None, "--rig", help="Rig to process (repeat for several; default all)."),
     triggers: str = typer.Option(None, "--triggers", help="Session rows: N or START:END (end exclusive)."),
     overlay: Path = typer.Option(None, "--overlay", help="Directory for PNG overlays (leaves outlined, areas)."),
@@ -49,20 +51,42 @@ def process(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     params: Path = typer.Option(None, "--params", help="Parameters file (JSON, e.g. from `rigd process tune`)."),
     method: str = typer.Option(None, "--method", help="Stereo optimiser: sgm (default), guided, expansion."),
+    scheduler: str = typer.Option(None, "--scheduler", help="Run on an existing Dask cluster, tcp://HOST:PORT "
+                                                            "(needs the scale extra; sessions and -o on a filesystem "
+                                                            "the workers share)."),
+    workers: int = typer.Option(None, "--workers", min=0, help="Local worker processes (default: one per "
+                                                               "core; 0 = in this process)."),
+    chunk: int = typer.Option(4, "--chunk", min=1, help="Triggers per task (one part file each)."),
+    retries: int = typer.Option(2, "--retries", min=0, help="Retries of a failing task before it is reported."),
+    follow: bool = typer.Option(False, "--follow", help="Process the session while it is written (SWMR), "
+                                                        "at idle CPU priority; ends when the scan closes it."),
 ) -> None:
     """Depth over the whole image (stereo, ToF search range where the ToF sees), leaves and 3-D areas (seed 000 s. 4-6).
 
     Each image of a rig is matched with the next one (the last with the previous), using
-    the travel measured between them as the baseline. `rigd process tune --help`: tune the
-    parameters on labelled images. See docs/processing.md.
+    the travel measured between them as the baseline. The work is planned as tasks
+    (session, rig, trigger range) run by a local process pool, or by a Dask cluster with
+    --scheduler; each task writes a part file, merged into the results at the end. An
+    interrupted run restarted with the same arguments does only the missing tasks.
+    `rigd process tune --help`: tune the parameters on labelled images. See docs/processing.md.
     """
     from tqdm import tqdm
 
     from drivers import tagging
 
-    from processing.runner import process_session
+    from processing.execute.executors import make_executor
+    from processing.execute.follow import follow_session
+    from processing.execute.run import run_processing
 
-    check_results_target(session, out)
+    if follow and len(sessions) != 1:
+        raise UserError("--follow takes one session (the one being scanned)")
+    if follow and scheduler:
+        raise UserError("--follow runs in this process at idle priority; drop --scheduler")
+    single_file = len(sessions) == 1 and out.suffix in (".h5", ".hdf5") and not out.is_dir()
+    for s in sessions:
+        check_session_input(s, out)
+    if single_file:
+        check_results_target(sessions[0], out)
 
     bar = tqdm(total=0, desc="processing", unit="image", file=sys.stderr, leave=False, disable=None)
 
@@ -72,14 +96,37 @@ def process(
 
     try:
         with user_errors():
-            s = process_session(session, out, rigs=rig or None, triggers=triggers, overlay_dir=overlay,
-                                calibration=calibration, params=_load_params(params, method), progress=progress,
-                                shown=tagging.hide_u8)
+            p = _load_params(params, method)
+            if follow:
+                s = follow_session(sessions[0], out, rigs=rig or None, params=p, calibration=calibration,
+                                   overlay_dir=overlay, shown=tagging.hide_u8, progress=progress)
+                run = dict(out=str(out), sessions=[s], failed=[], follow=s["follow"])
+            else:
+                run = run_processing(sessions, out, rigs=rig or None, triggers=triggers, params=p,
+                                     calibration=calibration, overlay_dir=overlay, shown=tagging.hide_u8,
+                                     executor=make_executor(scheduler, workers), chunk=chunk, retries=retries,
+                                     progress=progress)
     finally:
         bar.close()
     if json_out:
-        typer.echo(json.dumps(s, indent=2))
-        return
+        doc = dict(run["sessions"][0], **{k: v for k, v in run.items() if k != "sessions"}) if single_file else run
+        typer.echo(json.dumps(doc, indent=2))
+    else:
+        for s in run["sessions"]:
+            _print_summary(s, overlay)
+        if "tasks" in run:
+            t = run["tasks"]
+            typer.echo(f"tasks: {t['total']} ({t['done_before']} done before, {t['ran']} run, {t['failed']} failed) "
+                       f"on {run['executor']}")
+    for f in run["failed"]:
+        typer.echo(f"error: task failed after retries: {f['session']} rig {f['rig']} triggers "
+                   f"{f['triggers'][0]}..{f['triggers'][1]}: {f['error']}", err=True)
+    if run["failed"]:
+        typer.echo("hint: rerun the same command to retry only the failed tasks", err=True)
+        raise typer.Exit(1)
+
+
+def _print_summary(s: dict, overlay: Path | None) -> None:
     typer.echo(f"{s['session']} -> {s['results']}  (triggers {s['triggers'][0]}..{s['triggers'][1] - 1})")
     for name, r in s["rigs"].items():
         tof = "" if r.get("tof_share") is None else f", ToF range on {100 * r['tof_share']:.0f} % of pixels"
@@ -89,6 +136,14 @@ def process(
         typer.echo(f"  skipped {k['rig']} trigger {k['trigger']}: {k['status']}")
     if s["overlays"]:
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
+
+
+def check_session_input(session: Path, out: Path) -> None:
+    """-o must never be (or hold) an input session."""
+    import os
+
+    if session.exists() and out.exists() and os.path.samefile(session, out):
+        raise UserError(f"-o {out}: is the session itself; give a new file for the results")
 
 
 def check_results_target(session: Path, out: Path) -> None:
@@ -106,8 +161,7 @@ def check_results_target(session: Path, out: Path) -> None:
     from rigd.session import open_session
     from rigd.session.errors import SessionDamaged, SessionError
 
-    if session.exists() and out.exists() and os.path.samefile(session, out):
-        raise UserError(f"-o {out}: is the session itself; give a new file for the results")
+    check_session_input(session, out)
     check_output_file(out, "-o")
     if not session.exists():
         return  # process_session names the missing input

@@ -1,0 +1,208 @@
+"""A processing run over one or more sessions: plan, resume, execute, merge, hooks.
+
+Output (``-o``):
+- one session and ``-o R.h5`` (a file): the results file ``R.h5``; the run's manifest and
+  parts live in ``R.h5.parts/`` until the merge succeeds (a restart resumes from them);
+- otherwise ``-o DIR`` (a directory): ``DIR/manifest.json``, ``DIR/parts/<session_id>/
+  <rig>_<lo>-<hi>.h5`` (kept: a rerun with the same arguments is a no-op) and one results
+  file per session, ``DIR/<session stem>.results.h5``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from processing.errors import ProcessingError
+from processing.execute import manifest
+from processing.execute.tasks import DEFAULT_CHUNK, Task, part_path, plan_tasks, run_task
+from processing.params import Params
+
+MAX_RETRIES = 2  # a failing task is tried 1 + 2 times, then reported
+
+# After-merge hooks, per session: ``hook(session_path, tables, attrs) -> tables`` runs on the
+# merged per-image rows of a session before its results file is written (the place for a
+# row-level step such as cross-view fusion into plants). Register with ``after_merge``.
+AFTER_MERGE: list[Callable[[str, dict[str, np.ndarray], dict], dict[str, np.ndarray]]] = []
+
+
+def after_merge(hook):
+    AFTER_MERGE.append(hook)
+    return hook
+
+
+@dataclass
+class SessionPlan:
+    path: str
+    session_id: str
+    row_id: str
+    rigs: list[str]
+    rows: range
+    plan: list[dict]           # every pair of the session (the results' ``plan`` attr)
+    results: Path = None       # where its merged results go
+    tasks: list[Task] = field(default_factory=list)
+
+
+def inspect_session(path: Path, rigs: list[str] | None, triggers: str | None, calibration: Path | None,
+                    *, live: bool = False) -> tuple[SessionPlan, list[str]]:
+    """Open a session read-only, check it can be processed, and plan its pairs (+ all its rigs)."""
+    from processing.plan import plan_pairs
+    from processing.runner import open_reader, parse_triggers, session_calibration
+
+    with open_reader(path) as reader:
+        if not live and reader.status["state"] == "writing":
+            raise ProcessingError(f"{path}: is still open for writing (a scan is running, or its writer was "
+                                  "killed)", hint="process it live with --follow, or after `rigd session "
+                                  "recover` if the daemon died")
+        cal = session_calibration(reader, calibration)
+        names = rigs or list(reader.rigs)
+        for r in names:
+            if r not in reader.rigs:
+                raise ProcessingError(f"--rig {r!r}: {path} has rigs {', '.join(reader.rigs)}")
+            if r not in cal.rigs:
+                raise ProcessingError(f"--rig {r!r}: the calibration has no such rig ({', '.join(cal.rigs)})")
+        n = reader.n_triggers
+        rows = parse_triggers(triggers, n)
+        if n < 2:
+            raise ProcessingError(f"{path}: stereo needs at least 2 triggers (the session has {n})")
+        plan = plan_pairs({r: reader.rig(r).status for r in names}, reader.triggers["position_mm"], rows)
+        return SessionPlan(str(path), reader.info.session_id, reader.info.row_id, names, rows,
+                           [j.as_dict() for j in plan]), list(reader.rigs)
+
+
+def layout(sessions: list[Path], out: Path) -> tuple[Path, Path, list[Path], bool]:
+    """(work dir, parts dir, results path per session, file mode) for ``-o out``."""
+    file_mode = len(sessions) == 1 and out.suffix in (".h5", ".hdf5") and not out.is_dir()
+    if file_mode:
+        work = out.with_name(out.name + ".parts")
+        return work, work / "parts", [out], True
+    if out.exists() and not out.is_dir():
+        raise ProcessingError(f"-o {out}: exists and is not a directory; several sessions need an output "
+                              "directory (one results file per session)")
+    stems = [s.name.rsplit(".", 1)[0] for s in sessions]
+    dup = {x for x in stems if stems.count(x) > 1}
+    if dup:
+        raise ProcessingError(f"sessions share the file name {sorted(dup)[0]!r}; their results would collide "
+                              "in one output directory", hint="rename one, or run them separately")
+    if out.is_dir() and any(out.iterdir()) and not (out / manifest.NAME).exists():
+        raise ProcessingError(f"-o {out}: a directory that is not a rigd processing output (no {manifest.NAME})",
+                              hint="give a new or empty directory")
+    return out, out / "parts", [out / f"{s}.results.h5" for s in stems], False
+
+
+def _overlay_dir(overlay_dir: Path, n_sessions: int, session_id: str) -> Path:
+    """Overlays of several sessions go to one subdirectory per session (their names would collide)."""
+    return Path(overlay_dir) / session_id if n_sessions > 1 else Path(overlay_dir)
+
+
+def _part_done(parts_dir: Path, task: Task, h: str) -> bool:
+    """A part file exists only complete (atomic rename); check it is this run's (same hash)."""
+    import h5py
+
+    p = part_path(parts_dir, task)
+    if not p.exists():
+        return False
+    try:
+        with h5py.File(p, "r") as f:
+            return f.attrs.get("params_hash") == h
+    except OSError:
+        return False
+
+
+def merge_session(sp: SessionPlan, parts_dir: Path, attrs: dict) -> dict[str, np.ndarray]:
+    """Merge a session's parts (plan order) into its results file atomically, after the hooks."""
+    from processing.results import merge_tables, read_tables, write_tables
+
+    tables = merge_tables([read_tables(part_path(parts_dir, t))[1] for t in sp.tasks])
+    for hook in AFTER_MERGE:
+        tables = hook(sp.path, tables, attrs)
+    try:
+        write_tables(sp.results, tables, attrs=attrs)
+    except OSError as exc:
+        raise ProcessingError(f"-o {sp.results}: cannot write ({exc.strerror or exc})") from None
+    return tables
+
+
+def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = None, triggers: str | None = None,
+                   params: Params | None = None, calibration: Path | None = None, overlay_dir: Path | None = None,
+                   shown=None, executor=None, chunk: int = DEFAULT_CHUNK, retries: int = MAX_RETRIES,
+                   progress: Callable[[int, int], None] | None = None, live: bool = False) -> dict:
+    """Process ``sessions`` into ``out``; returns the run summary (see ``layout`` for ``out``)."""
+    from importlib.metadata import version
+
+    from processing.execute.executors import InlineExecutor
+    from processing.runner import summarize
+
+    p = params or Params()
+    sessions = [Path(s) for s in sessions]
+    if chunk < 1:
+        raise ProcessingError(f"--chunk {chunk}: must be at least 1")
+    plans, first_rigs = [], None
+    for s in sessions:
+        sp, all_rigs = inspect_session(s, rigs, triggers, calibration, live=live)
+        if first_rigs is None:
+            first_rigs = (s, all_rigs)
+        elif all_rigs != first_rigs[1]:
+            raise ProcessingError(f"{s}: has rigs {', '.join(all_rigs)}, {first_rigs[0]} has "
+                                  f"{', '.join(first_rigs[1])}: sessions from different trolleys in one run",
+                                  hint="process each trolley's sessions in their own run")
+        plans.append(sp)
+    ids = [sp.session_id for sp in plans]
+    if len(set(ids)) != len(ids):
+        raise ProcessingError("the same session is given twice (same session_id)")
+    work, parts_dir, results, file_mode = layout(sessions, Path(out))
+    if overlay_dir is not None:
+        try:
+            Path(overlay_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ProcessingError(f"--overlay {overlay_dir}: cannot create ({exc.strerror})") from None
+    ident = manifest.identity(p.model_dump(), sessions=[dict(path=sp.path, session_id=sp.session_id)
+                                                        for sp in plans],
+                              rigs=rigs or [], triggers=triggers, chunk=chunk,
+                              calibration=str(calibration) if calibration else None)
+    h = manifest.check_or_create(work, ident)
+    for sp, res in zip(plans, results):
+        sp.results = res
+        sp.tasks = plan_tasks(sp.path, sp.session_id, sp.rigs, sp.rows, chunk)
+    all_tasks = [t for sp in plans for t in sp.tasks]
+    todo = [t for t in all_tasks if not _part_done(parts_dir, t, h)]
+    total = sum(t.n_images for t in all_tasks)
+    done_images = total - sum(t.n_images for t in todo)
+    if progress:
+        progress(done_images, total)
+    fn = partial(run_task, params=p.model_dump(), params_hash=h, parts_dir=str(parts_dir),
+                 calibration=str(calibration) if calibration else None,
+                 overlay_dir=str(_overlay_dir(overlay_dir, len(plans), "{session_id}")) if overlay_dir else None,
+                 shown=shown, live=live)
+    ex = executor or InlineExecutor()
+    failed = []
+    for t, _res, err in ex.run(fn, todo, retries):
+        if err is not None:
+            failed.append(dict(session=t.session, rig=t.rig, triggers=[t.lo, t.hi - 1], error=err))
+        done_images += t.n_images
+        if progress:
+            progress(done_images, total)
+    bad = {f["session"] for f in failed}
+    sw = version("rigd")
+    summaries = []
+    for sp in plans:
+        if sp.path in bad:
+            continue  # never a results file with rows missing; a rerun retries the failed tasks
+        attrs = dict(session=sp.path, session_id=sp.session_id, row_id=sp.row_id, software_version=sw,
+                     params=p.model_dump(), plan=sp.plan, params_hash=h)
+        tables = merge_session(sp, parts_dir, attrs)
+        im = tables["images"]
+        overlays = [str(_overlay_dir(overlay_dir, len(plans), sp.session_id) / f"{r.decode()}_t{int(i):04d}.png")
+                    for r, i, s in zip(im["rig"], im["trigger"], im["status"]) if s == b"ok"] if overlay_dir else []
+        summaries.append(summarize(sp.path, str(sp.results), sp.rows, sp.rigs, tables, p, overlays))
+    if file_mode and not failed:
+        shutil.rmtree(work, ignore_errors=True)
+    return dict(out=str(out), executor=ex.name, params_hash=h, sessions=summaries,
+                tasks=dict(total=len(all_tasks), done_before=len(all_tasks) - len(todo),
+                           ran=len(todo) - len(failed), failed=len(failed)),
+                failed=failed, params=p.model_dump())
