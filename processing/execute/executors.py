@@ -115,7 +115,7 @@ class DaskExecutor:
         except ImportError:
             raise ExecutorError("--scheduler needs Dask: pip install 'rigd[scale]'") from None
         try:
-            client = Client(self.address, timeout=self.CONNECT_TIMEOUT_S, set_as_default=False)
+            client = Client(self.address, timeout=self.CONNECT_TIMEOUT_S)
         except (OSError, TimeoutError, ValueError) as exc:
             raise ExecutorError(f"--scheduler {self.address}: cannot reach the Dask scheduler "
                                 f"({_one_line(exc)})",
