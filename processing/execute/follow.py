@@ -19,7 +19,7 @@ from pathlib import Path
 
 from processing.errors import ProcessingError
 from processing.execute import manifest
-from processing.execute.run import layout, merge_session, inspect_session, _part_done
+from processing.execute.run import _part_done, layout, merge_session, plan_session
 from processing.execute.tasks import Task, process_task
 from processing.params import Params
 
@@ -51,10 +51,17 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
 
     from processing.runner import open_reader, session_calibration, summarize
 
+    from rigd.session.layout import PARTIAL_SUFFIX
+
     priority = idle_priority()
     p = params or Params()
+    # The writer renames <id>.h5.partial to <id>.h5 when it closes: follow either name; the
+    # results name the final one (as a batch run of the closed session would).
     session = Path(session)
-    work, parts_dir, results, file_mode = layout([session], Path(out))
+    final = session.with_name(session.name.removesuffix(PARTIAL_SUFFIX))
+    if not session.exists() and final.with_name(final.name + PARTIAL_SUFFIX).exists():
+        session = final.with_name(final.name + PARTIAL_SUFFIX)
+    work, parts_dir, results, file_mode = layout([final], Path(out))
     with open_reader(session) as reader:
         sid = reader.info.session_id
         cal = session_calibration(reader, calibration)
@@ -63,7 +70,7 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
             if r not in reader.rigs:
                 raise ProcessingError(f"--rig {r!r}: {session} has rigs {', '.join(reader.rigs)}")
         # chunk 1 in the manifest: a follow run and `rigd process --chunk 1` share their parts
-        ident = manifest.identity(p.model_dump(), sessions=[dict(path=str(session), session_id=sid)],
+        ident = manifest.identity(p.model_dump(), sessions=[dict(path=str(final), session_id=sid)],
                                   rigs=rigs or [], triggers=None, chunk=1,
                                   calibration=str(calibration) if calibration else None)
         h = manifest.check_or_create(work, ident)
@@ -88,10 +95,8 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
             if progress:
                 progress(next_i, n)
         n = reader.n_triggers
-    if n < 2:
-        raise ProcessingError(f"{session}: stereo needs at least 2 triggers (the session has {n})")
-    # merge exactly as a batch run of the closed session would (rig-major, plan attrs)
-    sp, _ = inspect_session(session, rigs, None, calibration, live=True)
+        # merge exactly as a batch run of the closed session would (rig-major, plan attrs)
+        sp, _ = plan_session(reader, str(final), rigs, None, calibration, live=True)
     sp.results = results[0]
     sp.tasks = [Task(str(session), sid, rig, i, i + 1) for rig in sp.rigs for i in range(n)]
     attrs = dict(session=sp.path, session_id=sid, row_id=sp.row_id, software_version=version("rigd"),

@@ -51,28 +51,35 @@ class SessionPlan:
 def inspect_session(path: Path, rigs: list[str] | None, triggers: str | None, calibration: Path | None,
                     *, live: bool = False) -> tuple[SessionPlan, list[str]]:
     """Open a session read-only, check it can be processed, and plan its pairs (+ all its rigs)."""
-    from processing.plan import plan_pairs
-    from processing.runner import open_reader, parse_triggers, session_calibration
+    from processing.runner import open_reader
 
     with open_reader(path) as reader:
-        if not live and reader.status["state"] == "writing":
-            raise ProcessingError(f"{path}: is still open for writing (a scan is running, or its writer was "
-                                  "killed)", hint="process it live with --follow, or after `rigd session "
-                                  "recover` if the daemon died")
-        cal = session_calibration(reader, calibration)
-        names = rigs or list(reader.rigs)
-        for r in names:
-            if r not in reader.rigs:
-                raise ProcessingError(f"--rig {r!r}: {path} has rigs {', '.join(reader.rigs)}")
-            if r not in cal.rigs:
-                raise ProcessingError(f"--rig {r!r}: the calibration has no such rig ({', '.join(cal.rigs)})")
-        n = reader.n_triggers
-        rows = parse_triggers(triggers, n)
-        if n < 2:
-            raise ProcessingError(f"{path}: stereo needs at least 2 triggers (the session has {n})")
-        plan = plan_pairs({r: reader.rig(r).status for r in names}, reader.triggers["position_mm"], rows)
-        return SessionPlan(str(path), reader.info.session_id, reader.info.row_id, names, rows,
-                           [j.as_dict() for j in plan]), list(reader.rigs)
+        return plan_session(reader, str(path), rigs, triggers, calibration, live=live)
+
+
+def plan_session(reader, path: str, rigs: list[str] | None, triggers: str | None, calibration: Path | None,
+                 *, live: bool = False) -> tuple[SessionPlan, list[str]]:
+    from processing.plan import plan_pairs
+    from processing.runner import parse_triggers, session_calibration
+
+    if not live and reader.status["state"] == "writing":
+        raise ProcessingError(f"{path}: is still open for writing (a scan is running, or its writer was "
+                              "killed)", hint="process it live with --follow, or after `rigd session "
+                              "recover` if the daemon died")
+    cal = session_calibration(reader, calibration)
+    names = rigs or list(reader.rigs)
+    for r in names:
+        if r not in reader.rigs:
+            raise ProcessingError(f"--rig {r!r}: {path} has rigs {', '.join(reader.rigs)}")
+        if r not in cal.rigs:
+            raise ProcessingError(f"--rig {r!r}: the calibration has no such rig ({', '.join(cal.rigs)})")
+    n = reader.n_triggers
+    rows = parse_triggers(triggers, n)
+    if n < 2:
+        raise ProcessingError(f"{path}: stereo needs at least 2 triggers (the session has {n})")
+    plan = plan_pairs({r: reader.rig(r).status for r in names}, reader.triggers["position_mm"], rows)
+    return SessionPlan(path, reader.info.session_id, reader.info.row_id, names, rows,
+                       [j.as_dict() for j in plan]), list(reader.rigs)
 
 
 def layout(sessions: list[Path], out: Path) -> tuple[Path, Path, list[Path], bool]:

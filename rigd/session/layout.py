@@ -28,6 +28,7 @@ STATUS_CODES = {"ok": 0, "late": 1, "missing": 2, "corrupt": 3, "dropped": 4}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
 LEVEL_CODES = {"info": 0, "warning": 1, "error": 2}
 LEVEL_NAMES = {v: k for k, v in LEVEL_CODES.items()}
+PARTIAL_SUFFIX = ".partial"  # a session's name while it is written (<id>.h5.partial -> <id>.h5 on close)
 STATE_CODES = {"writing": 0, "closed": 1, "recovered": 2}
 STATE_NAMES = {v: k for k, v in STATE_CODES.items()}
 

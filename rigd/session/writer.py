@@ -213,7 +213,7 @@ class SessionWriter:
 
     def _paths(self, sid: str) -> tuple[Path, Path, Path]:
         d = self.directory
-        return d / f"{sid}.h5.partial", d / f"{sid}.h5", d / f"{sid}.lock"
+        return d / f"{sid}.h5{L.PARTIAL_SUFFIX}", d / f"{sid}.h5", d / f"{sid}.lock"
 
     def start(self) -> Path:
         """Create ``<dir>/<session_id>.h5.partial`` + lock, the full layout, switch SWMR on."""
