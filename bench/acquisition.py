@@ -13,13 +13,23 @@ p50 / p99 / max in ms, from the session's /triggers table.
 
 Last line: rate_hz=<x> drops=<n> p99_ms=<y>
 
-Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR] [--preset clean|greenhouse]
+--with-follow: phase 2 only, with `rigd process --follow` (rig0) processing the session on
+the same machine while it is written (idle CPU priority, processing/execute/follow.py).
+rate_hz is then the achieved rate of that 10 Hz run, and follow_lag_triggers how many
+committed triggers the follow process had not yet processed when the scan closed (it then
+finishes the rest on its own; the bench stops it there). Last line:
+rate_hz=<x> drops=<n> p99_ms=<y> follow_lag_triggers=<z>
+
+Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR] [--preset clean|greenhouse] [--with-follow]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,8 +47,24 @@ from rigd.demo.trolley import FakeTrolley  # noqa: E402
 from rigd.session import open_session  # noqa: E402
 
 
-def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue_size: int = 256) -> dict:
+def start_follow(workdir: Path, timeout_s: float = 30.0) -> tuple[subprocess.Popen, Path]:
+    """`rigd process --follow` on the session the daemon just created (its .partial file)."""
+    deadline = time.monotonic() + timeout_s
+    while not (live := sorted((workdir / "sessions").glob("*.h5.partial"))):
+        if time.monotonic() > deadline:
+            raise RuntimeError("the daemon created no session file")
+        time.sleep(0.05)
+    out = workdir / "follow"
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    p = subprocess.Popen([sys.executable, "-m", "rigd", "process", "--follow", str(live[0]), "-o", str(out),
+                          "--rig", "rig0"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return p, out / "parts"
+
+
+def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue_size: int = 256,
+        follow: bool = False) -> dict:
     workdir.mkdir(parents=True, exist_ok=True)
+    fproc = None
     trolley = FakeTrolley(bank, workdir, depthcam=True, queue_size=queue_size,
                           trigger={"mode": "time", "interval_s": interval_s}).start()
     daemon = trolley.daemon(qr=True)
@@ -46,6 +72,8 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
         daemon.start()
         c = Client(trolley.cfg.control.socket, timeout_s=60)
         c.call("scan.start", row="BENCH", operator="bench")
+        if follow:
+            fproc, parts = start_follow(workdir)
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:
             time.sleep(0.25)  # the benchmark's own clock, not synchronisation
@@ -55,9 +83,20 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
         st = c.call("status")
         res = c.call("scan.stop")
         wall = time.monotonic() - t0
+        processed = len(list(parts.rglob("*.h5"))) if fproc else 0
     finally:
         daemon.stop()
         trolley.stop()
+        if fproc is not None:
+            alive = fproc.poll() is None
+            fproc.send_signal(signal.SIGINT)
+            try:
+                fproc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                fproc.kill()
+                fproc.wait()
+            if not alive:
+                print(f"warning: the follow process had exited (code {fproc.returncode})", file=sys.stderr)
     session = Path(res.get("session") or sorted((workdir / "sessions").glob("*.h5"))[-1])
     with open_session(session) as r:
         n = r.n_triggers
@@ -67,7 +106,8 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
         missing = {name: int(np.count_nonzero(r.rig(name).status != 0)) for name in r.rigs}
     span = (t[-1] - t[0]) / 1e9 if n > 1 else wall
     return {"triggers": n, "rate_hz": (n - 1) / span if n > 1 else 0.0, "drops": int(st.get("dropped") or 0),
-            "late_ms": late, "missing": missing, "session": session, "wall_s": wall}
+            "late_ms": late, "missing": missing, "session": session, "wall_s": wall,
+            "follow_lag": n - processed if fproc else None, "follow_done": processed}
 
 
 def main() -> int:
@@ -79,12 +119,24 @@ def main() -> int:
     ap.add_argument("--hz", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=None, help="work directory (default: temporary, removed)")
     ap.add_argument("--preset", choices=PRESETS, default=CLEAN, help="simulated scene the fakes serve")
+    ap.add_argument("--with-follow", action="store_true", help="phase 2 only, with `rigd process --follow` "
+                    "running beside the daemon")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="rigd-bench-acq-"))
     try:
         print("rendering 8 simulated triggers for the fakes to serve …", file=sys.stderr)
         bank = FrameBank(1, 8, depthcam=True, preset=args.preset)
         runs = 0
+        if args.with_follow:
+            t = run(bank, work / "follow", 1.0 / args.hz, args.seconds, follow=True)
+            lat = t["late_ms"]
+            p50, p99 = float(np.percentile(lat, 50)), float(np.percentile(lat, 99))
+            print(f"time mode {args.hz:g} Hz with --follow: {t['triggers']} triggers at {t['rate_hz']:.3f} Hz, "
+                  f"drops {t['drops']}, lateness p50 {p50:.2f} ms p99 {p99:.2f} ms max {lat.max():.2f} ms, "
+                  f"frames not ok {t['missing']}; follow processed {t['follow_done']} triggers of rig0 "
+                  "during the scan", file=sys.stderr)
+            print(f"rate_hz={t['rate_hz']:.2f} drops={t['drops']} p99_ms={p99:.2f} follow_lag_triggers={t['follow_lag']}")
+            return 0
 
         def attempt(hz: float, seconds: float) -> tuple[bool, dict]:
             nonlocal runs

@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import h5py
-import numpy as np
 import pytest
 
 from processing.results import comparable, read_results

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from processing.errors import ProcessingError
 from processing.execute import manifest
-from processing.execute.run import _part_done, layout, merge_session, plan_session
+from processing.execute.run import part_done, layout, merge_session, plan_session
 from processing.execute.tasks import Task, process_task
 from processing.params import Params
 
@@ -51,7 +51,7 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
 
     from processing.runner import open_reader, session_calibration, summarize
 
-    from rigd.session.layout import PARTIAL_SUFFIX
+    from rigd.session.reader import PARTIAL_SUFFIX
 
     priority = idle_priority()
     p = params or Params()
@@ -89,7 +89,7 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
                 continue
             for rig in names:
                 t = Task(str(session), sid, rig, next_i, next_i + 1)
-                if not _part_done(parts_dir, t, h):
+                if not part_done(parts_dir, t, h):
                     process_task(reader, cal, t, p, parts_dir=parts_dir, params_hash=h, overlay_dir=ov, shown=shown)
             next_i += 1
             if progress:

@@ -107,7 +107,7 @@ def _overlay_dir(overlay_dir: Path, n_sessions: int, session_id: str) -> Path:
     return Path(overlay_dir) / session_id if n_sessions > 1 else Path(overlay_dir)
 
 
-def _part_done(parts_dir: Path, task: Task, h: str) -> bool:
+def part_done(parts_dir: Path, task: Task, h: str) -> bool:
     """A part file exists only complete (atomic rename); check it is this run's (same hash)."""
     import h5py
 
@@ -177,7 +177,7 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
         sp.results = res
         sp.tasks = plan_tasks(sp.path, sp.session_id, sp.rigs, sp.rows, chunk)
     all_tasks = [t for sp in plans for t in sp.tasks]
-    todo = [t for t in all_tasks if not _part_done(parts_dir, t, h)]
+    todo = [t for t in all_tasks if not part_done(parts_dir, t, h)]
     total = sum(t.n_images for t in all_tasks)
     done_images = total - sum(t.n_images for t in todo)
     if progress:
@@ -187,8 +187,10 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
                  overlay_dir=str(_overlay_dir(overlay_dir, len(plans), "{session_id}")) if overlay_dir else None,
                  shown=shown, live=live)
     ex = executor or InlineExecutor()
-    failed = []
-    for t, _res, err in ex.run(fn, todo, retries):
+    failed, peak = [], {}
+    for t, res, err in ex.run(fn, todo, retries):
+        if res is not None:
+            peak[res["pid"]] = max(peak.get(res["pid"], 0.0), res["peak_rss_mb"])
         if err is not None:
             failed.append(dict(session=t.session, rig=t.rig, triggers=[t.lo, t.hi - 1], error=err))
         done_images += t.n_images
@@ -212,4 +214,5 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
     return dict(out=str(out), executor=ex.name, params_hash=h, sessions=summaries,
                 tasks=dict(total=len(all_tasks), done_before=len(all_tasks) - len(todo),
                            ran=len(todo) - len(failed), failed=len(failed)),
-                failed=failed, params=p.model_dump())
+                failed=failed, peak_rss_mb_per_worker=sorted(round(v, 1) for v in peak.values()),
+                params=p.model_dump())

@@ -6,6 +6,8 @@ trigger range, so any executor can ship it (pickled by reference to :func:`run_t
 
 from __future__ import annotations
 
+import os
+import resource
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -67,7 +69,8 @@ def process_task(reader, cal, task: Task, params, *, parts_dir: str | Path, para
 
 def run_task(task: Task, *, params: dict, params_hash: str, parts_dir: str, calibration: str | None = None,
              overlay_dir: str | None = None, shown=None, live: bool = False) -> dict:
-    """Process one task inside a worker; returns ``{"key", "images", "seconds"}``.
+    """Process one task inside a worker; returns ``{"key", "images", "seconds", "pid", "peak_rss_mb"}``
+    (the worker process's peak resident memory so far).
 
     ``live``: the session may still be written (``--follow``); otherwise one still open for
     writing is refused (its last rows are not final)."""
@@ -84,4 +87,5 @@ def run_task(task: Task, *, params: dict, params_hash: str, parts_dir: str, cali
         cal = session_calibration(reader, Path(calibration) if calibration else None)
         process_task(reader, cal, task, make_params(params), parts_dir=parts_dir, params_hash=params_hash,
                      overlay_dir=overlay_dir, shown=shown)
-    return dict(key=task.key, images=task.n_images, seconds=time.perf_counter() - t0)
+    return dict(key=task.key, images=task.n_images, seconds=time.perf_counter() - t0, pid=os.getpid(),
+                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)

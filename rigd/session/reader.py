@@ -19,6 +19,7 @@ from rigd.session import layout as L
 from rigd.session.errors import SessionDamaged, SessionError
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+PARTIAL_SUFFIX = L.PARTIAL_SUFFIX  # a live session's name ends so (for readers that follow one)
 
 
 def _text(v) -> str:
