@@ -24,6 +24,18 @@ def run_cli(*args: str, env: dict | None = None, timeout: float = 60):
                           env=e, timeout=timeout, cwd=ROOT)
 
 
+def wait_for(pred, timeout: float, what: str) -> None:
+    """Poll ``pred`` (a condition another process makes true, e.g. a file appearing) until a deadline."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
 @pytest.fixture
 def cli():
     return run_cli

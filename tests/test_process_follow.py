@@ -6,25 +6,15 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
 from processing.results import comparable, read_results
 from rigd.demo.run import run_demo
 from rigd.session import RigFrame, RigSpec, SessionSpec, SessionWriter, TriggerRecord, open_session
-from tests.conftest import ROOT
+from tests.conftest import ROOT, wait_for
 
 pytestmark = pytest.mark.slow
-
-
-def _wait_for(pred, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def test_follow_processes_pairs_as_they_come_and_equals_batch(tmp_path):
@@ -53,7 +43,7 @@ def test_follow_processes_pairs_as_they_come_and_equals_batch(tmp_path):
                               "--rig", "rig0", "--json"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
         # Trigger 0 (partner 1 committed) is processed while the session is still being written ...
-        _wait_for(lambda: any(parts.rglob("rig0_000000-000001.h5")) or p.poll() is not None, 240, "trigger 0")
+        wait_for(lambda: any(parts.rglob("rig0_000000-000001.h5")) or p.poll() is not None, 240, "trigger 0")
         assert p.poll() is None, p.stderr.read()
         # ... trigger 1 waits for its partner
         assert not any(parts.rglob("rig0_000001-000002.h5"))

@@ -23,7 +23,7 @@ import pytest
 
 from processing.results import comparable, read_results
 from rigd.demo.run import run_demo
-from tests.conftest import ROOT
+from tests.conftest import ROOT, wait_for
 
 pytestmark = pytest.mark.slow
 ARGS = ["--rig", "rig0", "--triggers", "0:2", "--chunk", "1"]
@@ -83,15 +83,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_for(pred, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 @pytest.fixture
 def cluster(tmp_path):
     """A real `dask scheduler` and two `dask worker`s (one thread, no nanny) on loopback."""
@@ -139,7 +130,7 @@ def test_dask_cluster_equals_embedded_default_even_when_a_worker_dies(sessions, 
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     p = subprocess.Popen(_rigd(*sessions, "-o", out2, *ARGS, "--scheduler", addr, "--json"), cwd=ROOT, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for(lambda: any((out2 / "parts").rglob("*.h5")) or p.poll() is not None, 240, "the first part file")
+    wait_for(lambda: any((out2 / "parts").rglob("*.h5")) or p.poll() is not None, 240, "the first part file")
     done_at_kill = len(list((out2 / "parts").rglob("*.h5")))
     workers[0].send_signal(signal.SIGKILL)
     stdout, stderr = p.communicate(timeout=300)
@@ -162,13 +153,13 @@ def test_sigkilled_parent_resumes_only_missing_tasks(sessions, reference, tmp_pa
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     p = subprocess.Popen(_rigd(*sessions, "-o", out, *ARGS, "--workers", "1"), cwd=ROOT, env=env,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _wait_for(lambda: any((out / "parts").rglob("*.h5")) or p.poll() is not None, 240, "the first part file")
+    wait_for(lambda: any((out / "parts").rglob("*.h5")) or p.poll() is not None, 240, "the first part file")
     assert p.poll() is None, p.stderr.read()
     workers = _children(p.pid)
     p.send_signal(signal.SIGKILL)
     p.wait(timeout=10)
     # The pool's workers die with their parent (PR_SET_PDEATHSIG): nothing writes behind our back.
-    _wait_for(lambda: not any(Path(f"/proc/{w}").exists() for w in workers), 10, "the workers to exit")
+    wait_for(lambda: not any(Path(f"/proc/{w}").exists() for w in workers), 10, "the workers to exit")
     before = {q: q.stat().st_mtime_ns for q in (out / "parts").rglob("*.h5")}
     assert 1 <= len(before) < N_TASKS
     r = _run(*sessions, "-o", out, *ARGS, "--json")
