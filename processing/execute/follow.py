@@ -61,7 +61,7 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
     final = session.with_name(session.name.removesuffix(PARTIAL_SUFFIX))
     if not session.exists() and final.with_name(final.name + PARTIAL_SUFFIX).exists():
         session = final.with_name(final.name + PARTIAL_SUFFIX)
-    work, parts_dir, results, file_mode = layout([final], Path(out))
+    work, parts_dir, results, one_file = layout([final], Path(out))
     with open_reader(session) as reader:
         sid = reader.info.session_id
         cal = session_calibration(reader, calibration)
@@ -102,7 +102,7 @@ def follow_session(session: Path, out: Path, *, rigs: list[str] | None = None, p
     attrs = dict(session=sp.path, session_id=sid, row_id=sp.row_id, software_version=version("rigd"),
                  params=p.model_dump(), plan=sp.plan, params_hash=h)
     tables = merge_session(sp, parts_dir, attrs)
-    if file_mode:
+    if one_file:
         import shutil
 
         shutil.rmtree(work, ignore_errors=True)

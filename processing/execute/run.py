@@ -82,10 +82,15 @@ def plan_session(reader, path: str, rigs: list[str] | None, triggers: str | None
                        [j.as_dict() for j in plan]), list(reader.rigs)
 
 
+def file_mode(n_sessions: int, out: Path) -> bool:
+    """``-o`` is one results file: one session and an .h5 name (or an existing file), not a directory."""
+    out = Path(out)
+    return n_sessions == 1 and not out.is_dir() and (out.suffix in (".h5", ".hdf5") or out.exists())
+
+
 def layout(sessions: list[Path], out: Path) -> tuple[Path, Path, list[Path], bool]:
     """(work dir, parts dir, results path per session, file mode) for ``-o out``."""
-    file_mode = len(sessions) == 1 and out.suffix in (".h5", ".hdf5") and not out.is_dir()
-    if file_mode:
+    if file_mode(len(sessions), out):
         work = out.with_name(out.name + ".parts")
         return work, work / "parts", [out], True
     if out.exists() and not out.is_dir():
@@ -162,7 +167,7 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
     ids = [sp.session_id for sp in plans]
     if len(set(ids)) != len(ids):
         raise ProcessingError("the same session is given twice (same session_id)")
-    work, parts_dir, results, file_mode = layout(sessions, Path(out))
+    work, parts_dir, results, one_file = layout(sessions, Path(out))
     if overlay_dir is not None:
         try:
             Path(overlay_dir).mkdir(parents=True, exist_ok=True)
@@ -209,7 +214,7 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
         overlays = [str(_overlay_dir(overlay_dir, len(plans), sp.session_id) / f"{r.decode()}_t{int(i):04d}.png")
                     for r, i, s in zip(im["rig"], im["trigger"], im["status"]) if s == b"ok"] if overlay_dir else []
         summaries.append(summarize(sp.path, str(sp.results), sp.rows, sp.rigs, tables, p, overlays))
-    if file_mode and not failed:
+    if one_file and not failed:
         shutil.rmtree(work, ignore_errors=True)
     return dict(out=str(out), executor=ex.name, params_hash=h, sessions=summaries,
                 tasks=dict(total=len(all_tasks), done_before=len(all_tasks) - len(todo),

@@ -76,13 +76,13 @@ def process(
 
     from processing.execute.executors import make_executor
     from processing.execute.follow import follow_session
-    from processing.execute.run import run_processing
+    from processing.execute.run import file_mode, run_processing
 
     if follow and len(sessions) != 1:
         raise UserError("--follow takes one session (the one being scanned)")
     if follow and scheduler:
         raise UserError("--follow runs in this process at idle priority; drop --scheduler")
-    single_file = len(sessions) == 1 and out.suffix in (".h5", ".hdf5") and not out.is_dir()
+    single_file = file_mode(len(sessions), out)
     for s in sessions:
         check_session_input(s, out)
     if single_file:
