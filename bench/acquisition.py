@@ -128,14 +128,28 @@ def main() -> int:
         bank = FrameBank(1, 8, depthcam=True, preset=args.preset)
         runs = 0
         if args.with_follow:
-            t = run(bank, work / "follow", 1.0 / args.hz, args.seconds, follow=True)
-            lat = t["late_ms"]
-            p50, p99 = float(np.percentile(lat, 50)), float(np.percentile(lat, 99))
-            print(f"time mode {args.hz:g} Hz with --follow: {t['triggers']} triggers at {t['rate_hz']:.3f} Hz, "
-                  f"drops {t['drops']}, lateness p50 {p50:.2f} ms p99 {p99:.2f} ms max {lat.max():.2f} ms, "
-                  f"frames not ok {t['missing']}; follow processed {t['follow_done']} triggers of rig0 "
-                  "during the scan", file=sys.stderr)
-            print(f"rate_hz={t['rate_hz']:.2f} drops={t['drops']} p99_ms={p99:.2f} follow_lag_triggers={t['follow_lag']}")
+            # As the systemd unit does (Nice=-10): needs root or CAP_SYS_NICE here, else stays 0.
+            try:
+                os.nice(-10)
+            except OSError:
+                pass
+            print(f"daemon process nice {os.nice(0)}; baseline run without --follow, then with it",
+                  file=sys.stderr)
+            out = {}
+            for follow in (False, True):
+                t = run(bank, work / f"follow{int(follow)}", 1.0 / args.hz, args.seconds, follow=follow)
+                lat = t["late_ms"]
+                t["p99"] = float(np.percentile(lat, 99))
+                out[follow] = t
+                print(f"time mode {args.hz:g} Hz {'with' if follow else 'without'} --follow: {t['triggers']} "
+                      f"triggers at {t['rate_hz']:.3f} Hz, drops {t['drops']}, lateness p50 "
+                      f"{np.percentile(lat, 50):.2f} ms p99 {t['p99']:.2f} ms max {lat.max():.2f} ms, frames not "
+                      f"ok {t['missing']}" + (f"; follow processed {t['follow_done']} triggers of rig0 during the "
+                                              "scan" if follow else ""), file=sys.stderr)
+            t = out[True]
+            print(f"p99 lateness with / without --follow: {t['p99']:.2f} / {out[False]['p99']:.2f} ms", file=sys.stderr)
+            print(f"rate_hz={t['rate_hz']:.2f} drops={t['drops']} p99_ms={t['p99']:.2f} "
+                  f"follow_lag_triggers={t['follow_lag']}")
             return 0
 
         def attempt(hz: float, seconds: float) -> tuple[bool, dict]:
