@@ -109,7 +109,8 @@ def process(
     finally:
         bar.close()
     if json_out:
-        doc = dict(run["sessions"][0], **{k: v for k, v in run.items() if k != "sessions"}) if single_file else run
+        rest = {k: v for k, v in run.items() if k != "sessions"}
+        doc = dict(run["sessions"][0], **rest) if single_file and run["sessions"] else run
         typer.echo(json.dumps(doc, indent=2))
     else:
         for s in run["sessions"]:
