@@ -13,13 +13,23 @@ p50 / p99 / max in ms, from the session's /triggers table.
 
 Last line: rate_hz=<x> drops=<n> p99_ms=<y>
 
-Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR] [--preset clean|greenhouse]
+--with-follow: phase 2 only, with `rigd process --follow` (rig0) processing the session on
+the same machine while it is written (idle CPU priority, processing/execute/follow.py).
+rate_hz is then the achieved rate of that 10 Hz run, and follow_lag_triggers how many
+committed triggers the follow process had not yet processed when the scan closed (it then
+finishes the rest on its own; the bench stops it there). Last line:
+rate_hz=<x> drops=<n> p99_ms=<y> follow_lag_triggers=<z>
+
+Usage: bench/acquisition.py [--seconds 30] [--hz 10] [--out DIR] [--preset clean|greenhouse] [--with-follow]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,10 +47,25 @@ from rigd.demo.trolley import FakeTrolley  # noqa: E402
 from rigd.session import open_session  # noqa: E402
 
 
+def start_follow(workdir: Path, timeout_s: float = 30.0) -> tuple[subprocess.Popen, Path]:
+    """`rigd process --follow` on the session the daemon just created (its .partial file)."""
+    deadline = time.monotonic() + timeout_s
+    while not (live := sorted((workdir / "sessions").glob("*.h5.partial"))):
+        if time.monotonic() > deadline:
+            raise RuntimeError("the daemon created no session file")
+        time.sleep(0.05)
+    out = workdir / "follow"
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    p = subprocess.Popen([sys.executable, "-m", "rigd", "process", "--follow", str(live[0]), "-o", str(out),
+                          "--rig", "rig0"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return p, out / "parts"
+
+
 def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue_size: int = 256,
-        compression: str | None = None) -> dict:
+        compression: str | None = None, follow: bool = False) -> dict:
     workdir.mkdir(parents=True, exist_ok=True)
     storage = {} if compression is None else {"storage": {"compression": compression}}
+    fproc = None
     trolley = FakeTrolley(bank, workdir, depthcam=True, queue_size=queue_size,
                           trigger={"mode": "time", "interval_s": interval_s}, overrides=storage).start()
     daemon = trolley.daemon(qr=True)
@@ -48,6 +73,8 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
         daemon.start()
         c = Client(trolley.cfg.control.socket, timeout_s=60)
         c.call("scan.start", row="BENCH", operator="bench")
+        if follow:
+            fproc, parts = start_follow(workdir)
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:
             time.sleep(0.25)  # the benchmark's own clock, not synchronisation
@@ -57,9 +84,20 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
         st = c.call("status")
         res = c.call("scan.stop")
         wall = time.monotonic() - t0
+        processed = len(list(parts.rglob("*.h5"))) if fproc else 0
     finally:
         daemon.stop()
         trolley.stop()
+        if fproc is not None:
+            alive = fproc.poll() is None
+            fproc.send_signal(signal.SIGINT)
+            try:
+                fproc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                fproc.kill()
+                fproc.wait()
+            if not alive:
+                print(f"warning: the follow process had exited (code {fproc.returncode})", file=sys.stderr)
     session = Path(res.get("session") or sorted((workdir / "sessions").glob("*.h5"))[-1])
     with open_session(session) as r:
         n = r.n_triggers
@@ -69,7 +107,8 @@ def run(bank: FrameBank, workdir: Path, interval_s: float, seconds: float, queue
         missing = {name: int(np.count_nonzero(r.rig(name).status != 0)) for name in r.rigs}
     span = (t[-1] - t[0]) / 1e9 if n > 1 else wall
     return {"triggers": n, "rate_hz": (n - 1) / span if n > 1 else 0.0, "drops": int(st.get("dropped") or 0),
-            "late_ms": late, "missing": missing, "session": session, "wall_s": wall}
+            "late_ms": late, "missing": missing, "session": session, "wall_s": wall,
+            "follow_lag": n - processed if fproc else None, "follow_done": processed}
 
 
 def main() -> int:
@@ -83,6 +122,8 @@ def main() -> int:
     ap.add_argument("--preset", choices=PRESETS, default=CLEAN, help="simulated scene the fakes serve")
     ap.add_argument("--compression", default=None,
                     help="storage.compression of the sessions (default: the config's default; 'none' = uncompressed)")
+    ap.add_argument("--with-follow", action="store_true", help="phase 2 only, with `rigd process --follow` "
+                    "running beside the daemon")
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="rigd-bench-acq-"))
     try:
@@ -92,6 +133,31 @@ def main() -> int:
 
         print(f"storage.compression = {args.compression or StorageConfig().compression}", file=sys.stderr)
         runs = 0
+        if args.with_follow:
+            # As the systemd unit does (Nice=-10): needs root or CAP_SYS_NICE here, else stays 0.
+            try:
+                os.nice(-10)
+            except OSError:
+                pass
+            print(f"daemon process nice {os.nice(0)}; baseline run without --follow, then with it",
+                  file=sys.stderr)
+            out = {}
+            for follow in (False, True):
+                t = run(bank, work / f"follow{int(follow)}", 1.0 / args.hz, args.seconds, compression=args.compression,
+                        follow=follow)
+                lat = t["late_ms"]
+                t["p99"] = float(np.percentile(lat, 99))
+                out[follow] = t
+                print(f"time mode {args.hz:g} Hz {'with' if follow else 'without'} --follow: {t['triggers']} "
+                      f"triggers at {t['rate_hz']:.3f} Hz, drops {t['drops']}, lateness p50 "
+                      f"{np.percentile(lat, 50):.2f} ms p99 {t['p99']:.2f} ms max {lat.max():.2f} ms, frames not "
+                      f"ok {t['missing']}" + (f"; follow processed {t['follow_done']} triggers of rig0 during the "
+                                              "scan" if follow else ""), file=sys.stderr)
+            t = out[True]
+            print(f"p99 lateness with / without --follow: {t['p99']:.2f} / {out[False]['p99']:.2f} ms", file=sys.stderr)
+            print(f"rate_hz={t['rate_hz']:.2f} drops={t['drops']} p99_ms={t['p99']:.2f} "
+                  f"follow_lag_triggers={t['follow_lag']}")
+            return 0
 
         def attempt(hz: float, seconds: float) -> tuple[bool, dict]:
             nonlocal runs
