@@ -19,6 +19,9 @@ import numpy as np
 
 
 COST_SCALE = 8  # costs are stored as int16 in 1/8 grey levels: half the memory of float32, exact sums
+BRIGHT_PERCENTILE = 99.5  # the pair's bright end that normalise_pair maps to BRIGHT_TARGET
+BRIGHT_TARGET = 128.0
+MAX_GAIN = 16.0  # a black pair is not amplified without bound (noise)
 
 
 @nb.njit(parallel=True, fastmath=True, cache=True)
@@ -50,6 +53,24 @@ def _cost_volume(a, b, amin, amax, bmin, bmax, lo, hi, d0, n, t_d, bt):
                         s += abs(a[ch, y, x] - b[ch, y, xr])
                 out[li] = np.int16(min(s * scale + np.float32(0.5), np.float32(td)))
     return C
+
+
+def normalise_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Both images (float32) times one gain that maps the pair's BRIGHT_PERCENTILE to BRIGHT_TARGET.
+
+    The energy's constants (T_d, T_e in grey levels against n_v alpha_v per label) assume a
+    full-contrast image; the rig's flash-lit plants are dark (mean grey ~5-30), so eq. 10's
+    differences are a few grey levels and the smoothness term flattens tilted leaves.
+    One gain for the pair keeps eq. 10 a plain intensity difference (the paper's tuning loop
+    would absorb the same factor into T_d, T_e and alpha_v); a full-contrast pair (Middlebury)
+    is left as it is (gain clipped to 1 .. MAX_GAIN)."""
+    a = np.asarray(left, np.float32)
+    b = np.asarray(right, np.float32)
+    top = float(np.percentile(np.concatenate([a[::4, ::4].ravel(), b[::4, ::4].ravel()]), BRIGHT_PERCENTILE))
+    gain = float(np.clip(BRIGHT_TARGET / max(top, 1.0), 1.0, MAX_GAIN))
+    if gain == 1.0:
+        return a, b, gain
+    return a * gain, b * gain, gain
 
 
 def _half_pixel_range(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
