@@ -63,3 +63,19 @@ def bad1(d, gt, known) -> float:
     """% of GT-known pixels with |d - GT| > 1 px (no estimate counts as bad)."""
     e = np.abs(d[known] - gt[known])
     return 100.0 * float(np.mean(~(e <= 1.0)))
+
+
+def background_fill(d: np.ndarray) -> np.ndarray:
+    """A benchmark reading only (match() keeps marking): every NaN takes the smaller of the
+    nearest valid disparities left and right of it in its row (an occluded pixel belongs to
+    the farther surface; the no-partner strip takes its row's first valid value)."""
+    H, W = d.shape
+    idx = np.broadcast_to(np.arange(W), (H, W))
+    ok = np.isfinite(d)
+    left = np.maximum.accumulate(np.where(ok, idx, -1), axis=1)
+    right = np.minimum.accumulate(np.where(ok, idx, W)[:, ::-1], axis=1)[:, ::-1]
+    rows = np.arange(H)[:, None]
+    lv = np.where(left >= 0, d[rows, np.clip(left, 0, W - 1)], np.inf)
+    rv = np.where(right < W, d[rows, np.clip(right, 0, W - 1)], np.inf)
+    fill = np.minimum(lv, rv)
+    return np.where(ok, d, np.where(np.isfinite(fill), fill, np.nan)).astype(np.float32)

@@ -6,7 +6,8 @@
    of each method with the synthetic low-resolution ToF range (bench/middlebury.py) and
    without it (the paper's GC: the full range 0..StereoSGBM's numDisparities-1), against
    cv2.StereoSGBM. 'raw' = the matcher's disparity before the occlusion marking; 'marked' =
-   the output of processing.stereo.match (left-right check failures NaN, counted bad).
+   the output of processing.stereo.match (left-right check failures NaN, counted bad);
+   'filled' = the marked output with middlebury.background_fill (a benchmark reading only).
 2. Energy of eq. 9 reached by SGM, SGM + ICM (the default) and alpha-expansion (the paper's
    optimiser, rigd[gc], from winner-take-all) on the Middlebury pairs with the ToF range.
 3. Simulated row (rigd.sim; --preset passed to the simulator if it has presets): on the leaf
@@ -28,10 +29,10 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from middlebury import bad1, full_range, pairs, synthetic_tof_range  # noqa: E402
+from middlebury import background_fill, bad1, full_range, pairs, synthetic_tof_range  # noqa: E402
 
 from calibration.models import ColourModel  # noqa: E402
-from processing.depth.energy import cost_volume, edge_weights, energy  # noqa: E402
+from processing.depth.energy import energy, terms  # noqa: E402
 from processing.depth.pipeline import depth_image  # noqa: E402
 from processing.depth.quality import total_score  # noqa: E402
 from processing.params import Params  # noqa: E402
@@ -58,10 +59,10 @@ def sgbm(L, R, nd):
 
 
 def middlebury_table(expansion: bool) -> float:
-    print("== Middlebury: bad > 1 px (% of GT-known pixels; no estimate = bad), raw / marked")
-    hdr = "  pair      " + "".join(f"{m + ('+ToF' if t else ' GC'):>20s}" for m in METHODS for t in (True, False))
+    print("== Middlebury: bad > 1 px (% of GT-known pixels; no estimate = bad), raw / marked / filled")
+    hdr = "  pair      " + "".join(f"{m + ('+ToF' if t else ' GC'):>26s}" for m in METHODS for t in (True, False))
     print(hdr + "   StereoSGBM  ToF midpoint")
-    default_tof = []
+    default_tof, default_filled = [], []
     energies = []
     for name, L, R, gt, known in pairs():
         lo, hi = synthetic_tof_range(gt, known)
@@ -71,22 +72,24 @@ def middlebury_table(expansion: bool) -> float:
             for tof in (True, False):
                 r = match_detail(L, R, lo if tof else None, hi if tof else None, m,
                                  dict(d_full_min=f0, d_full_max=f1))
-                cells.append(f"{bad1(r.raw, gt, known):9.1f} /{bad1(r.disparity, gt, known):5.1f}  ")
+                cells.append(f"{bad1(r.raw, gt, known):9.1f} /{bad1(r.disparity, gt, known):5.1f} /"
+                             f"{bad1(background_fill(r.disparity), gt, known):5.1f}  ")
                 if m == Params().method and tof:
                     default_tof.append(bad1(r.raw, gt, known))
-        print(f"  {name:9s}" + "".join(f"{c:>20s}" for c in cells)
+                    default_filled.append(bad1(background_fill(r.disparity), gt, known))
+        print(f"  {name:9s}" + "".join(f"{c:>26s}" for c in cells)
               + f"{bad1(sgbm(L, R, f1 + 1), gt, known):11.1f}  {bad1((lo + hi) / 2, gt, known):9.1f}")
         energies.append((name, L, R, lo, hi, f0, f1, gt, known))
     mean = float(np.mean(default_tof))
-    print(f"  mean bad>1 of the default ({Params().method}) with the ToF range, raw: {mean:.1f} %")
+    print(f"  mean bad>1 of the default ({Params().method}) with the ToF range, raw: {mean:.1f} %, "
+          f"filled: {np.mean(default_filled):.1f} %")
     print("== Energy of eq. 9 with the ToF range (lower is better; alpha-expansion from winner-take-all);"
           " bad>1 of the integer labels")
     for name, L, R, lo_f, hi_f, f0, f1, gt, known in energies:
         p = Params(d_full_min=f0, d_full_max=f1)
         lo, hi, _, _ = resolve_range(L.shape[:2], lo_f, hi_f, p)
         d0, n = int(lo.min()), int(hi.max() - lo.min() + 1)
-        C = cost_volume(L, R, lo, hi, d0, n, p.T_d, p.bt)
-        w = edge_weights(L, p.T_e, p.alpha_v, p.n_v)
+        C, w = terms(L, R, lo, hi, d0, n, p)
         row = [f"WTA {energy(C, np.argmin(C, 2), w, p.T_k):11.0f}"]
         for label, extra in (("SGM", dict(icm_iters=0)), ("SGM+ICM", {})):
             r = match_detail(L, R, lo_f, hi_f, "sgm", p.model_copy(update=extra))

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from processing.depth.energy import cost_volume, edge_weights, energy, normalise_pair
+from processing.depth.energy import energy, terms
 from processing.depth.occlusion import inconsistent
 from processing.depth.subpixel import plateau_subpixel
 from processing.errors import ProcessingError
@@ -121,17 +121,15 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
     d0, n = int(lo.min()), int(hi.max()) - int(lo.min()) + 1
     t0 = time.perf_counter()
     e = None
-    Lf, Rf, _gain = normalise_pair(L, R)
     if method == "guided":
         from processing.depth.guided import guided_match
 
         raw, dr = guided_match(L, R, lo, hi, t_d=p.T_d, radius=p.gf_radius, eps=p.gf_eps)
         if want_energy:
-            e = energy(cost_volume(Lf, Rf, lo, hi, d0, n, p.T_d, p.bt), _labels(raw, d0, n),
-                       edge_weights(Lf, p.T_e, p.alpha_v, p.n_v), p.T_k)
+            C, w = terms(L, R, lo, hi, d0, n, p)
+            e = energy(C, _labels(raw, d0, n), w, p.T_k)
     else:
-        C = cost_volume(Lf, Rf, lo, hi, d0, n, p.T_d, p.bt)
-        w = edge_weights(Lf, p.T_e, p.alpha_v, p.n_v, diagonals=p.sgm_paths == 8)
+        C, w = terms(L, R, lo, hi, d0, n, p, diagonals=p.sgm_paths == 8)
         if method == "sgm":
             from processing.depth.sgm import aggregate, winners
 
@@ -144,7 +142,7 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
             if p.icm_iters > 0:
                 from processing.depth.icm import icm
 
-                lab, _off, _ = icm(C, lab, lo - d0, hi - d0, w, p.T_k, p.icm_iters)
+                lab, _ = icm(C, lab, lo - d0, hi - d0, w, p.T_k, p.icm_iters)
             raw = plateau_subpixel(np.where(none, np.nan, lab + d0))
         else:
             from processing.depth.expansion import expand

@@ -118,6 +118,15 @@ def edge_weights(img: np.ndarray, t_e: float, alpha_v: float, n_v: float,
     return out
 
 
+def terms(left: np.ndarray, right: np.ndarray, lo: np.ndarray, hi: np.ndarray, d0: int, n: int, p,
+          diagonals: bool = False) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Eq. 10 costs and eq. 12 weights of a pair after ``normalise_pair`` (``p``: Params), the
+    one place the matchers and the benches build the energy from."""
+    a, b, _gain = normalise_pair(left, right)
+    return (cost_volume(a, b, lo, hi, d0, n, p.T_d, p.bt),
+            edge_weights(a, p.T_e, p.alpha_v, p.n_v, diagonals=diagonals))
+
+
 def energy(C: np.ndarray, labels: np.ndarray, w: dict[str, np.ndarray], t_k: int) -> float:
     """Eq. 9 (grey levels) of an integer label image (index into C's last axis), 4-neighbourhood."""
     L = labels.astype(np.int64)

@@ -65,26 +65,9 @@ def _sweep(C, lab, lo, hi, wh, wv, t_k, colour):
     return changed.sum()
 
 
-@nb.njit(parallel=True, cache=True)
-def _subpixel(C, lab, lo, hi, wh, wv, t_k):
-    H, W, n = C.shape
-    off = np.zeros((H, W), np.float32)
-    for y in nb.prange(H):
-        for x in range(W):
-            li = lab[y, x]
-            if li - 1 >= lo[y, x] and li + 1 <= hi[y, x]:
-                em = np.float64(_local(C, lab, wh, wv, t_k, y, x, li - 1))
-                e0 = np.float64(_local(C, lab, wh, wv, t_k, y, x, li))
-                ep = np.float64(_local(C, lab, wh, wv, t_k, y, x, li + 1))
-                den = em - 2.0 * e0 + ep
-                if den > 1e-9:
-                    off[y, x] = min(max(0.5 * (em - ep) / den, -0.5), 0.5)
-    return off
-
-
 def icm(C: np.ndarray, labels: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: dict[str, np.ndarray], t_k: int,
-        iterations: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(labels after up to ``iterations`` sweeps, sub-pixel offsets, sweeps run).
+        iterations: int) -> tuple[np.ndarray, int]:
+    """(labels after up to ``iterations`` sweeps, sweeps run); sub-pixel: depth/subpixel.py.
 
     ``lo``/``hi``: the label-index bounds each pixel may take (its search range)."""
     lab = np.ascontiguousarray(labels, np.int64)
@@ -96,4 +79,4 @@ def icm(C: np.ndarray, labels: np.ndarray, lo: np.ndarray, hi: np.ndarray, w: di
         moved = _sweep(C, lab, lo, hi, w["h"], w["v"], int(t_k), 0) + _sweep(C, lab, lo, hi, w["h"], w["v"], int(t_k), 1)
         if moved == 0:
             break
-    return lab, _subpixel(C, lab, lo, hi, w["h"], w["v"], int(t_k)), done
+    return lab, done
