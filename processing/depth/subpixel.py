@@ -19,28 +19,32 @@ RADIUS = 3  # 7 x 7 window: a leaf slope of 1 px per 7 px and flatter is resolve
 HALF = 0.499
 
 
-@nb.njit(parallel=True, cache=True)
-def _plateau(d, radius):
-    H, W = d.shape
+NONE = -(1 << 20)  # label of a pixel without a disparity (never within 1 of a real one)
+
+
+@nb.njit(parallel=True, fastmath=True, cache=True)
+def _plateau(lab, radius):
+    H, W = lab.shape
     out = np.full((H, W), np.nan, np.float32)
     for y in nb.prange(H):
+        y0, y1 = max(y - radius, 0), min(y + radius + 1, H)
         for x in range(W):
-            c = d[y, x]
-            if not np.isfinite(c):
+            c = lab[y, x]
+            if c == NONE:
                 continue
-            s = 0.0
+            s = 0
             m = 0
-            for yy in range(max(y - radius, 0), min(y + radius + 1, H)):
+            for yy in range(y0, y1):
                 for xx in range(max(x - radius, 0), min(x + radius + 1, W)):
-                    q = d[yy, xx]
-                    if np.isfinite(q) and abs(q - c) <= 1.0:
-                        s += q - c
+                    q = lab[yy, xx] - c
+                    if -1 <= q <= 1:
+                        s += q
                         m += 1
-            # within half a label, so rounding gives the optimiser's label back (eq. 9 figures)
-            out[y, x] = c + min(max(s / m, -HALF), HALF)
+            out[y, x] = c + min(max(s / m, -HALF), HALF)  # within half a label: rounding gives it back
     return out
 
 
 def plateau_subpixel(labels: np.ndarray, radius: int = RADIUS) -> np.ndarray:
     """Float32 disparity from an integer disparity map (NaN kept), see the module docstring."""
-    return _plateau(np.ascontiguousarray(labels, np.float32), int(radius))
+    lab = np.where(np.isfinite(labels), np.rint(np.nan_to_num(labels)), NONE).astype(np.int32)
+    return _plateau(lab, int(radius))
