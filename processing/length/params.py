@@ -1,0 +1,30 @@
+"""Parameters of the RGB-D leaf length (stored with every result)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class LengthParams(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    # the camera's intrinsics (defaults: the simulated seed-003 camera; set them from yours)
+    rgb_f_px: float = Field(1000.0, gt=0, description="RGB focal length, px")
+    depth_f_px: float = Field(190.0, gt=0, description="depth image focal length, px (same centre as the RGB)")
+    ref_distance_mm: float | None = Field(None, gt=0, description="distance of the fixed RGB-only scale "
+                                                                  "(seed 003: the pot); None = mid depth range")
+    # segmentation (seed 003 section 2.3)
+    exg_t: float = Field(0.3, description="threshold on 2g - r - b of the chromaticities")
+    min_grey: float = Field(6.0, ge=0, description="darker pixels (R+G+B)/3 are not plant")
+    open_px: int = Field(15, ge=1, description="side of the square opening element that cuts the stem off "
+                                               "(seed 003: 5-15 px)")
+    depth_cut_mm: float = Field(12.0, gt=0, description="a depth step this big between neighbouring depth "
+                                                        "pixels separates two leaves")
+    min_area_px: int = Field(800, ge=1, description="smallest leaf, RGB px")
+    min_width_ratio: float = Field(0.18, ge=0, le=1, description="minor/major axis below this = a stem piece")
+    # depth
+    ac_percentiles: tuple[float, float] = Field((2.0, 98.0), description="AC from these percentiles of the "
+                                                                         "leaf's levels (seed 003: min and max)")
+    midline_samples: int = Field(40, ge=5, description="points along the midline")
+    min_depth_share: float = Field(0.5, ge=0, le=1, description="a leaf needs depth on this share of its "
+                                                                "pixels for AC and the 3-D length")
