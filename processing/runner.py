@@ -97,10 +97,13 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
                     overlay_dir: Path | None = None, calibration: Path | None = None,
                     params: Params | None = None,
                     progress: Callable[[int, int], None] | None = None,
-                    shown: Callable[[np.ndarray], np.ndarray] | None = None) -> dict:
+                    shown: Callable[[np.ndarray], np.ndarray] | None = None,
+                    plots_dir: Path | None = None, csv_dir: Path | None = None) -> dict:
     """Run the stage over a session and write ``out``; returns the summary document.
 
-    ``shown``: what the overlays show of a frame (see :func:`processing.overlay.write_overlay`)."""
+    ``shown``: what the overlays show of a frame (see :func:`processing.overlay.write_overlay`).
+    ``plots_dir``: PNGs of the ToF segmentation and the measured leaf lengths;
+    ``csv_dir``: tof_leaves.csv and leaf_lengths.csv (processing.leaf_stages)."""
     from processing.overlay import write_overlay
     from processing.plan import plan_pairs
     from processing.results import write_results
@@ -123,6 +126,12 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
                 Path(overlay_dir).mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise ProcessError(f"--overlay {overlay_dir}: cannot create ({exc.strerror})") from None
+        for flag, d in (("--plots", plots_dir), ("--csv", csv_dir)):
+            if d is not None:
+                try:
+                    Path(d).mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise ProcessError(f"{flag} {d}: cannot create ({exc.strerror})") from None
         plan = plan_pairs({name: reader.rig(name).status for name in names},
                           reader.triggers["position_mm"], rows_range)
         leaf_rows, image_rows, overlays = [], [], []
@@ -148,6 +157,9 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
             image_rows.append(res)
             if progress:
                 progress(done, len(plan))
+        from processing.leaf_stages import run_leaf_stages
+
+        stages = run_leaf_stages(reader, cal, names, rows_range, plots_dir=plots_dir, shown=shown)
         from importlib.metadata import version
 
         __version__ = version("rigd")
@@ -155,9 +167,11 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
             write_results(out, leaf_rows, image_rows, attrs=dict(
                 session=str(session), session_id=reader.info.session_id, row_id=reader.info.row_id,
                 software_version=__version__, params=p.model_dump(),
-                plan=[j.as_dict() for j in plan]))
+                plan=[j.as_dict() for j in plan], notes=stages["notes"], **stages["params"]),
+                tables=stages["tables"])
         except OSError as exc:
             raise ProcessError(f"-o {out}: cannot write ({exc.strerror or exc})") from None
+        csv_files = _write_csvs(csv_dir, stages["tables"]) if csv_dir is not None else []
     per_rig = {}
     for name in names:
         lr = [x for x in leaf_rows if x["rig"] == name]
@@ -169,4 +183,17 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
                 total_area_cm2=round(float(sum(x["area_cm2"] for x in leaf_rows)), 2),
                 skipped=[dict(rig=x["rig"], trigger=x["trigger"], status=x["status"])
                          for x in image_rows if x["status"] != "ok"],
-                overlays=overlays, params=p.model_dump())
+                overlays=overlays, params=p.model_dump(),
+                tof_leaves=len(stages["tables"]["tof_leaves"]),
+                tof_targets=sum(1 for r in stages["tables"]["tof_leaves"] if r["has_target"]),
+                leaf_lengths=len(stages["tables"]["leaf_lengths"]), notes=stages["notes"],
+                plots=stages["plots"], csv=csv_files)
+
+
+def _write_csvs(csv_dir: Path, tables: dict[str, list[dict]]) -> list[str]:
+    from processing.results import EXTRA_TABLES, write_csv
+
+    try:
+        return [str(write_csv(Path(csv_dir) / f"{name}.csv", rows, EXTRA_TABLES[name])) for name, rows in tables.items()]
+    except OSError as exc:
+        raise ProcessError(f"--csv {csv_dir}: cannot write ({exc.strerror or exc})") from None

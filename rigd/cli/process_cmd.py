@@ -49,8 +49,14 @@ def process(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     params: Path = typer.Option(None, "--params", help="Parameters file (JSON, e.g. from `rigd process tune`)."),
     method: str = typer.Option(None, "--method", help="Stereo optimiser: sgm (default), guided, expansion."),
+    csv_dir: Path = typer.Option(None, "--csv", help="Directory for CSV tables (tof_leaves.csv, leaf_lengths.csv)."),
+    plots_dir: Path = typer.Option(None, "--plots", help="Directory for PNG plots (ToF segmentation with probing "
+                                                         "targets, leaf lengths with their midlines)."),
 ) -> None:
     """Depth over the whole image (stereo, ToF search range where the ToF sees), leaves and 3-D areas (seed 000 s. 4-6).
+
+    Also ToF-only leaves with probing targets (seeds 001/002) and, with the RGB-D camera,
+    leaf lengths (seed 003): tables tof_leaves and leaf_lengths in the results (--csv, --plots).
 
     Each image of a rig is matched with the next one (the last with the previous), using
     the travel measured between them as the baseline. `rigd process tune --help`: tune the
@@ -74,7 +80,7 @@ def process(
         with user_errors():
             s = process_session(session, out, rigs=rig or None, triggers=triggers, overlay_dir=overlay,
                                 calibration=calibration, params=_load_params(params, method), progress=progress,
-                                shown=tagging.hide_u8)
+                                shown=tagging.hide_u8, plots_dir=plots_dir, csv_dir=csv_dir)
     finally:
         bar.close()
     if json_out:
@@ -89,6 +95,14 @@ def process(
         typer.echo(f"  skipped {k['rig']} trigger {k['trigger']}: {k['status']}")
     if s["overlays"]:
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
+    typer.echo(f"  ToF-only leaves: {s['tof_leaves']} ({s['tof_targets']} with a probing target); "
+               f"leaf lengths: {s['leaf_lengths']}")
+    if s["plots"]:
+        typer.echo(f"  plots: {len(s['plots'])} PNG in {plots_dir}")
+    if s["csv"]:
+        typer.echo(f"  csv: {', '.join(s['csv'])}")
+    for note in s["notes"]:
+        typer.echo(f"note: {note}", err=True)
 
 
 def check_results_target(session: Path, out: Path) -> None:
