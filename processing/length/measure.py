@@ -64,18 +64,20 @@ def _midline(mask: np.ndarray, base: np.ndarray, tip: np.ndarray, n: int) -> np.
     xi = np.clip(np.rint(P[..., 0]).astype(int), 0, w - 1)
     yi = np.clip(np.rint(P[..., 1]).astype(int), 0, h - 1)
     inside = mask[yi, xi]
-    out = np.empty((n, 2))
+    offs = np.zeros(n)
     for k in range(n):
         ins = np.flatnonzero(inside[k])
         if len(ins) == 0:
-            out[k] = base + t[k] * u
             continue
         # the run of inside offsets nearest the chord
         runs = np.split(ins, np.flatnonzero(np.diff(ins) > 1) + 1)
         r = min(runs, key=lambda r: 0 if r[0] <= half <= r[-1] else min(abs(r[0] - half), abs(r[-1] - half)))
-        out[k] = base + t[k] * u + off[(r[0] + r[-1]) // 2] * perp
-    out[0], out[-1] = base, tip  # the ends themselves
-    return out
+        offs[k] = off[(r[0] + r[-1]) // 2]
+    # a midrib bends smoothly: a parabola through the centres, pinned to the ends (base, tip)
+    s = t / max(L, 1e-9)
+    basis = s * (1 - s)
+    a = float(np.dot(basis, offs) / max(np.dot(basis, basis), 1e-9))
+    return base + t[:, None] * u + (a * basis)[:, None] * perp
 
 
 def _depth_along(depth_rgb: np.ndarray, mask: np.ndarray, pts: np.ndarray, radius: int = 6) -> np.ndarray:
