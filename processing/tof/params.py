@@ -40,5 +40,7 @@ class TofParams(BaseModel):
     # probing target (seed 001 section VI)
     probe_min_px: float = Field(3.0, ge=1, description="a target needs this clearance (Euclidean, ToF px) "
                                                        "from the leaf border and from invalid pixels")
+    probe_min_leaf_px: int = Field(30, ge=1, description="no target on a smaller leaf (seed 001: small leaves "
+                                                         "failed most, their depth and normal are poorest)")
     probe_max_rms_cm: float = Field(0.8, gt=0, description="no target on a leaf whose surface fits worse "
                                                             "(its normal is not to be trusted)")

@@ -274,7 +274,7 @@ def _target(leaf: TofLeaf, mask, ys, xs, tm, coef, origin, p: TofParams) -> None
     sub = np.pad(mask[y0:y1, x0:x1], 1)
     edt = ndimage.distance_transform_edt(sub)[1:-1, 1:-1]
     best = float(edt.max())
-    if best < p.probe_min_px or leaf.rms_cm > p.probe_max_rms_cm:
+    if best < p.probe_min_px or leaf.rms_cm > p.probe_max_rms_cm or leaf.pixels < p.probe_min_leaf_px:
         return
     # among the pixels of (nearly) the best clearance, the one nearest the leaf's centre
     cand = np.argwhere(edt >= best - 0.5)
