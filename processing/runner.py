@@ -129,16 +129,19 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
                     overlay_dir: Path | None = None, calibration: Path | None = None,
                     params: Params | None = None,
                     progress: Callable[[int, int], None] | None = None,
-                    shown: Callable[[np.ndarray], np.ndarray] | None = None, executor=None) -> dict:
+                    shown: Callable[[np.ndarray], np.ndarray] | None = None, executor=None,
+                    plots_dir: Path | None = None, csv_dir: Path | None = None) -> dict:
     """Run the stage over one session and write the results file ``out``; returns its summary.
 
     ``executor``: see ``processing.execute.executors`` (default: in this process).
-    ``shown``: what the overlays show of a frame (see :func:`processing.overlay.write_overlay`)."""
+    ``shown``: what the overlays show of a frame (see :func:`processing.overlay.write_overlay`).
+    ``plots_dir``: PNGs of the ToF segmentation and the measured leaf lengths;
+    ``csv_dir``: tof_leaves.csv and leaf_lengths.csv (processing.leaf_stages)."""
     from processing.execute.run import run_processing
 
     run = run_processing([Path(session)], Path(out), rigs=rigs, triggers=triggers, params=params,
                          calibration=calibration, overlay_dir=overlay_dir, shown=shown, executor=executor,
-                         progress=progress)
+                         progress=progress, plots_dir=plots_dir, csv_dir=csv_dir)
     if run["failed"]:
         f = run["failed"][0]
         raise ProcessError(f"{f['session']} rig {f['rig']} triggers {f['triggers'][0]}..{f['triggers'][1]}: "

@@ -126,11 +126,14 @@ def part_done(parts_dir: Path, task: Task, h: str) -> bool:
         return False
 
 
-def merge_session(sp: SessionPlan, parts_dir: Path, attrs: dict) -> dict[str, np.ndarray]:
-    """Merge a session's parts (plan order) into its results file atomically, after the hooks."""
+def merge_session(sp: SessionPlan, parts_dir: Path, attrs: dict,
+                  extra: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Merge a session's parts (plan order) and ``extra`` tables (the session-level stages) into its
+    results file atomically, after the hooks."""
     from processing.results import merge_tables, read_tables, write_tables
 
     tables = merge_tables([read_tables(part_path(parts_dir, t))[1] for t in sp.tasks])
+    tables.update(extra or {})
     for hook in AFTER_MERGE:
         tables = hook(sp.path, tables, attrs)
     try:
@@ -143,7 +146,8 @@ def merge_session(sp: SessionPlan, parts_dir: Path, attrs: dict) -> dict[str, np
 def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = None, triggers: str | None = None,
                    params: Params | None = None, calibration: Path | None = None, overlay_dir: Path | None = None,
                    shown=None, executor=None, chunk: int = DEFAULT_CHUNK, retries: int = MAX_RETRIES,
-                   progress: Callable[[int, int], None] | None = None, live: bool = False) -> dict:
+                   progress: Callable[[int, int], None] | None = None, live: bool = False,
+                   plots_dir: Path | None = None, csv_dir: Path | None = None) -> dict:
     """Process ``sessions`` into ``out``; returns the run summary (see ``layout`` for ``out``)."""
     from importlib.metadata import version
 
@@ -168,11 +172,12 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
     if len(set(ids)) != len(ids):
         raise ProcessingError("the same session is given twice (same session_id)")
     work, parts_dir, results, one_file = layout(sessions, Path(out))
-    if overlay_dir is not None:
-        try:
-            Path(overlay_dir).mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ProcessingError(f"--overlay {overlay_dir}: cannot create ({exc.strerror})") from None
+    for flag, d in (("--overlay", overlay_dir), ("--plots", plots_dir), ("--csv", csv_dir)):
+        if d is not None:
+            try:
+                Path(d).mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise ProcessingError(f"{flag} {d}: cannot create ({exc.strerror})") from None
     ident = manifest.identity(p.model_dump(), sessions=[dict(path=sp.path, session_id=sp.session_id)
                                                         for sp in plans],
                               rigs=rigs or [], triggers=triggers, chunk=chunk,
@@ -209,11 +214,26 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
             continue  # never a results file with rows missing; a rerun retries the failed tasks
         attrs = dict(session=sp.path, session_id=sp.session_id, row_id=sp.row_id, software_version=sw,
                      params=p.model_dump(), plan=sp.plan, params_hash=h)
-        tables = merge_session(sp, parts_dir, attrs)
+        # Session-level stages (ToF-only segmentation, depth-camera leaf length): cheap per frame,
+        # run here in the parent over the same rows (processing.leaf_stages).
+        from processing.leaf_stages import session_leaf_stages
+
+        stages = session_leaf_stages(sp.path, sp.rigs, sp.rows, calibration=calibration,
+                                     plots_dir=_overlay_dir(plots_dir, len(plans), sp.session_id) if plots_dir else None,
+                                     shown=shown)
+        attrs.update(notes=stages["notes"], **stages["params"])
+        tables = merge_session(sp, parts_dir, attrs, extra=stages["arrays"])
+        csv_files = _write_csvs(_overlay_dir(csv_dir, len(plans), sp.session_id), stages["tables"]) if csv_dir else []
         im = tables["images"]
         overlays = [str(_overlay_dir(overlay_dir, len(plans), sp.session_id) / f"{r.decode()}_t{int(i):04d}.png")
                     for r, i, s in zip(im["rig"], im["trigger"], im["status"]) if s == b"ok"] if overlay_dir else []
-        summaries.append(summarize(sp.path, str(sp.results), sp.rows, sp.rigs, tables, p, overlays))
+        summary = summarize(sp.path, str(sp.results), sp.rows, sp.rigs, tables, p, overlays)
+        lens = stages["tables"]
+        summary.update(tof_leaves=len(lens["tof_leaves"]),
+                       tof_targets=sum(1 for r in lens["tof_leaves"] if r["has_target"]),
+                       leaf_lengths=len(lens["leaf_lengths"]), notes=stages["notes"], plots=stages["plots"],
+                       csv=csv_files)
+        summaries.append(summary)
     if one_file and not failed:
         shutil.rmtree(work, ignore_errors=True)
     return dict(out=str(out), executor=ex.name, params_hash=h, sessions=summaries,
@@ -221,3 +241,13 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
                            ran=len(todo) - len(failed), failed=len(failed)),
                 failed=failed, peak_rss_mb_per_worker=sorted(round(v, 1) for v in peak.values()),
                 params=p.model_dump())
+
+
+def _write_csvs(csv_dir: Path, tables: dict[str, list[dict]]) -> list[str]:
+    from processing.results import EXTRA_TABLES, write_csv
+
+    Path(csv_dir).mkdir(parents=True, exist_ok=True)
+    try:
+        return [str(write_csv(Path(csv_dir) / f"{name}.csv", rows, EXTRA_TABLES[name])) for name, rows in tables.items()]
+    except OSError as exc:
+        raise ProcessingError(f"--csv {csv_dir}: cannot write ({exc.strerror or exc})") from None

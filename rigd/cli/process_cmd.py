@@ -60,8 +60,14 @@ def process(
     retries: int = typer.Option(2, "--retries", min=0, help="Retries of a failing task before it is reported."),
     follow: bool = typer.Option(False, "--follow", help="Process the session while it is written (SWMR), "
                                                         "at idle CPU priority; ends when the scan closes it."),
+    csv_dir: Path = typer.Option(None, "--csv", help="Directory for CSV tables (tof_leaves.csv, leaf_lengths.csv)."),
+    plots_dir: Path = typer.Option(None, "--plots", help="Directory for PNG plots (ToF segmentation with probing "
+                                                         "targets, leaf lengths with their midlines)."),
 ) -> None:
     """Depth over the whole image (stereo, ToF search range where the ToF sees), leaves and 3-D areas (seed 000 s. 4-6).
+
+    Also ToF-only leaves with probing targets (seeds 001/002) and, with the RGB-D camera,
+    leaf lengths (seed 003): tables tof_leaves and leaf_lengths in the results (--csv, --plots).
 
     Each image of a rig is matched with the next one (the last with the previous), using
     the travel measured between them as the baseline. The work is planned as tasks
@@ -105,7 +111,7 @@ def process(
                 run = run_processing(sessions, out, rigs=rig or None, triggers=triggers, params=p,
                                      calibration=calibration, overlay_dir=overlay, shown=tagging.hide_u8,
                                      executor=make_executor(scheduler, workers), chunk=chunk, retries=retries,
-                                     progress=progress)
+                                     progress=progress, plots_dir=plots_dir, csv_dir=csv_dir)
     finally:
         bar.close()
     if json_out:
@@ -137,6 +143,15 @@ def _print_summary(s: dict, overlay: Path | None) -> None:
         typer.echo(f"  skipped {k['rig']} trigger {k['trigger']}: {k['status']}")
     if s["overlays"]:
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
+    if "tof_leaves" in s:  # the session-level stages (not run by --follow)
+        typer.echo(f"  ToF-only leaves: {s['tof_leaves']} ({s['tof_targets']} with a probing target); "
+                   f"leaf lengths: {s['leaf_lengths']}")
+    if s.get("plots"):
+        typer.echo(f"  plots: {len(s['plots'])} PNG in {Path(s['plots'][0]).parent}")
+    if s.get("csv"):
+        typer.echo(f"  csv: {', '.join(s['csv'])}")
+    for note in s.get("notes", []):
+        typer.echo(f"note: {note}", err=True)
 
 
 def check_session_input(session: Path, out: Path) -> None:
