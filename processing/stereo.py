@@ -18,8 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from processing.depth.energy import cost_volume, edge_weights, energy
+from processing.depth.energy import energy, terms
 from processing.depth.occlusion import inconsistent
+from processing.depth.subpixel import plateau_subpixel
 from processing.errors import ProcessingError
 from processing.params import METHODS, Params, make_params
 
@@ -125,11 +126,10 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
 
         raw, dr = guided_match(L, R, lo, hi, t_d=p.T_d, radius=p.gf_radius, eps=p.gf_eps)
         if want_energy:
-            e = energy(cost_volume(L, R, lo, hi, d0, n, p.T_d, p.bt), _labels(raw, d0, n),
-                       edge_weights(L, p.T_e, p.alpha_v, p.n_v), p.T_k)
+            C, w = terms(L, R, lo, hi, d0, n, p)
+            e = energy(C, _labels(raw, d0, n), w, p.T_k)
     else:
-        C = cost_volume(L, R, lo, hi, d0, n, p.T_d, p.bt)
-        w = edge_weights(L, p.T_e, p.alpha_v, p.n_v, diagonals=p.sgm_paths == 8)
+        C, w = terms(L, R, lo, hi, d0, n, p, diagonals=p.sgm_paths == 8)
         if method == "sgm":
             from processing.depth.sgm import aggregate, winners
 
@@ -137,11 +137,13 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
             raw, dr = winners(S, d0, lo, hi)
             del S
             check = raw  # the left-right check compares SGM's own two views
+            none = ~np.isfinite(raw)
+            lab = _labels(raw, d0, n)
             if p.icm_iters > 0:
                 from processing.depth.icm import icm
 
-                lab, off, _ = icm(C, _labels(raw, d0, n), lo - d0, hi - d0, w, p.T_k, p.icm_iters)
-                raw = (lab + d0 + off).astype(np.float32)
+                lab, _ = icm(C, lab, lo - d0, hi - d0, w, p.T_k, p.icm_iters)
+            raw = plateau_subpixel(np.where(none, np.nan, lab + d0))
         else:
             from processing.depth.expansion import expand
             from processing.depth.sgm import aggregate, winners

@@ -137,3 +137,29 @@ def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[di
     placed = place(detections, position_cm)
     dets = [dict(d, physical=k) for d, k in zip(placed, tracks)]
     return dets, phys, plant_rows
+
+
+def fuse_session(session: str, tables: dict, params: Params, rigs: list[str], calibration=None) -> dict:
+    """The row-level step on one session's merged tables (the run calls it after merging the
+    per-image parts): ``/leaves`` gains ``x_cm`` and ``physical``; ``/physical_leaves`` and
+    ``/plants`` are added. Reads the session's positions and ``/plants`` (read-only)."""
+    from pathlib import Path
+
+    from processing.results import rows_to_array
+    from processing.runner import open_reader, session_calibration
+
+    leaves = tables["leaves"]
+    rows = [{k: (v.decode() if isinstance(v, bytes) else v.item() if hasattr(v, "item") else v)
+             for k, v in zip(leaves.dtype.names, rec)} for rec in leaves.tolist()] if len(leaves) else []
+    with open_reader(Path(session)) as reader:
+        cal = session_calibration(reader, calibration)
+        position_cm = np.asarray(reader.triggers["position_mm"], float) / 10.0
+        plant_list = reader.plant_list()
+    label_rig = plant_list[0]["rig"] if plant_list and plant_list[0]["rig"] in cal.rigs else rigs[0]
+    cml = cal.rig(label_rig).colour_model()
+    det, physical, plants = row_results(rows, position_cm, plant_list, cml.xm * params.label_z_cm / cml.f, params)
+    out = dict(tables)
+    out["leaves"] = rows_to_array("leaves", det)
+    out["physical_leaves"] = rows_to_array("physical_leaves", physical)
+    out["plants"] = rows_to_array("plants", [{k: v for k, v in r.items() if k != "areas"} for r in plants])
+    return out

@@ -28,7 +28,7 @@ def user_errors():
     try:
         yield
     except ProcessingError as exc:
-        raise ProcessingUserError(exc.message, hint=exc.hint) from None
+        raise ProcessingUserError(exc.message, hint=exc.hint, exit_code=exc.exit_code) from None
 
 
 def _load_params(params: Path | None, method: str | None):
@@ -39,8 +39,10 @@ def _load_params(params: Path | None, method: str | None):
 
 
 def process(
-    session: Path = typer.Argument(..., help="Session file (.h5) to process."),
-    out: Path = typer.Option(..., "--out", "-o", help="Results file to write (HDF5; never the session)."),
+    sessions: list[Path] = typer.Argument(..., help="Session file(s) (.h5) to process, all from one trolley."),
+    out: Path = typer.Option(..., "--out", "-o", help="One session: a results file (R.h5). Several: an output "
+                                                      "directory (one <stem>.results.h5 each + parts/, "
+                                                      "manifest.json). Never a session."),
     rig: list[str] = typer.Option(None, "--rig", help="Rig to process (repeat for several; default all)."),
     triggers: str = typer.Option(None, "--triggers", help="Session rows: N or START:END (end exclusive)."),
     overlay: Path = typer.Option(None, "--overlay", help="Directory for PNG overlays (leaves outlined, areas)."),
@@ -49,35 +51,55 @@ def process(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     params: Path = typer.Option(None, "--params", help="Parameters file (JSON, e.g. from `rigd process tune`)."),
     method: str = typer.Option(None, "--method", help="Stereo optimiser: sgm (default), guided, expansion."),
-    csv_dir: Path = typer.Option(None, "--csv", help="Directory for leaves.csv (one row per physical leaf) "
-                                                     "and plants.csv."),
-    plots: Path = typer.Option(None, "--plots", help="Directory for PNG plots: plants.png (area per plant) and, "
-                                                     "with --truth, truth_scatter.png."),
+    scheduler: str = typer.Option(None, "--scheduler", help="Run on an existing Dask cluster, tcp://HOST:PORT "
+                                                            "(needs the scale extra; sessions and -o on a filesystem "
+                                                            "the workers share)."),
+    workers: int = typer.Option(None, "--workers", min=0, help="Local worker processes (default: one per "
+                                                               "core; 0 = in this process)."),
+    chunk: int = typer.Option(4, "--chunk", min=1, help="Triggers per task (one part file each)."),
+    retries: int = typer.Option(2, "--retries", min=0, help="Retries of a failing task before it is reported."),
+    follow: bool = typer.Option(False, "--follow", help="Process the session while it is written (SWMR), "
+                                                        "at idle CPU priority; ends when the scan closes it."),
+    csv_dir: Path = typer.Option(None, "--csv", help="Directory for CSV tables: leaves.csv (one row per physical "
+                                                     "leaf), plants.csv, tof_leaves.csv, leaf_lengths.csv."),
+    plots_dir: Path = typer.Option(None, "--plots", help="Directory for PNG plots: plants.png (area per plant), "
+                                                         "ToF segmentation with probing targets, leaf lengths with "
+                                                         "their midlines and, with --truth, truth_scatter.png."),
     truth: Path = typer.Option(None, "--truth", help="The simulator's truth.json of this session's scene "
                                                      "(`rigd sim`, `rigd demo`): adds the measured-vs-true "
                                                      "scatter to --plots and r / RMSE to the summary."),
 ) -> None:
     """Depth over the whole image (stereo, ToF search range where the ToF sees), leaves and 3-D areas (seed 000 s. 4-6).
 
+    Also ToF-only leaves with probing targets (seeds 001/002) and, with the RGB-D camera,
+    leaf lengths (seed 003): tables tof_leaves and leaf_lengths in the results (--csv, --plots).
+
     Each image of a rig is matched with the next one (the last with the previous), using
-    the travel measured between them as the baseline. `rigd process tune --help`: tune the
-    parameters on labelled images. See docs/processing.md.
+    the travel measured between them as the baseline. The work is planned as tasks
+    (session, rig, trigger range) run by a local process pool, or by a Dask cluster with
+    --scheduler; each task writes a part file, merged into the results at the end. An
+    interrupted run restarted with the same arguments does only the missing tasks.
+    `rigd process tune --help`: tune the parameters on labelled images. See docs/processing.md.
     """
     from tqdm import tqdm
 
     from drivers import tagging
 
-    from processing.runner import process_session
+    from processing.execute.executors import make_executor
+    from processing.execute.follow import follow_session
+    from processing.execute.run import file_mode, run_processing
 
-    check_results_target(session, out)
+    if follow and len(sessions) != 1:
+        raise UserError("--follow takes one session (the one being scanned)")
+    if follow and scheduler:
+        raise UserError("--follow runs in this process at idle priority; drop --scheduler")
+    single_file = file_mode(len(sessions), out)
+    for s in sessions:
+        check_session_input(s, out)
+    if single_file:
+        check_results_target(sessions[0], out)
     from processing.report import load_truth
 
-    for opt, d in (("--csv", csv_dir), ("--plots", plots)):
-        if d is not None:
-            try:
-                d.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise UserError(f"{opt} {d}: cannot create ({exc.strerror})") from None
     with user_errors():
         truth_doc = load_truth(truth) if truth is not None else None
 
@@ -89,17 +111,45 @@ def process(
 
     try:
         with user_errors():
-            s = process_session(session, out, rigs=rig or None, triggers=triggers, overlay_dir=overlay,
-                                calibration=calibration, params=_load_params(params, method), progress=progress,
-                                shown=tagging.hide_u8)
+            p = _load_params(params, method)
+            if follow:
+                s = follow_session(sessions[0], out, rigs=rig or None, params=p, calibration=calibration,
+                                   overlay_dir=overlay, shown=tagging.hide_u8, progress=progress)
+                run = dict(out=str(out), sessions=[s], failed=[], follow=s["follow"])
+            else:
+                run = run_processing(sessions, out, rigs=rig or None, triggers=triggers, params=p,
+                                     calibration=calibration, overlay_dir=overlay, shown=tagging.hide_u8,
+                                     executor=make_executor(scheduler, workers), chunk=chunk, retries=retries,
+                                     progress=progress, plots_dir=plots_dir, csv_dir=csv_dir)
     finally:
         bar.close()
     with user_errors():
-        extra = _reports(Path(s["results"]), csv_dir, plots, truth_doc)
-    s.update(extra)
+        for s in run["sessions"]:  # the row-level reports from each written results file
+            extra = _reports(Path(s["results"]), _per_session(csv_dir, run, s), _per_session(plots_dir, run, s),
+                             truth_doc)
+            for k in ("csv", "plots"):
+                s[k] = list(s.get(k, [])) + extra.pop(k, [])
+            s.update(extra)
     if json_out:
-        typer.echo(json.dumps(s, indent=2))
-        return
+        rest = {k: v for k, v in run.items() if k != "sessions"}
+        doc = dict(run["sessions"][0], **rest) if single_file and run["sessions"] else run
+        typer.echo(json.dumps(doc, indent=2))
+    else:
+        for s in run["sessions"]:
+            _print_summary(s, overlay)
+        if "tasks" in run:
+            t = run["tasks"]
+            typer.echo(f"tasks: {t['total']} ({t['done_before']} done before, {t['ran']} run, {t['failed']} failed) "
+                       f"on {run['executor']}")
+    for f in run["failed"]:
+        typer.echo(f"error: task failed after retries: {f['session']} rig {f['rig']} triggers "
+                   f"{f['triggers'][0]}..{f['triggers'][1]}: {f['error']}", err=True)
+    if run["failed"]:
+        typer.echo("hint: rerun the same command to retry only the failed tasks", err=True)
+        raise typer.Exit(1)
+
+
+def _print_summary(s: dict, overlay: Path | None) -> None:
     typer.echo(f"{s['session']} -> {s['results']}  (triggers {s['triggers'][0]}..{s['triggers'][1] - 1})")
     for name, r in s["rigs"].items():
         tof = "" if r.get("tof_share") is None else f", ToF range on {100 * r['tof_share']:.0f} % of pixels"
@@ -118,9 +168,32 @@ def process(
                    f"({t['rmse_pct']} % of the mean true area)")
     if s["overlays"]:
         typer.echo(f"  overlays: {len(s['overlays'])} PNG in {overlay}")
-    for k in ("csv", "plots"):
-        if s.get(k):
-            typer.echo(f"  {k}: {', '.join(s[k])}")
+    if "tof_leaves" in s:  # the session-level stages (not run by --follow)
+        typer.echo(f"  ToF-only leaves: {s['tof_leaves']} ({s['tof_targets']} with a probing target); "
+                   f"leaf lengths: {s['leaf_lengths']}")
+    if s.get("plots"):
+        typer.echo(f"  plots: {len(s['plots'])} PNG in {Path(s['plots'][0]).parent}")
+    if s.get("csv"):
+        typer.echo(f"  csv: {', '.join(s['csv'])}")
+    for note in s.get("notes", []):
+        typer.echo(f"note: {note}", err=True)
+
+
+def check_session_input(session: Path, out: Path) -> None:
+    """-o must never be (or hold) an input session."""
+    import os
+
+    if session.exists() and out.exists() and os.path.samefile(session, out):
+        raise UserError(f"-o {out}: is the session itself; give a new file for the results")
+
+
+def _per_session(d: Path | None, run: dict, s: dict) -> Path | None:
+    """Several sessions' CSV and plots go to one subdirectory per session (names would collide)."""
+    if d is None or len(run["sessions"]) < 2:
+        return d
+    from processing.results import read_results
+
+    return Path(d) / read_results(s["results"])["attrs"]["session_id"]
 
 
 def _reports(results: Path, csv_dir: Path | None, plots: Path | None, truth: dict | None) -> dict:
@@ -131,6 +204,9 @@ def _reports(results: Path, csv_dir: Path | None, plots: Path | None, truth: dic
     if csv_dir is None and plots is None and truth is None:
         return {}
     res = read_results(results)
+    for d in (csv_dir, plots):
+        if d is not None:
+            Path(d).mkdir(parents=True, exist_ok=True)
     out: dict = {}
     if csv_dir is not None:
         out["csv"] = [str(p) for p in write_csv(res, csv_dir)]
@@ -157,8 +233,7 @@ def check_results_target(session: Path, out: Path) -> None:
     from rigd.session import open_session
     from rigd.session.errors import SessionDamaged, SessionError
 
-    if session.exists() and out.exists() and os.path.samefile(session, out):
-        raise UserError(f"-o {out}: is the session itself; give a new file for the results")
+    check_session_input(session, out)
     check_output_file(out, "-o")
     if not session.exists():
         return  # process_session names the missing input

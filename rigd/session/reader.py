@@ -19,6 +19,7 @@ from rigd.session import layout as L
 from rigd.session.errors import SessionDamaged, SessionError
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+PARTIAL_SUFFIX = L.PARTIAL_SUFFIX  # a live session's name ends so (for readers that follow one)
 
 
 def _text(v) -> str:
@@ -111,6 +112,10 @@ def open_h5(path, mode: str = "r"):
     """Open an HDF5 file the way the session tools need, mapping failures to SessionError."""
     import h5py
 
+    from rigd.session.codecs import load_plugins
+
+    load_plugins()  # compressed image datasets (storage.compression) read without the caller's import
+
     p = Path(path)
     if not p.exists():
         raise SessionError(f"{p}: no such file")
@@ -180,6 +185,7 @@ class SessionInfo:
     recovered_utc: str | None
     rigs: list[str] = field(default_factory=list)
     depthcam: bool = False
+    compression: str = "none"  # storage.compression of the image datasets (rigd.session.codecs)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -328,7 +334,7 @@ class SessionReader:
             config=config, trigger_mode=_text(a.get("trigger_mode")),
             interval=float(a.get("interval", float("nan"))), recovered=bool(int(a.get("recovered", 0))),
             recovered_utc=_text(a.get("recovered_utc")) or None, rigs=rigs,
-            depthcam=bool(int(a.get("depthcam", 0))))
+            depthcam=bool(int(a.get("depthcam", 0))), compression=_text(a.get("compression")) or "none")
 
     def _read_counts(self) -> None:
         st = self._ds["status"][0]
