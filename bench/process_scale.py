@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Processing-at-scale benchmark: images per second with 1 and 2 local workers, and the ratio.
 
-    .venv/bin/python bench/process_scale.py [--triggers 7] [--rigs 2] [--no-dask]
+    .venv/bin/python bench/process_scale.py [--triggers 15] [--rigs 2] [--no-dask]
 
 One simulated demo row (seed 1) is processed three or four times through the same plan
 (``processing.execute``), one trigger per task, each run into a fresh output directory:
@@ -52,7 +52,7 @@ def timed(session: Path, out: Path, executor, rigs: list[str], triggers: str) ->
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--triggers", type=int, default=7, help="triggers of the simulated row (all processed)")
+    ap.add_argument("--triggers", type=int, default=15, help="triggers of the simulated row (all processed)")
     ap.add_argument("--rigs", type=int, default=2, help="rigs processed (of 4)")
     ap.add_argument("--no-dask", action="store_true", help="skip the LocalCluster comparison")
     args = ap.parse_args()
