@@ -109,8 +109,9 @@ def layout(sessions: list[Path], out: Path) -> tuple[Path, Path, list[Path], boo
     return out, out / "parts", [out / f"{s}.results.h5" for s in stems], False
 
 
-def _overlay_dir(overlay_dir: Path, n_sessions: int, session_id: str) -> Path:
-    """Overlays of several sessions go to one subdirectory per session (their names would collide)."""
+def session_dir(overlay_dir: Path, n_sessions: int, session_id: str) -> Path:
+    """Overlays, plots and CSVs of several sessions go to one subdirectory per session (their names
+    would collide); the CLI's row-level reports use the same rule."""
     return Path(overlay_dir) / session_id if n_sessions > 1 else Path(overlay_dir)
 
 
@@ -209,7 +210,7 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
         progress(done_images, total)
     fn = partial(run_task, params=p.model_dump(), params_hash=h, parts_dir=str(parts_dir),
                  calibration=str(calibration) if calibration else None,
-                 overlay_dir=str(_overlay_dir(overlay_dir, len(plans), "{session_id}")) if overlay_dir else None,
+                 overlay_dir=str(session_dir(overlay_dir, len(plans), "{session_id}")) if overlay_dir else None,
                  shown=shown, live=live)
     ex = executor or InlineExecutor()
     failed, peak = [], {}
@@ -231,21 +232,21 @@ def run_processing(sessions: list[Path], out: Path, *, rigs: list[str] | None = 
                      params=p.model_dump(), plan=sp.plan, params_hash=h)
         tables, stages = merge_session(
             sp, parts_dir, attrs, params=p, calibration=calibration, shown=shown,
-            plots_dir=_overlay_dir(plots_dir, len(plans), sp.session_id) if plots_dir else None)
-        csv_files = _write_csvs(_overlay_dir(csv_dir, len(plans), sp.session_id), stages["tables"]) if csv_dir else []
+            plots_dir=session_dir(plots_dir, len(plans), sp.session_id) if plots_dir else None)
+        csv_files = _write_csvs(session_dir(csv_dir, len(plans), sp.session_id), stages["tables"]) if csv_dir else []
         im = tables["images"]
-        overlays = [str(_overlay_dir(overlay_dir, len(plans), sp.session_id) / f"{r.decode()}_t{int(i):04d}.png")
+        overlays = [str(session_dir(overlay_dir, len(plans), sp.session_id) / f"{r.decode()}_t{int(i):04d}.png")
                     for r, i, s in zip(im["rig"], im["trigger"], im["status"]) if s == b"ok"] if overlay_dir else []
         summary = summarize(sp.path, str(sp.results), sp.rows, sp.rigs, tables, p, overlays)
         lens = stages["tables"]
         summary.update(tof_leaves=len(lens["tof_leaves"]),
                        tof_targets=sum(1 for r in lens["tof_leaves"] if r["has_target"]),
                        leaf_lengths=len(lens["leaf_lengths"]), notes=stages["notes"], plots=stages["plots"],
-                       csv=csv_files)
+                       csv=csv_files, session_id=sp.session_id)
         summaries.append(summary)
     if one_file and not failed:
         shutil.rmtree(work, ignore_errors=True)
-    return dict(out=str(out), executor=ex.name, params_hash=h, sessions=summaries,
+    return dict(out=str(out), executor=ex.name, params_hash=h, sessions=summaries, n_sessions=len(plans),
                 tasks=dict(total=len(all_tasks), done_before=len(all_tasks) - len(todo),
                            ran=len(todo) - len(failed), failed=len(failed)),
                 failed=failed, peak_rss_mb_per_worker=sorted(round(v, 1) for v in peak.values()),

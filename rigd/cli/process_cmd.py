@@ -87,7 +87,7 @@ def process(
 
     from processing.execute.executors import make_executor
     from processing.execute.follow import follow_session
-    from processing.execute.run import file_mode, run_processing
+    from processing.execute.run import file_mode, run_processing, session_dir
 
     if follow and len(sessions) != 1:
         raise UserError("--follow takes one session (the one being scanned)")
@@ -125,8 +125,10 @@ def process(
         bar.close()
     with user_errors():
         for s in run["sessions"]:  # the row-level reports from each written results file
-            extra = _reports(Path(s["results"]), _per_session(csv_dir, run, s), _per_session(plots_dir, run, s),
-                             truth_doc)
+            n = run.get("n_sessions", 1)  # --follow: one session
+            sid = s.get("session_id", "")
+            extra = _reports(Path(s["results"]), csv_dir and session_dir(csv_dir, n, sid),
+                             plots_dir and session_dir(plots_dir, n, sid), truth_doc)
             for k in ("csv", "plots"):
                 s[k] = list(s.get(k, [])) + extra.pop(k, [])
             s.update(extra)
@@ -185,15 +187,6 @@ def check_session_input(session: Path, out: Path) -> None:
 
     if session.exists() and out.exists() and os.path.samefile(session, out):
         raise UserError(f"-o {out}: is the session itself; give a new file for the results")
-
-
-def _per_session(d: Path | None, run: dict, s: dict) -> Path | None:
-    """Several sessions' CSV and plots go to one subdirectory per session (names would collide)."""
-    if d is None or len(run["sessions"]) < 2:
-        return d
-    from processing.results import read_results
-
-    return Path(d) / read_results(s["results"])["attrs"]["session_id"]
 
 
 def _reports(results: Path, csv_dir: Path | None, plots: Path | None, truth: dict | None) -> dict:
