@@ -8,7 +8,7 @@ camera time pass between two scans in well under a second of real time.
 
 import json
 
-from daemon_trolley import build, wait_until
+from daemon_trolley import build
 
 from drivers.clock import VirtualClock
 from rigd.daemon.client import Client

@@ -95,3 +95,18 @@ def test_demo_says_where_it_wrote_and_removes_its_temporary_directory(cli, tmp_p
     assert r.returncode == 0, r.stderr
     session = Path(json.loads(r.stdout)["session"])
     assert session.is_file() and f"are in {session.parent.parent}" in r.stderr
+
+
+def test_summary_names_a_plant_that_owns_no_trigger(tmp_path):
+    """A label read only beside a newer one owns no trigger (first = last = -1): say so, no '-1– -1'."""
+    from rigd.demo.run import DemoSummary
+
+    plants = [{"plant_id": "P-0001", "first_trigger": 0, "last_trigger": 7, "decode_count": 5},
+              {"plant_id": "P-0002", "first_trigger": -1, "last_trigger": -1, "decode_count": 1}]
+    s = DemoSummary(session=tmp_path / "s.h5", triggers=8, rigs={}, depthcam=None, plants=plants,
+                    plants_truth=["P-0001", "P-0002"], events={}, positions_mm=[], scan_s=1.0, render_s=0.1)
+    lines = s.text().splitlines()
+    first = next(ln for ln in lines if "P-0001" in ln)
+    second = next(ln for ln in lines if "P-0002" in ln)
+    assert "triggers   0–  7" in first
+    assert "no trigger of its own" in second and "-1" not in second

@@ -106,7 +106,7 @@ def _raw_device_descriptor(d: SimpleNamespace) -> bytes:
 
 
 def _raw_config_descriptor() -> bytes:
-    c, i, e = _CONFIG, _INTERFACE, _ENDPOINT
+    c, e = _CONFIG, _ENDPOINT
     return (struct.pack("<BBHBBBBB", 9, 2, c["wTotalLength"], 1, 1, 0, c["bmAttributes"], c["bMaxPower"])
             + struct.pack("<BBBBBBBBB", 9, 4, 0, 0, 1, 0xFF, 0, 0, 0)
             + struct.pack("<BBBBHB", 7, 5, e["bEndpointAddress"], 2, e["wMaxPacketSize"], 0))

@@ -218,8 +218,6 @@ def check_results_target(session: Path, out: Path) -> None:
     (same inode), and no other rigd session either. A damaged input session is reported
     here the way `rigd session info` reports it (exit 2).
     """
-    import os
-
     from rigd.cli.outputs import check_output_file
     from rigd.cli.session_cmd import _damaged
     from rigd.errors import UserError

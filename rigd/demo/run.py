@@ -66,8 +66,10 @@ class DemoSummary:
         for p in self.plants:
             mark = "ok" if p["plant_id"] in truth else ("unknown" if p["plant_id"].startswith("unknown")
                                                           else "NOT IN TRUTH")
-            lines.append(f"  {p['plant_id']:18} triggers {p['first_trigger']:3d}–{p['last_trigger']:3d}  "
-                         f"decodes {p['decode_count']:3d}  [{mark}]")
+            # first_trigger -1: the label was only read beside a newer one, so it owns no trigger.
+            span = (f"triggers {p['first_trigger']:3d}–{p['last_trigger']:3d}" if p["first_trigger"] >= 0
+                    else "no trigger of its own")
+            lines.append(f"  {p['plant_id']:18} {span:<21}  decodes {p['decode_count']:3d}  [{mark}]")
         missed = [t for t in self.plants_truth if t not in self.plant_ids]
         if missed:
             lines.append(f"  missed: {', '.join(missed)}")
