@@ -31,6 +31,27 @@ def pairs(root: Path = ROOT):
         yield name, L, R, raw / sc["disp_scale"], raw != sc["invalid_value"]
 
 
+def held_out_pairs(root: Path = ROOT):
+    """Pairs the defaults were never chosen on (same tuple as ``pairs``): teddy and cones seen
+    from their right view (both images mirrored and swapped, so the right view's ground truth
+    disp6 becomes a left-view one in the Middlebury convention) and Middlebury 2014's
+    Motorcycle (quarter size) as scikit-image ships it, +inf = unknown."""
+    scenes = json.loads((root / "scenes.json").read_text())
+    for name, sc in scenes.items():
+        if name.startswith("_") or not sc.get("disp_right"):
+            continue
+        L = cv2.cvtColor(cv2.imread(str(root / name / sc["left"])), cv2.COLOR_BGR2RGB)
+        R = cv2.cvtColor(cv2.imread(str(root / name / sc["right"])), cv2.COLOR_BGR2RGB)
+        raw = cv2.imread(str(root / name / sc["disp_right"]), cv2.IMREAD_UNCHANGED).astype(np.float32)
+        flip = lambda a: np.ascontiguousarray(a[:, ::-1])  # noqa: E731
+        yield f"{name}-R", flip(R), flip(L), flip(raw) / sc["disp_scale"], flip(raw != sc["invalid_value"])
+    from skimage.data import stereo_motorcycle
+
+    L, R, gt = stereo_motorcycle()
+    known = np.isfinite(gt)
+    yield "motorcycle", L, R, np.where(known, gt, 0).astype(np.float32), known
+
+
 def synthetic_tof_range(gt, known, *, block: int = 8, noise_px: float = 1.0, r: int = 10, k: float = 1.0,
                         seed: int = 0):
     """(d_min, d_max) float32, NaN where no GT fell into the patch."""
@@ -65,17 +86,3 @@ def bad1(d, gt, known) -> float:
     return 100.0 * float(np.mean(~(e <= 1.0)))
 
 
-def background_fill(d: np.ndarray) -> np.ndarray:
-    """A benchmark reading only (match() keeps marking): every NaN takes the smaller of the
-    nearest valid disparities left and right of it in its row (an occluded pixel belongs to
-    the farther surface; the no-partner strip takes its row's first valid value)."""
-    H, W = d.shape
-    idx = np.broadcast_to(np.arange(W), (H, W))
-    ok = np.isfinite(d)
-    left = np.maximum.accumulate(np.where(ok, idx, -1), axis=1)
-    right = np.minimum.accumulate(np.where(ok, idx, W)[:, ::-1], axis=1)[:, ::-1]
-    rows = np.arange(H)[:, None]
-    lv = np.where(left >= 0, d[rows, np.clip(left, 0, W - 1)], np.inf)
-    rv = np.where(right < W, d[rows, np.clip(right, 0, W - 1)], np.inf)
-    fill = np.minimum(lv, rv)
-    return np.where(ok, d, np.where(np.isfinite(fill), fill, np.nan)).astype(np.float32)

@@ -40,7 +40,8 @@ class Params(BaseModel):
     d_full_max: float | None = _p(None, "", "px", "4.2", "full-range fallback, high end "
                                   "(None: the highest ToF range of the image)")
     z_near_cm: float = _p(50.0, "", "cm", "4.2", "nearest depth of the row: full range without the ToF "
-                          "(the GC baseline), d_full_max = s f / z_near", gt=0)
+                          "(the GC baseline), d_full_max = s f / z_near; ToF readings nearer are dropped "
+                          "(flying pixels)", gt=0)
     z_far_cm: float = _p(260.0, "", "cm", "4.2", "farthest depth of the row (background): d_full_min = s f / z_far",
                          gt=0)
     # --- depth: the energy of eq. 9 ---
@@ -55,7 +56,8 @@ class Params(BaseModel):
     alpha_v: float = _p(4.0, "alpha_v", "energy / px", "12", "smoothness weight across an intensity edge", ge=0)
     n_v: float = _p(4.0, "n_v", "", "12", "smoothness factor on surfaces (weight n_v alpha_v)", ge=0)
     sgm_paths: Literal[4, 8] = _p(4, "", "", "9", "semi-global aggregation paths (4: rows and columns, 8: + diagonals)")
-    icm_iters: int = _p(1, "", "", "9", "ICM sweeps on eq. 9 after SGM (each lowers the energy; 0 = plain SGM)",
+    icm_iters: int = _p(3, "", "", "9", "ICM sweeps on eq. 9 after SGM (each lowers the energy; stops when "
+                        "no label moves; 0 = plain SGM)",
                         ge=0, le=100)
     lr_tol: float = _p(1.0, "", "px", "4.1", "left-right consistency tolerance; 0 = no check "
                        "(inconsistent pixels become NaN)", ge=0)

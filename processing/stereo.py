@@ -6,8 +6,11 @@ eqs. 10 and 12 treat the channels alike). A point at x in ``left`` is at x - d i
 per pixel (NaN = no range there -> the full range, section 4.2); ``None`` = full range
 everywhere. The full range is ``params.d_full_min .. d_full_max``, by default the widest
 range the given arrays span. Returns float32 disparity, NaN where there is none (no partner
-pixel inside the image, or failed left-right check when ``params.lr_tol > 0``).
-``match_detail`` returns the intermediate maps too (runner, benches, tests).
+pixel inside the image, or failed left-right check when ``params.lr_tol > 0``); with
+``fill=True`` those pixels instead get the farther surface's disparity (or, in the left strip
+without a partner, the ToF range's midpoint; ``occlusion.background_fill``), so every pixel
+has one. ``match_detail`` returns both maps, the mask of the marked pixels and the
+intermediate maps (runner, benches, tests).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from processing.depth.energy import energy, terms
-from processing.depth.occlusion import inconsistent
+from processing.depth.occlusion import background_fill, inconsistent, no_partner
 from processing.depth.subpixel import plateau_subpixel
 from processing.errors import ProcessingError
 from processing.params import METHODS, Params, make_params
@@ -30,9 +33,11 @@ MAX_LABELS = 512  # more candidate disparities than this is a mistake (memory: H
 @dataclass
 class MatchResult:
     disparity: np.ndarray  # float32, NaN = none (after the left-right check)
+    filled: np.ndarray  # float32: ``disparity`` with its NaN from the background side (occlusion.background_fill)
     raw: np.ndarray  # float32 before the left-right check
     right: np.ndarray  # float32 right-view disparity (integer), NaN = none
     occluded: np.ndarray  # bool: failed the left-right check (marked NaN in ``disparity``)
+    no_partner: np.ndarray  # bool: the raw disparity points outside the partner image (the left strip)
     has_range: np.ndarray  # bool: the pixel had its own (ToF) range; False = full-range fallback
     full_range: tuple[int, int]
     labels: tuple[int, int]  # d0, n: the integer disparities searched
@@ -162,8 +167,19 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
     occ = inconsistent(check, dr, p.lr_tol) if p.lr_tol > 0 else np.zeros(shape, bool)
     disp = raw.copy()
     disp[occ] = np.nan
-    return MatchResult(disparity=disp, raw=raw, right=dr, occluded=occ, has_range=have, full_range=full,
-                       labels=(d0, n), energy=e, seconds=time.perf_counter() - t0, method=method)
+    strip = no_partner(raw)
+    filled = background_fill(disp, strip, _range_midpoint(shape, d_min, d_max, have))
+    return MatchResult(disparity=disp, filled=filled, raw=raw, right=dr, occluded=occ, no_partner=strip,
+                       has_range=have, full_range=full, labels=(d0, n), energy=e,
+                       seconds=time.perf_counter() - t0, method=method)
+
+
+def _range_midpoint(shape, d_min, d_max, have: np.ndarray) -> np.ndarray | None:
+    """(d_min + d_max) / 2 where the pixel has its own range, NaN elsewhere; None without one."""
+    if not have.any():
+        return None
+    mid = 0.5 * (_range_array(d_min, "d_min", shape) + _range_array(d_max, "d_max", shape))
+    return np.where(have, mid, np.nan).astype(np.float32)
 
 
 def _labels(disp: np.ndarray, d0: int, n: int) -> np.ndarray:
@@ -186,6 +202,8 @@ def _right_from_left(dl: np.ndarray) -> np.ndarray:
 
 
 def match(left, right, d_min=None, d_max=None, method: str | None = None,
-          params: Params | dict | None = None) -> np.ndarray:
-    """Float32 disparity of every left pixel (Middlebury convention), NaN where there is none."""
-    return match_detail(left, right, d_min, d_max, method, params).disparity
+          params: Params | dict | None = None, *, fill: bool = False) -> np.ndarray:
+    """Float32 disparity of every left pixel (Middlebury convention), NaN where there is none;
+    ``fill=True``: the marked pixels get the background side's disparity (module docstring)."""
+    r = match_detail(left, right, d_min, d_max, method, params)
+    return r.filled if fill else r.disparity

@@ -43,7 +43,8 @@ def depth_image(ref: np.ndarray, partner: np.ndarray, dist_m: np.ndarray | None,
     d_min = d_max = None
     overrides = {}
     if p.use_tof and dist_m is not None:
-        rng = disparity_range(dist_m, cm, tm, s, r=p.r, k=p.k, z_far_cm=p.z_far_cm if p.open_missing else None)
+        rng = disparity_range(dist_m, cm, tm, s, r=p.r, k=p.k, z_far_cm=p.z_far_cm if p.open_missing else None,
+                              z_near_cm=p.z_near_cm)
         d_min, d_max = rng.d_min, rng.d_max
     if d_min is None or not np.isfinite(d_min).any():
         # No ToF range anywhere: the row's whole depth span (the paper's GC baseline).
@@ -57,7 +58,7 @@ def depth_image(ref: np.ndarray, partner: np.ndarray, dist_m: np.ndarray | None,
             d_min, d_max = d_min[:, ::-1], d_max[:, ::-1]
     m = match_detail(np.ascontiguousarray(ref), np.ascontiguousarray(partner), d_min, d_max, method, pp)
     if mirror:
-        for k in ("disparity", "raw", "occluded", "has_range"):
+        for k in ("disparity", "filled", "raw", "occluded", "no_partner", "has_range"):
             setattr(m, k, np.ascontiguousarray(getattr(m, k)[:, ::-1]))
         m.right = np.ascontiguousarray(m.right[:, ::-1])  # (in the mirrored frame's convention)
     z = depth_from_disparity(m.disparity, cm.f, s)

@@ -5,6 +5,12 @@ eqs. 7-8 backwards and eqs. 1-2 forwards at its measured depth; where several la
 colour pixel the nearest (smallest Z) wins. The range of a colour pixel comes from the
 min/max Z over the (2r+1)^2 patch around it (eq. 13), converted with eqs. 14-15 and widened
 by k px. Pixels with no ToF depth in their patch get NaN (no range).
+
+A ToF reading nearer than the row's nearest depth (``z_near_cm``) is not a surface of the row
+but an artefact — a flying pixel at a leaf/background edge scatters along its ray, down to a
+few cm — and is dropped like a pixel without a return. Kept, one such reading set
+``d_max = s f / Z`` to several hundred px over its patch and, through the full-range fallback,
+the label set of the whole image (greenhouse preset: Z down to 7 cm, 500-800 labels).
 """
 
 from __future__ import annotations
@@ -27,17 +33,31 @@ class DisparityRange:
     z_tof: np.ndarray  # (H, W) float32 cm, ToF depth splatted into the colour image, NaN = none
     d_min: np.ndarray  # (H, W) float32 px, NaN = no range
     d_max: np.ndarray
+    n_dropped: int = 0  # ToF pixels dropped as nearer than z_near_cm (artefacts)
 
     @property
     def valid(self) -> np.ndarray:
         return np.isfinite(self.d_min)
 
 
-def tof_to_colour_depth(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel) -> np.ndarray:
-    """Splat each valid ToF pixel's square into the colour image as Z (cm); min Z where they overlap."""
+def tof_to_colour_depth(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel,
+                        z_near_cm: float | None = None) -> np.ndarray:
+    """Splat each valid ToF pixel's square into the colour image as Z (cm); min Z where they overlap.
+
+    ``z_near_cm``: readings nearer than this are dropped first (module docstring), so they do
+    not hide a valid neighbour under the nearest-wins rule."""
+    return _splat(dist_m, cm, tm, z_near_cm)[0]
+
+
+def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tuple[np.ndarray, int]:
     z = np.full((cm.height, cm.width), np.inf, np.float32)
     d = np.asarray(dist_m, float)[: tm.valid_rows]
     yy, xx = np.nonzero(np.isfinite(d) & (d > 0))
+    dropped = 0
+    if yy.size and z_near_cm is not None:
+        near = tm.z_from_tof(d[yy, xx]) < z_near_cm
+        dropped = int(near.sum())
+        yy, xx = yy[~near], xx[~near]
     if yy.size:
         Z = tm.z_from_tof(d[yy, xx])
         # The ToF pixel square's corners, through world coordinates, into the colour image.
@@ -54,19 +74,21 @@ def tof_to_colour_depth(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel) -> np
             if c1[i] > c0[i] and r1[i] > r0[i]:
                 z[r0[i]:r1[i], c0[i]:c1[i]] = Z[i]
     z[~np.isfinite(z)] = np.nan
-    return z
+    return z, dropped
 
 
 def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_cm: float,
-                    r: int = R_PATCH, k: float = K_PAD, z_far_cm: float | None = None) -> DisparityRange:
+                    r: int = R_PATCH, k: float = K_PAD, z_far_cm: float | None = None,
+                    z_near_cm: float | None = None) -> DisparityRange:
     """Eqs. 13-15 for every colour pixel; ``baseline_cm`` is |s| of the stereo pair.
 
     ``z_far_cm``: a patch that also holds colour pixels without a ToF depth (an invalid,
     too-dark ToF pixel: in practice the far background) may see that far: its max Z is
     taken as ``z_far_cm``, so background pixels next to a leaf are not forced to the
     leaf's depth. ``None``: the paper's min/max over the measured pixels only.
+    ``z_near_cm``: readings nearer than this are dropped (module docstring); ``None`` keeps all.
     """
-    z = tof_to_colour_depth(dist_m, cm, tm)
+    z, dropped = _splat(dist_m, cm, tm, z_near_cm)
     ok = np.isfinite(z)
     kernel = np.ones((2 * r + 1, 2 * r + 1), np.uint8)
     zmin = cv2.erode(np.where(ok, z, np.float32(1e9)).astype(np.float32), kernel)
@@ -78,4 +100,4 @@ def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_
     with np.errstate(divide="ignore", invalid="ignore"):
         d_min = np.where(have, s * cm.f / zmax - k, np.nan).astype(np.float32)
         d_max = np.where(have, s * cm.f / zmin + k, np.nan).astype(np.float32)
-    return DisparityRange(z_tof=z, d_min=d_min, d_max=d_max)
+    return DisparityRange(z_tof=z, d_min=d_min, d_max=d_max, n_dropped=dropped)
