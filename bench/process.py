@@ -36,12 +36,15 @@ def stats(m, t):
 
 
 def middlebury() -> None:
-    """Bad-pixel rates on the Middlebury pairs: now bench/stereo.py (every method, with and
-    without the synthetic ToF range, against StereoSGBM)."""
-    import runpy
+    """Bad-pixel rates on the Middlebury pairs: bench/stereo.py's tables (every method, with and
+    without the synthetic ToF range, against StereoSGBM; held-out pairs; eq. 9 energies)."""
+    import sys
     from pathlib import Path
 
-    runpy.run_path(str(Path(__file__).with_name("stereo.py")), run_name="__main__")
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import stereo
+
+    stereo.middlebury_table(stereo.have_expansion())
 
 
 def main() -> None:

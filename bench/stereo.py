@@ -1,20 +1,23 @@
 """Stereo benchmark: every matcher with and without the ToF range, on Middlebury and the simulator.
 
-    .venv/bin/python bench/stereo.py [--preset NAME] [--seed 1] [--no-expansion] [--repeats 3]
+    .venv/bin/python bench/stereo.py [--preset greenhouse,clean] [--seed 1] [--no-expansion] [--repeats 3]
 
 1. Middlebury (../shared/benchdata/stereo, SOURCE.md there): bad > 1 px over GT-known pixels
    of each method with the synthetic low-resolution ToF range (bench/middlebury.py) and
    without it (the paper's GC: the full range 0..StereoSGBM's numDisparities-1), against
    cv2.StereoSGBM. 'raw' = the matcher's disparity before the occlusion marking; 'marked' =
    the output of processing.stereo.match (left-right check failures NaN, counted bad);
-   'filled' = the marked output with middlebury.background_fill (a benchmark reading only).
+   'filled' = match(..., fill=True) (MatchResult.filled: the marked pixels from the
+   background side, the no-partner strip from the ToF range's midpoint), the headline.
+   Then the same on held-out pairs the defaults were never chosen on (teddy and cones from
+   their right view, Middlebury 2014 Motorcycle from scikit-image).
 2. Energy of eq. 9 reached by SGM, SGM + ICM (the default) and alpha-expansion (the paper's
    optimiser, rigd[gc], from winner-take-all) on the Middlebury pairs with the ToF range.
 3. Simulated row (rigd.sim; --preset passed to the simulator if it has presets): on the leaf
    pixels of the whole colour image, median |disparity error| and bad > 1 px, the share of
    pixels with a ToF range, and the sum of S (eqs. 16-18) against the truth leaf ids.
 4. Seconds per 1280 x 480 pair for every method (median of --repeats; paper: 61 s).
-Last line: ``s_per_pair=<default method, with ToF> bad1_mean=<Middlebury mean, default, ToF, raw>``.
+Last line: ``s_per_pair=<default method, with ToF> bad1_mean=<Middlebury mean, default, ToF, filled>``.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from middlebury import background_fill, bad1, full_range, pairs, synthetic_tof_range  # noqa: E402
+from middlebury import bad1, full_range, held_out_pairs, pairs, synthetic_tof_range  # noqa: E402
 
 from calibration.models import ColourModel  # noqa: E402
 from processing.depth.energy import energy, terms  # noqa: E402
@@ -59,12 +62,19 @@ def sgbm(L, R, nd):
 
 
 def middlebury_table(expansion: bool) -> float:
-    print("== Middlebury: bad > 1 px (% of GT-known pixels; no estimate = bad), raw / marked / filled")
+    mean = bad_table(pairs(), "Middlebury")
+    bad_table(held_out_pairs(), "held-out pairs")
+    energy_table(expansion)
+    return mean
+
+
+def bad_table(source, title: str) -> float:
+    """Print bad > 1 of every method with and without the ToF range; the default's mean (filled, ToF)."""
+    print(f"== {title}: bad > 1 px (% of GT-known pixels; no estimate = bad), raw / marked / filled")
     hdr = "  pair      " + "".join(f"{m + ('+ToF' if t else ' GC'):>26s}" for m in METHODS for t in (True, False))
     print(hdr + "   StereoSGBM  ToF midpoint")
-    default_tof, default_filled = [], []
-    energies = []
-    for name, L, R, gt, known in pairs():
+    default_tof, default_raw = [], []
+    for name, L, R, gt, known in source:
         lo, hi = synthetic_tof_range(gt, known)
         f0, f1 = full_range(gt)
         cells = []
@@ -73,19 +83,24 @@ def middlebury_table(expansion: bool) -> float:
                 r = match_detail(L, R, lo if tof else None, hi if tof else None, m,
                                  dict(d_full_min=f0, d_full_max=f1))
                 cells.append(f"{bad1(r.raw, gt, known):9.1f} /{bad1(r.disparity, gt, known):5.1f} /"
-                             f"{bad1(background_fill(r.disparity), gt, known):5.1f}  ")
+                             f"{bad1(r.filled, gt, known):5.1f}  ")
                 if m == Params().method and tof:
-                    default_tof.append(bad1(r.raw, gt, known))
-                    default_filled.append(bad1(background_fill(r.disparity), gt, known))
-        print(f"  {name:9s}" + "".join(f"{c:>26s}" for c in cells)
+                    default_tof.append(bad1(r.filled, gt, known))
+                    default_raw.append(bad1(r.raw, gt, known))
+        print(f"  {name:10s}" + "".join(f"{c:>26s}" for c in cells)
               + f"{bad1(sgbm(L, R, f1 + 1), gt, known):11.1f}  {bad1((lo + hi) / 2, gt, known):9.1f}")
-        energies.append((name, L, R, lo, hi, f0, f1, gt, known))
     mean = float(np.mean(default_tof))
-    print(f"  mean bad>1 of the default ({Params().method}) with the ToF range, raw: {mean:.1f} %, "
-          f"filled: {np.mean(default_filled):.1f} %")
+    print(f"  mean bad>1 of the default ({Params().method}) with the ToF range, filled: {mean:.2f} %, "
+          f"raw: {np.mean(default_raw):.2f} %")
+    return mean
+
+
+def energy_table(expansion: bool) -> None:
     print("== Energy of eq. 9 with the ToF range (lower is better; alpha-expansion from winner-take-all);"
           " bad>1 of the integer labels")
-    for name, L, R, lo_f, hi_f, f0, f1, gt, known in energies:
+    for name, L, R, gt, known in pairs():
+        lo_f, hi_f = synthetic_tof_range(gt, known)
+        f0, f1 = full_range(gt)
         p = Params(d_full_min=f0, d_full_max=f1)
         lo, hi, _, _ = resolve_range(L.shape[:2], lo_f, hi_f, p)
         d0, n = int(lo.min()), int(hi.max() - lo.min() + 1)
@@ -103,7 +118,6 @@ def middlebury_table(expansion: bool) -> float:
             row.append(f"alpha-exp {hist[-1]:11.0f} (bad>1 {bad1(lab + d0, gt, known):4.1f} %, "
                        f"{time.perf_counter() - t0:.0f} s)")
         print(f"  {name:9s} " + "   ".join(row))
-    return mean
 
 
 def _preset_scene(preset: str | None, seed: int, n_plants: int):
@@ -120,7 +134,7 @@ def _preset_scene(preset: str | None, seed: int, n_plants: int):
 
 
 def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
-              full_pair_expansion: bool = False) -> float:
+              full_pair_expansion: bool = False, timing: bool = True) -> float | None:
     from rigd.sim.render import render_trigger
 
     scene, tp, used = _preset_scene(preset, seed, 4)
@@ -135,7 +149,7 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
         pairs_.append((a.rigs[n], b.rigs[n], a.truth.rigs[n], ColourModel(cp.f), cp.tof_model(), cp.f))
     for m in METHODS:
         for tof in (True, False):
-            errs, raws, scores, shares, secs = [], [], [], [], []
+            errs, raws, fills, scores, shares, secs = [], [], [], [], [], []
             for f0, f1, t, cm, tm, f in pairs_:
                 dep = depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, tp.baseline_cm,
                                   Params(method=m, use_tof=tof))
@@ -143,19 +157,23 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
                 d_true = tp.baseline_cm * f / t.colour_depth[leaf]
                 errs.append(np.abs(dep.disparity[leaf] - d_true))
                 raws.append(np.abs(dep.match.raw[leaf] - d_true))
+                fills.append(np.abs(dep.match.filled[leaf] - d_true))
                 scores.append(total_score(dep.disparity, t.colour_leaf_id))
                 shares.append(dep.tof_share)
                 secs.append(dep.seconds)
-            e, er = np.concatenate(errs), np.concatenate(raws)
+            e, er, ef = np.concatenate(errs), np.concatenate(raws), np.concatenate(fills)
             rows[(m, tof)] = sum(scores)
             print(f"  {m + ('+ToF' if tof else ' GC'):11s} median |err| {np.nanmedian(e):5.2f} px   "
                   f"bad>1 {100 * np.mean(~(e <= 1)):5.1f} % (marked count bad; raw {np.median(er):4.2f} px, "
-                  f"{100 * np.mean(~(er <= 1)):4.1f} %)   "
+                  f"{100 * np.mean(~(er <= 1)):4.1f} %; filled {np.median(ef):4.2f} px, "
+                  f"{100 * np.mean(~(ef <= 1)):4.1f} %)   "
                   f"marked {100 * np.mean(np.isnan(e)):4.1f} %   sum S {sum(scores):6.2f}   "
                   f"ToF range on {100 * np.mean(shares):4.1f} % of pixels")
     for m in METHODS:
         gain = rows[(m, True)] / rows[(m, False)] - 1 if rows[(m, False)] > 0 else float("inf")
         print(f"  {m}: sum S with ToF vs GC: {100 * gain:+.0f} % (paper, Table 3: +24 % .. +112 %)")
+    if not timing:
+        return None
     print(f"== Seconds per 1280 x 480 pair (median of {repeats}; paper: 61 s)")
     f0, f1, t, cm, tm, f = pairs_[0]
     default_s = None
@@ -178,7 +196,8 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default=None, help="simulator preset (default greenhouse where available)")
+    ap.add_argument("--preset", default="greenhouse,clean",
+                    help="simulator presets, comma-separated (the seconds per pair: the first one's)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-expansion", action="store_true", help="skip the alpha-expansion reference")
@@ -190,7 +209,10 @@ def main() -> None:
         print("(alpha-expansion reference skipped: install the rigd[gc] extra, PyMaxflow, GPL)")
     match_detail(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8), 0, 2)  # JIT warm-up
     bad = middlebury_table(expansion)
-    s = simulated(a.preset, a.seed, a.repeats, expansion, a.expansion_full_pair)
+    s = None
+    for i, preset in enumerate(a.preset.split(",")):
+        t = simulated(preset.strip(), a.seed, a.repeats, expansion, a.expansion_full_pair, timing=i == 0)
+        s = t if i == 0 else s
     print(f"s_per_pair={s:.2f} bad1_mean={bad:.1f}")
 
 

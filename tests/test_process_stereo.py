@@ -59,6 +59,28 @@ def test_true_disparity_inside_tof_range(pair):
     assert np.median(rng.d_max[cov] - rng.d_min[cov]) < 12
 
 
+def test_near_tof_artefacts_are_dropped(pair):
+    # Flying pixels at a leaf/background edge scatter along their rays, a few down to cm
+    # (the greenhouse preset: Z of 7 cm). Kept, one sets d_max = s f / Z ~ 780 px and the
+    # image's label set past the 512 the matcher takes; nearer than z_near_cm they are dropped.
+    tp, cm, tm = pair["tp"], pair["cm"], pair["tm"]
+    dist = pair["dist"].copy()
+    ok = np.argwhere(np.isfinite(dist[: tm.valid_rows]) & (dist[: tm.valid_rows] > 0))
+    fly = ok[:: len(ok) // 5][:5]
+    dist[fly[:, 0], fly[:, 1]] = 0.07
+    p = Params()
+    kept = disparity_range(dist, cm, tm, tp.baseline_cm)
+    assert np.nanmax(kept.d_max) > 512
+    rng = disparity_range(dist, cm, tm, tp.baseline_cm, z_near_cm=p.z_near_cm)
+    assert rng.n_dropped == 5
+    assert np.nanmax(rng.d_max) <= tp.baseline_cm * cm.f / p.z_near_cm + p.k
+    dep = depth_image(pair["ref"], pair["partner"], dist, cm, tm, tp.baseline_cm, p)
+    d0, n = dep.match.labels
+    assert d0 + n - 1 <= tp.baseline_cm * cm.f / p.z_near_cm + p.k
+    leaf = pair["t"].colour_leaf_id > 0
+    assert np.nanmedian(np.abs(dep.disparity[leaf] - pair["d_true"][leaf])) < 1.0
+
+
 def test_tof_splat_matches_true_depth(pair):
     z, t = pair["rng"].z_tof, pair["t"]
     m = (t.colour_leaf_id > 0) & np.isfinite(z)

@@ -58,6 +58,30 @@ def test_known_disparities_and_occlusion_marked(pair):
     assert np.array_equal(match(left[..., ::-1], right[..., ::-1], 0, 20), r.disparity, equal_nan=True)
 
 
+def test_marked_pixels_get_the_background_side_in_filled(pair):
+    left, right, truth, occ = pair
+    r = match_detail(left, right, 0, 20)
+    # The mask stays (disparity NaN there); ``filled`` has a disparity at every pixel and
+    # equals ``disparity`` wherever that has one.
+    assert np.isfinite(r.filled).all() and np.isnan(r.disparity[r.occluded]).all()
+    keep = np.isfinite(r.disparity)
+    assert np.array_equal(r.filled[keep], r.disparity[keep])
+    # Pixels hidden behind the square in the right view belong to the background (D_BG),
+    # not to the square in front (D_FG); so does the no-partner strip without a ToF range.
+    hidden = occ & r.occluded
+    assert hidden.sum() > 100 and np.mean(np.abs(r.filled[hidden] - D_BG) <= 1) > 0.9
+    assert not np.any(np.abs(r.filled[hidden] - D_FG) <= 3)
+    assert np.mean(np.abs(r.filled[:, :D_BG] - D_BG) <= 1) > 0.8  # unmarked strip pixels keep their label
+    assert np.array_equal(match(left, right, 0, 20, fill=True), r.filled)
+    # In the strip no candidate has a partner pixel (eq. 10 is T_d for all): there the ToF
+    # range's midpoint is the only measurement and is what ``filled`` takes.
+    d_min, d_max = truth - 2, truth + 2
+    d_min[:, :D_BG], d_max[:, :D_BG] = 5.0, 9.0
+    rt = match_detail(left, right, d_min, d_max)
+    assert rt.no_partner[:, :D_BG].all() and np.all(rt.filled[:, :D_BG] == 7.0)
+    assert np.isnan(rt.disparity[:, :D_BG]).all()
+
+
 def test_range_arrays_with_full_range_fallback(pair):
     left, right, truth, occ = pair
     d_min = np.full(truth.shape, np.nan, np.float32)

@@ -26,6 +26,7 @@ class DepthImage:
     match: MatchResult
     tof_share: float  # share of colour pixels with a ToF range (the rest: full-range fallback)
     seconds: float
+    tof_dropped: int = 0  # ToF pixels dropped as nearer than z_near_cm (flying pixels, tof_range.py)
 
 
 def depth_from_disparity(disp: np.ndarray, f: float, baseline_cm: float) -> np.ndarray:
@@ -42,10 +43,11 @@ def depth_image(ref: np.ndarray, partner: np.ndarray, dist_m: np.ndarray | None,
     mirror = baseline_cm < 0
     d_min = d_max = None
     overrides = {}
+    dropped = 0
     if p.use_tof and dist_m is not None:
         rng = disparity_range(dist_m, cm, tm, s, r=p.r, k=p.k, z_far_cm=p.z_far_cm if p.open_missing else None,
                               z_near_cm=p.z_near_cm)
-        d_min, d_max = rng.d_min, rng.d_max
+        d_min, d_max, dropped = rng.d_min, rng.d_max, rng.n_dropped
     if d_min is None or not np.isfinite(d_min).any():
         # No ToF range anywhere: the row's whole depth span (the paper's GC baseline).
         d_min = d_max = None
@@ -63,4 +65,4 @@ def depth_image(ref: np.ndarray, partner: np.ndarray, dist_m: np.ndarray | None,
         m.right = np.ascontiguousarray(m.right[:, ::-1])  # (in the mirrored frame's convention)
     z = depth_from_disparity(m.disparity, cm.f, s)
     return DepthImage(disparity=m.disparity, z_cm=z, match=m, tof_share=float(m.has_range.mean()),
-                      seconds=time.perf_counter() - t0)
+                      seconds=time.perf_counter() - t0, tof_dropped=dropped)
