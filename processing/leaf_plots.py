@@ -20,7 +20,8 @@ def _write(path: Path, img: np.ndarray) -> Path:
 
 
 def write_tof_overlay(path: Path, amplitude: np.ndarray, seg) -> Path:
-    """Log amplitude in grey, each leaf tinted, its target a white cross with the approach drawn."""
+    """Log amplitude in grey, each leaf tinted, its confirmed target a white cross with the approach
+    drawn (a target the neighbouring triggers did not confirm: a grey tilted cross)."""
     a = np.log(np.maximum(np.asarray(amplitude, float)[: seg.labels.shape[0]], 1.0))
     g = np.uint8(255 * (a - a.min()) / max(float(np.ptp(a)), 1e-9))
     img = cv2.cvtColor(g, cv2.COLOR_GRAY2BGR).astype(np.float32)
@@ -36,9 +37,13 @@ def write_tof_overlay(path: Path, amplitude: np.ndarray, seg) -> Path:
         if lf.target_px is not None:
             cx, cy = (np.array(lf.target_px) + 0.5) * TOF_ZOOM
             c = (int(cx), int(cy))
-            cv2.drawMarker(img, c, (255, 255, 255), cv2.MARKER_CROSS, 14, 2)
+            ok = lf.target == "ok"  # refused / unconfirmed candidates: a grey tilted cross, no arrow
+            cv2.drawMarker(img, c, (255, 255, 255) if ok else (128, 128, 128),
+                           cv2.MARKER_CROSS if ok else cv2.MARKER_TILTED_CROSS, 14, 2)
             n = np.array(lf.approach[:2])
-            cv2.arrowedLine(img, (int(cx - 30 * n[0]), int(cy - 30 * n[1])), c, (255, 255, 255), 1, tipLength=0.3)
+            if ok:
+                cv2.arrowedLine(img, (int(cx - 30 * n[0]), int(cy - 30 * n[1])), c, (255, 255, 255), 1,
+                                tipLength=0.3)
         x, y = lf.bbox[0] * TOF_ZOOM, lf.bbox[1] * TOF_ZOOM + 12
         cv2.putText(img, f"{lf.label}", (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     if seg.note:

@@ -1,6 +1,7 @@
 """ToF-only leaves (processing.tof) and RGB-D leaf lengths (processing.length) over a session.
 
-Each frame is one pure task (``tof_frame_rows`` / ``length_frame_rows``); this module only
+Each frame is one pure task (``segment_frame`` / ``length_frame_rows``; a rig's ToF targets are
+then confirmed across its neighbouring triggers, ``tof_rig_rows``); this module only
 reads the frames, loops and collects rows, notes and plots, so a task-based runner can
 call the same per-frame functions. A stage that cannot run says why in ``notes`` (no
 depth camera, every ToF pixel invalid, depth levels all 0) and the other stages go on.
@@ -16,7 +17,7 @@ import numpy as np
 from processing.length.params import LengthParams
 from processing.length.stage import depth_mapping, length_frame_rows
 from processing.tof.params import TofParams
-from processing.tof.stage import tof_frame_rows
+from processing.tof.stage import tof_rig_rows
 
 
 def run_leaf_stages(reader, cal, rigs: list[str], rows: range, *, plots_dir: Path | None = None,
@@ -27,18 +28,16 @@ def run_leaf_stages(reader, cal, rigs: list[str], rows: range, *, plots_dir: Pat
 
     tp, lp = tof_params or TofParams(), length_params or LengthParams()
     tof_rows, len_rows, notes, plots = [], [], [], []
+    position_cm = np.asarray(reader.triggers["position_mm"], float) / 10.0  # encoder travel (target confirmation)
     for name in rigs:
         rd, tm = reader.rig(name), cal.rig(name).tof_model()
-        status = rd.status
-        empty = 0
-        for i in rows:
-            if status[i] != 0:
-                continue
-            seg, r = tof_frame_rows(name, i, rd.tof_distance(i), rd.tof_amplitude(i), tm, rd.height_cm or None, tp)
-            tof_rows += r
-            if seg.note:
-                empty += 1
-            if plots_dir is not None:
+        ok = [i for i in rows if rd.status[i] == 0]
+        segs, r = tof_rig_rows(name, ((i, rd.tof_distance(i), rd.tof_amplitude(i)) for i in ok), position_cm, tm,
+                               rd.height_cm or None, tp)
+        tof_rows += r
+        empty = sum(1 for seg in segs.values() if seg.note)
+        if plots_dir is not None:
+            for i, seg in segs.items():
                 plots.append(str(write_tof_overlay(Path(plots_dir) / f"tof_{name}_t{i:04d}.png",
                                                    rd.tof_amplitude(i), seg)))
         if empty:

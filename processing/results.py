@@ -27,7 +27,10 @@ Layout (format ``rigd-process-results`` version 2)::
                  leaf (label, 1 = nearest), pixels, area_cm2, rms_cm (surface fit), cx/cy/cz_cm
                  (3-D centroid, rig camera frame), nx/ny/nz (normal towards the camera),
                  tilt_deg, has_target, tx/ty_px (probing target pixel, -1 = none), tx/ty/tz_cm,
-                 ax/ay/az (approach direction = -normal), clearance_px, q0..q5 (surface
+                 ax/ay/az (approach direction = -normal), clearance_px, target ("ok" = to
+                 probe = has_target; "refused" / "unconfirmed" by the neighbouring triggers,
+                 "none"), confirm_deg / confirm_dz_cm (largest normal / depth difference to
+                 the neighbours' surfaces there), confirm_views, q0..q5 (surface
                  coefficients, processing/tof/surface.py), x0, y0, x1, y1 (bbox, ToF px)
     /leaf_lengths (L,) compound per depth-camera leaf (seed 003, processing.length): trigger,
                  leaf, pixels, base_x/y, tip_x/y (RGB px), chord_px, rgb_mm (RGB-only, fixed
@@ -74,7 +77,8 @@ TOF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("pix
                       ("cz_cm", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"), ("tilt_deg", "<f4"),
                       ("has_target", "?"), ("tx_px", "<i4"), ("ty_px", "<i4"), ("tx_cm", "<f4"),
                       ("ty_cm", "<f4"), ("tz_cm", "<f4"), ("ax", "<f4"), ("ay", "<f4"), ("az", "<f4"),
-                      ("clearance_px", "<f4"), ("q0", "<f8"), ("q1", "<f8"), ("q2", "<f8"), ("q3", "<f8"),
+                      ("clearance_px", "<f4"), ("target", "S12"), ("confirm_deg", "<f4"),
+                      ("confirm_dz_cm", "<f4"), ("confirm_views", "<i4"), ("q0", "<f8"), ("q1", "<f8"), ("q2", "<f8"), ("q3", "<f8"),
                       ("q4", "<f8"), ("q5", "<f8"), ("x0", "<i4"), ("y0", "<i4"), ("x1", "<i4"), ("y1", "<i4")])
 LENGTH_DTYPE = np.dtype([("trigger", "<i4"), ("leaf", "<i4"), ("pixels", "<i4"), ("base_x", "<f4"),
                          ("base_y", "<f4"), ("tip_x", "<f4"), ("tip_y", "<f4"), ("chord_px", "<f4"),

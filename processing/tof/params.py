@@ -44,3 +44,12 @@ class TofParams(BaseModel):
                                                          "failed most, their depth and normal are poorest)")
     probe_max_rms_cm: float = Field(0.8, gt=0, description="no target on a leaf whose surface fits worse "
                                                             "(its normal is not to be trusted)")
+    # confirmation across triggers (beyond the seeds): a frame's errors that change from one
+    # trigger to the next (interference of another ToF on the same channel, flying pixels, sun
+    # noise) tilt the fitted normal differently in each; the leaf itself only moves by the
+    # encoder's travel. A candidate target stands only where every neighbouring trigger that
+    # sees it has a leaf surface there, at the same depth and with the same normal.
+    confirm_deg: float = Field(10.0, gt=0, le=90, description="largest normal difference to a neighbouring "
+                                                               "trigger's surface at the target")
+    confirm_dz_cm: float = Field(1.5, gt=0, description="largest depth difference to that surface at the target")
+    confirm_triggers: int = Field(1, ge=1, description="neighbouring triggers on each side checked")

@@ -41,6 +41,13 @@ class TofLeaf:
     target_cm: tuple[float, float, float] | None = None
     approach: tuple[float, float, float] | None = None  # unit direction the probe moves in (= -normal)
     clearance_px: float = 0.0  # distance of the target from the leaf's border
+    # "none" (no safe spot in this frame), "candidate" (this frame alone), then after
+    # processing.tof.confirm: "ok" (the neighbouring triggers agree: the one to probe),
+    # "refused" (one disagrees), "unconfirmed" (no neighbouring trigger sees it)
+    target: str = "none"
+    confirm_deg: float = float("nan")  # largest normal difference to the neighbours' surfaces
+    confirm_dz_cm: float = float("nan")  # largest depth difference to them
+    confirm_views: int = 0  # neighbouring triggers that see the target
 
     def row(self) -> dict:
         t = self.target_cm or (np.nan,) * 3
@@ -49,9 +56,10 @@ class TofLeaf:
         return dict(leaf=self.label, pixels=self.pixels, area_cm2=self.area_cm2, rms_cm=self.rms_cm,
                     cx_cm=self.centroid_cm[0], cy_cm=self.centroid_cm[1], cz_cm=self.centroid_cm[2],
                     nx=self.normal[0], ny=self.normal[1], nz=self.normal[2], tilt_deg=self.tilt_deg,
-                    has_target=self.target_px is not None, tx_px=tp[0], ty_px=tp[1],
+                    has_target=self.target == "ok", target=self.target, tx_px=tp[0], ty_px=tp[1],
                     tx_cm=t[0], ty_cm=t[1], tz_cm=t[2], ax=a[0], ay=a[1], az=a[2],
-                    clearance_px=self.clearance_px,
+                    clearance_px=self.clearance_px, confirm_deg=self.confirm_deg,
+                    confirm_dz_cm=self.confirm_dz_cm, confirm_views=self.confirm_views,
                     q0=self.coef[0], q1=self.coef[1], q2=self.coef[2], q3=self.coef[3], q4=self.coef[4],
                     q5=self.coef[5], x0=self.bbox[0], y0=self.bbox[1], x1=self.bbox[2], y1=self.bbox[3])
 
@@ -292,3 +300,4 @@ def _target(leaf: TofLeaf, mask, ys, xs, tm, coef, origin, p: TofParams) -> None
     leaf.target_cm = (float(X), float(Y), z)
     leaf.approach = tuple(float(-c) for c in n)
     leaf.clearance_px = float(edt[ty - y0, tx - x0])
+    leaf.target = "candidate"
