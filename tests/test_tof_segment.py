@@ -106,3 +106,82 @@ def test_simulated_clean_frame_against_truth():
         on = (seg.labels == lf.label) & (truth > 0)
         if on.sum() > lf.pixels / 2:
             assert lf.centroid_cm[2] == pytest.approx(float(np.median(sf.Z[on])), abs=2.0)
+
+
+# -- targets confirmed across neighbouring triggers (processing/tof/confirm.py) ---------------
+N_TILT = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])
+
+
+def _leaf_seen_from(x_cm: float, ripple_m: float = 0.0, box=(16, 10, 42, 36)):
+    """A tilted leaf filling ``box`` (ToF px, at encoder position 0), seen by the rig at encoder
+    position ``x_cm`` (the leaf stays put, the camera frame moves by the travel); ``ripple_m``: a
+    plane-wave depth ripple over the image as another ToF on the same channel adds
+    (rigd/sim/effects.py)."""
+    shift = int(round(x_cm * TM.f / 80.0))
+    x0, y0, x1, y1 = box
+    d, a, truth = _planes_frame([(N_TILT, (-x_cm, 0, 80), (x0 - shift, y0, x1 - shift, y1), 900.0)])
+    yy, xx = np.mgrid[0:50, 0:64]
+    d = np.where(d > 0, d + ripple_m * np.sin(2 * np.pi * (0.04 * xx + 0.02 * yy) + 0.4), d)
+    return segment_frame(d, a, TM, TofParams()), truth
+
+
+def _target_leaf(seg):
+    assert len(seg.leaves) == 1
+    return seg.leaves[0]
+
+
+def test_a_target_the_neighbouring_triggers_see_alike_is_confirmed():
+    from processing.tof.stage import confirm_rig
+
+    position_cm = [0.0, 0.0, 0.0, -5.0, 0.0, 5.0]
+    segs = {t: _leaf_seen_from(position_cm[t])[0] for t in (3, 4, 5)}
+    confirm_rig(segs, position_cm, TM)
+    for t, seg in segs.items():
+        lf = _target_leaf(seg)
+        assert lf.target == "ok" and lf.row()["has_target"]
+        assert lf.confirm_views == (2 if t == 4 else 1)
+        assert lf.confirm_deg < 1.0 and lf.confirm_dz_cm < 0.2
+
+
+def test_a_rippled_frame_is_refused_and_a_lone_frame_stays_unconfirmed():
+    from processing.tof.stage import confirm_rig
+
+    small = (24, 16, 36, 28)  # 144 px: the ripple tilts it without splitting it
+    clean, _ = _leaf_seen_from(0.0, box=small)
+    rippled, truth = _leaf_seen_from(5.0, ripple_m=0.03, box=small)
+    lf = _target_leaf(rippled)
+    assert lf.target == "candidate"  # one frame alone finds nothing wrong ...
+    tn = np.broadcast_to(N_TILT, truth.shape + (3,))
+    assert probe_ok(lf, rippled.labels, truth, tn)["angle_deg"] > 20  # ... though its normal is off
+    confirm_rig({0: clean, 1: rippled}, [0.0, 5.0], TM)
+    assert lf.target == "refused" and not lf.row()["has_target"] and lf.confirm_deg > 10
+    assert _target_leaf(clean).target == "refused"  # the pair disagrees: neither is trusted
+    alone, _ = _leaf_seen_from(0.0)
+    empty = segment_frame(np.full((50, 64), -1.0), np.zeros((50, 64)), TM)
+    confirm_rig({0: alone, 1: empty}, [0.0, 5.0], TM)  # a neighbour without valid pixels says nothing
+    assert _target_leaf(alone).target == "unconfirmed" and not _target_leaf(alone).row()["has_target"]
+
+
+def test_simulated_greenhouse_confirmed_targets_hold_against_truth():
+    """rig1 and rig3 share a ToF channel in the greenhouse look (interference ripple): their
+    candidates are refused; the confirmed targets of every rig pass the probing check."""
+    from processing.tof.stage import confirm_rig
+    from rigd.sim.presets import GREENHOUSE, make_scene
+    from rigd.sim.render import leaf_ids, render_tof
+
+    scene = make_scene(2, GREENHOUSE)
+    position_cm = [scene.shift_cm(i) for i in range(10)]
+    states = {}
+    for r in (1, 2):
+        rig = scene.trolley.rigs[r]
+        tm = rig.camera.tof_model()
+        frames = {t: render_tof(scene, r, t) for t in (6, 7, 8)}
+        segs = {t: segment_frame(d, a, tm, TofParams(), height_cm=rig.height_cm) for t, (d, a, _) in frames.items()}
+        confirm_rig(segs, position_cm, tm)
+        states[r] = [lf.target for lf in segs[7].leaves]
+        sf = frames[7][2]
+        tn = np.stack(sf.normal, axis=-1)
+        for lf in segs[7].leaves:
+            if lf.target == "ok":
+                assert probe_ok(lf, segs[7].labels, leaf_ids(sf), tn)["ok"]
+    assert "ok" in states[2] and "ok" not in states[1]
