@@ -114,10 +114,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--rows", type=int, default=3, help="simulated rows (seeds seed .. seed + rows - 1)")
     ap.add_argument("--triggers", default="2,7,12")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override a TofParams value (repeatable), e.g. --set confirm_triggers=2")
     a = ap.parse_args()
     seeds = list(range(a.seed, a.seed + a.rows))
     triggers = [int(x) for x in a.triggers.split(",")]
-    p = TofParams()
+    p = TofParams(**dict(kv.split("=", 1) for kv in a.set))
     presets = [a.preset] + ([CLEAN] if a.preset != CLEAN else [])
     res = {}
     print(f"{'preset':11s} {'frames':>6s} {'leaves':>6s} {'detected':>8s} {'over':>5s} {'under':>5s} "

@@ -52,4 +52,5 @@ class TofParams(BaseModel):
     confirm_deg: float = Field(10.0, gt=0, le=90, description="largest normal difference to a neighbouring "
                                                                "trigger's surface at the target")
     confirm_dz_cm: float = Field(1.5, gt=0, description="largest depth difference to that surface at the target")
-    confirm_triggers: int = Field(1, ge=1, description="neighbouring triggers on each side checked")
+    confirm_triggers: int = Field(2, ge=1, description="neighbouring triggers on each side checked (with 1, a "
+                                                       "rippled frame could agree with its one neighbour by chance)")

@@ -99,7 +99,7 @@ class _Graph:
         self.m, self.amp, self.p = mom, amp_sum.astype(float), p
         k = len(mom.n)
         self.parent = np.arange(k)
-        self.coef = [S.fit(mom.AtA[i], mom.Atz[i], mom.n[i], p.ridge) for i in range(k)]
+        self.coef = S.fit_many(mom.AtA, mom.Atz, mom.n, p.ridge)  # (K, 6)
         self.nbrs: dict[int, set[int]] = {i: set() for i in range(k)}
         self.version = np.zeros(k, int)
         self.heap: list = []
@@ -111,41 +111,59 @@ class _Graph:
         return i
 
     def _cost(self, i: int, j: int):
-        """Seed 001's e_d = min(E_i/j, E_j/i), and the merged surface's own error, or None."""
+        """One edge's (e_d, merged coefficients) as :meth:`push_all`, or None (a merge's few new
+        edges: scalar code is quicker than the batched at this size)."""
         m, p = self.m, self.p
         if abs(self.amp[i] / m.n[i] - self.amp[j] / m.n[j]) > p.amp_merge:
             return None
-        e_ij = S.mse(self.coef[j], m.AtA[i], m.Atz[i], m.ztz[i], m.n[i])
-        e_ji = S.mse(self.coef[i], m.AtA[j], m.Atz[j], m.ztz[j], m.n[j])
+        e_d = min(S.mse(self.coef[j], m.AtA[i], m.Atz[i], m.ztz[i], m.n[i]),
+                  S.mse(self.coef[i], m.AtA[j], m.Atz[j], m.ztz[j], m.n[j]))
+        own = min(m.n[i], m.n[j]) >= p.min_fit_px
+        if own and e_d >= p.d_merge_cm2:
+            return None
         AtA, Atz, ztz, n = m.AtA[i] + m.AtA[j], m.Atz[i] + m.Atz[j], m.ztz[i] + m.ztz[j], m.n[i] + m.n[j]
         coef = S.fit(AtA, Atz, n, p.ridge)
         e_m = S.mse(coef, AtA, Atz, ztz, n)
-        # a piece too small for its own surface (a plane or less) is judged by the merged fit alone
-        e_d = min(e_ij, e_ji) if min(m.n[i], m.n[j]) >= p.min_fit_px else e_m
-        if e_d >= p.d_merge_cm2 or e_m >= p.d_merge_cm2:
-            return None
-        return e_d, coef
+        e_d = e_d if own else e_m
+        return (e_d, coef) if e_d < p.d_merge_cm2 and e_m < p.d_merge_cm2 else None
 
-    def push(self, i: int, j: int) -> None:
-        c = self._cost(i, j)
-        if c is not None:
-            heapq.heappush(self.heap, (c[0], i, j, self.version[i], self.version[j]))
+    def push_all(self, I: np.ndarray, J: np.ndarray) -> None:
+        """Edges (I[q], J[q]) into the heap, costed at once: seed 001's e_d = min(E_i/j, E_j/i)
+        and the merged surface's own error must stay below d_merge (and the amplitudes close)."""
+        m, p = self.m, self.p
+        if len(I) == 0:
+            return
+        n = m.n
+        keep = np.abs(self.amp[I] / n[I] - self.amp[J] / n[J]) <= p.amp_merge
+        I, J = I[keep], J[keep]
+        C = self.coef
+        e_ij = S.mse_many(C[J], m.AtA[I], m.Atz[I], m.ztz[I], n[I])
+        e_ji = S.mse_many(C[I], m.AtA[J], m.Atz[J], m.ztz[J], n[J])
+        # a piece too small for its own surface (a plane or less) is judged by the merged fit alone
+        own = np.minimum(n[I], n[J]) >= p.min_fit_px
+        keep = ~own | (np.minimum(e_ij, e_ji) < p.d_merge_cm2)  # else e_d is already too large
+        I, J, e_d, own = I[keep], J[keep], np.minimum(e_ij, e_ji)[keep], own[keep]
+        AtA, Atz, ztz, nn = m.AtA[I] + m.AtA[J], m.Atz[I] + m.Atz[J], m.ztz[I] + m.ztz[J], n[I] + n[J]
+        coef = S.fit_many(AtA, Atz, nn, p.ridge)
+        e_m = S.mse_many(coef, AtA, Atz, ztz, nn)
+        e_d = np.where(own, e_d, e_m)
+        ok = (e_d < p.d_merge_cm2) & (e_m < p.d_merge_cm2)
+        v = self.version
+        for q in np.nonzero(ok)[0]:
+            i, j = int(I[q]), int(J[q])
+            heapq.heappush(self.heap, (float(e_d[q]), i, j, v[i], v[j], coef[q]))
 
     def merge_all(self) -> None:
         m = self.m
         while self.heap:
-            _, i, j, vi, vj = heapq.heappop(self.heap)
+            _, i, j, vi, vj, coef = heapq.heappop(self.heap)  # (the sums are unchanged since: versions)
             if self.version[i] != vi or self.version[j] != vj or self.find(i) != i or self.find(j) != j:
-                continue
-            c = self._cost(i, j)  # unchanged since pushed (versions), but the fit is needed
-            if c is None:
                 continue
             self.parent[j] = i
             m.AtA[i] += m.AtA[j]
             m.Atz[i] += m.Atz[j]
             m.ztz[i] += m.ztz[j]
             m.n[i] += m.n[j]
-            coef = c[1]
             self.amp[i] += self.amp[j]
             self.coef[i] = coef
             self.version[i] += 1
@@ -154,7 +172,10 @@ class _Graph:
             for k in nb:
                 self.nbrs[k].discard(j)
                 self.nbrs[k].add(i)
-                self.push(min(i, k), max(i, k))
+                a, b = min(i, k), max(i, k)
+                c = self._cost(a, b)
+                if c is not None:
+                    heapq.heappush(self.heap, (c[0], a, b, self.version[a], self.version[b], c[1]))
 
 
 def segment_frame(distance_m: np.ndarray, amplitude: np.ndarray, tof_model, params: TofParams | None = None,
@@ -200,11 +221,12 @@ def segment_frame(distance_m: np.ndarray, amplitude: np.ndarray, tof_model, para
     g = _Graph(mom, np.bincount(flat, la.ravel()[v], minlength=k), p)
     mean_z = mom.Atz[:, 5] / np.maximum(mom.n, 1)
     on_plant = (mean_z >= p.plant_z_min_cm) & (mean_z <= p.plant_z_max_cm)
-    for i, j in _edges(lab, P, p.d3d_cm):
-        if on_plant[i] and on_plant[j]:
-            g.nbrs[i].add(j)
-            g.nbrs[j].add(i)
-            g.push(i, j)
+    edges = [(i, j) for i, j in _edges(lab, P, p.d3d_cm) if on_plant[i] and on_plant[j]]
+    for i, j in edges:
+        g.nbrs[i].add(j)
+        g.nbrs[j].add(i)
+    I, J = (np.array(x, int) for x in zip(*edges)) if edges else (np.zeros(0, int), np.zeros(0, int))
+    g.push_all(I, J)
     g.merge_all()
     roots = np.array([g.find(i) for i in range(k)])
     merged = roots[lab]

@@ -49,11 +49,8 @@ def fit(AtA: np.ndarray, Atz: np.ndarray, n: float, ridge: float) -> np.ndarray:
     """Least-squares coefficients; small segments fall back to a plane, then a constant."""
     if n < 3:
         return np.array([0, 0, 0, 0, 0, Atz[5] / max(n, 1.0)])
-    if n < 8:
-        keep = [3, 4, 5]
-    else:
-        keep = list(range(N_COEF))
-    M = AtA[np.ix_(keep, keep)] + ridge * np.diag(_QUAD[keep])
+    keep = slice(3, None) if n < 8 else slice(None)  # a plane below 8 points
+    M = AtA[keep, keep] + ridge * np.diag(_QUAD[keep])
     try:
         c = np.linalg.solve(M, Atz[keep])
     except np.linalg.LinAlgError:
@@ -61,6 +58,30 @@ def fit(AtA: np.ndarray, Atz: np.ndarray, n: float, ridge: float) -> np.ndarray:
     out = np.zeros(N_COEF)
     out[keep] = c
     return out
+
+
+def fit_many(AtA: np.ndarray, Atz: np.ndarray, n: np.ndarray, ridge: float) -> np.ndarray:
+    """:func:`fit` of K sums at once ((K, 6, 6), (K, 6), (K,) -> (K, 6)): one batched solve
+    instead of K small ones (the merging's first pass fits every segment and every edge)."""
+    n = np.asarray(n, float)
+    out = np.zeros((len(n), N_COEF))
+    out[:, 5] = Atz[:, 5] / np.maximum(n, 1.0)  # n < 3: a constant
+    for sel, keep in ((n >= 8, slice(None)), ((n >= 3) & (n < 8), slice(3, None))):
+        if not sel.any():
+            continue
+        M = AtA[sel][:, keep, keep] + ridge * np.diag(_QUAD[keep])
+        try:
+            out[np.ix_(sel, range(N_COEF)[keep])] = np.linalg.solve(M, Atz[sel][:, keep, None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular one among them: each on its own
+            for i in np.nonzero(sel)[0]:
+                out[i] = fit(AtA[i], Atz[i], n[i], ridge)
+    return out
+
+
+def mse_many(coef: np.ndarray, AtA: np.ndarray, Atz: np.ndarray, ztz: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """:func:`mse` of K coefficient vectors on K sums."""
+    sse = np.einsum("ki,kij,kj->k", coef, AtA, coef) - 2.0 * np.einsum("ki,ki->k", coef, Atz) + ztz
+    return np.maximum(sse, 0.0) / np.maximum(n, 1.0)
 
 
 def mse(coef: np.ndarray, AtA: np.ndarray, Atz: np.ndarray, ztz: float, n: float) -> float:
