@@ -139,7 +139,7 @@ def test_a_target_the_neighbouring_triggers_see_alike_is_confirmed():
     for t, seg in segs.items():
         lf = _target_leaf(seg)
         assert lf.target == "ok" and lf.row()["has_target"]
-        assert lf.confirm_views == (2 if t == 4 else 1)
+        assert lf.confirm_views == 2  # confirm_triggers = 2: the other two on either side
         assert lf.confirm_deg < 1.0 and lf.confirm_dz_cm < 0.2
 
 
