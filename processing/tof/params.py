@@ -21,8 +21,10 @@ class TofParams(BaseModel):
     # merging over the adjacency graph (seed 001 steps 3-5)
     d3d_cm: float = Field(2.5, gt=0, description="segments are neighbours if adjacent boundary points are "
                                                  "closer than this in 3-D (seed 001: d_3D = 5 cm)")
-    d_merge_cm2: float = Field(1.0, gt=0, description="merge if min(E_i/j, E_j/i) and the merged fit's mean "
-                                                      "square error stay below this (seed 001: d_merge, cm²)")
+    d_merge_cm2: float = Field(3.0, gt=0, description="merge if min(E_i/j, E_j/i) and the merged fit's mean "
+                                                      "square error stay below this (seed 001: d_merge = 15 cm², "
+                                                      "seed 002: 1-5 cm²; 3 detects more leaves than 1 on "
+                                                      "every simulated row tried, bench/tof_segment.py)")
     amp_merge: float = Field(0.35, gt=0, description="and the median log amplitudes differ by less than this "
                                                      "(beyond the seeds: leaves touching at one depth)")
     min_fit_px: int = Field(8, ge=1, description="pieces smaller than this have no surface of their own: "
