@@ -110,22 +110,28 @@ class _Graph:
             i = self.parent[i]
         return i
 
-    def _cost(self, i: int, j: int):
-        """One edge's (e_d, merged coefficients) as :meth:`push_all`, or None (a merge's few new
-        edges: scalar code is quicker than the batched at this size)."""
+    def _merged(self, i: int, j: int):
+        """(coefficients, mean square error) of the surface fitted to i and j together."""
+        m = self.m
+        AtA, Atz, ztz, n = m.AtA[i] + m.AtA[j], m.Atz[i] + m.Atz[j], m.ztz[i] + m.ztz[j], m.n[i] + m.n[j]
+        coef = S.fit(AtA, Atz, n, self.p.ridge)
+        return coef, S.mse(coef, AtA, Atz, ztz, n)
+
+    def _push(self, i: int, j: int) -> None:
+        """One new edge after a merge, as :meth:`push_all` (scalar code is quicker for a merge's few
+        edges); between segments with surfaces of their own the merged fit waits until the edge is
+        popped (most are stale by then)."""
         m, p = self.m, self.p
         if abs(self.amp[i] / m.n[i] - self.amp[j] / m.n[j]) > p.amp_merge:
-            return None
-        e_d = min(S.mse(self.coef[j], m.AtA[i], m.Atz[i], m.ztz[i], m.n[i]),
-                  S.mse(self.coef[i], m.AtA[j], m.Atz[j], m.ztz[j], m.n[j]))
-        own = min(m.n[i], m.n[j]) >= p.min_fit_px
-        if own and e_d >= p.d_merge_cm2:
-            return None
-        AtA, Atz, ztz, n = m.AtA[i] + m.AtA[j], m.Atz[i] + m.Atz[j], m.ztz[i] + m.ztz[j], m.n[i] + m.n[j]
-        coef = S.fit(AtA, Atz, n, p.ridge)
-        e_m = S.mse(coef, AtA, Atz, ztz, n)
-        e_d = e_d if own else e_m
-        return (e_d, coef) if e_d < p.d_merge_cm2 and e_m < p.d_merge_cm2 else None
+            return
+        coef = None
+        if min(m.n[i], m.n[j]) >= p.min_fit_px:
+            e_d = min(S.mse(self.coef[j], m.AtA[i], m.Atz[i], m.ztz[i], m.n[i]),
+                      S.mse(self.coef[i], m.AtA[j], m.Atz[j], m.ztz[j], m.n[j]))
+        else:
+            coef, e_d = self._merged(i, j)
+        if e_d < p.d_merge_cm2:
+            heapq.heappush(self.heap, (e_d, i, j, self.version[i], self.version[j], coef))
 
     def push_all(self, I: np.ndarray, J: np.ndarray) -> None:
         """Edges (I[q], J[q]) into the heap, costed at once: seed 001's e_d = min(E_i/j, E_j/i)
@@ -159,6 +165,10 @@ class _Graph:
             _, i, j, vi, vj, coef = heapq.heappop(self.heap)  # (the sums are unchanged since: versions)
             if self.version[i] != vi or self.version[j] != vj or self.find(i) != i or self.find(j) != j:
                 continue
+            if coef is None:  # the merged surface must fit too
+                coef, e_m = self._merged(i, j)
+                if e_m >= self.p.d_merge_cm2:
+                    continue
             self.parent[j] = i
             m.AtA[i] += m.AtA[j]
             m.Atz[i] += m.Atz[j]
@@ -172,10 +182,7 @@ class _Graph:
             for k in nb:
                 self.nbrs[k].discard(j)
                 self.nbrs[k].add(i)
-                a, b = min(i, k), max(i, k)
-                c = self._cost(a, b)
-                if c is not None:
-                    heapq.heappush(self.heap, (c[0], a, b, self.version[a], self.version[b], c[1]))
+                self._push(min(i, k), max(i, k))
 
 
 def segment_frame(distance_m: np.ndarray, amplitude: np.ndarray, tof_model, params: TofParams | None = None,
