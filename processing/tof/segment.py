@@ -307,11 +307,13 @@ def _leaf(mask, X, Y, Z, coef, origin, mom, r, tm, p: TofParams) -> TofLeaf:
 def _target(leaf: TofLeaf, mask, ys, xs, tm, coef, origin, p: TofParams) -> None:
     """The pixel farthest from the leaf's border (the frame edge and invalid pixels are border too:
     the zero padding and the mask see to that)."""
+    if leaf.rms_cm > p.probe_max_rms_cm or leaf.pixels < p.probe_min_leaf_px:
+        return
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     sub = np.pad(mask[y0:y1, x0:x1], 1)
     edt = ndimage.distance_transform_edt(sub)[1:-1, 1:-1]
     best = float(edt.max())
-    if best < p.probe_min_px or leaf.rms_cm > p.probe_max_rms_cm or leaf.pixels < p.probe_min_leaf_px:
+    if best < p.probe_min_px:
         return
     # among the pixels of (nearly) the best clearance, the one nearest the leaf's centre
     cand = np.argwhere(edt >= best - 0.5)
