@@ -14,7 +14,8 @@ ToF leaf ids (leaves of >= 20 ToF pixels; processing/tof/score.py):
   targets    proposed (confirmed) targets; t/leaf: per scored truth leaf
   probe_ok   share of proposed targets on the intended truth leaf, >= 1 px inside it and the
              approach within 20 deg of the truth surface normal at that pixel
-  ms/frame   segment_frame + confirmation wall time, median (rendering not included)
+  ms/frame   segment_frame + confirmation wall time, median (rendering not included); cpu_ms
+             the same in this process's CPU time (what the other jobs on a busy machine do not inflate)
 The ``clean`` preset is run alongside as a reference, and the preset's rigs are also shown
 split into those with a ToF channel of their own (``-own``) and those sharing one
 (``-shared``: the greenhouse look pairs rig1 and rig3, whose interference ripple of a few
@@ -26,6 +27,8 @@ the chosen preset over every rig:
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
@@ -57,7 +60,7 @@ def run(preset: str, seeds: list[int], triggers: list[int], p: TofParams, shared
     Each scored trigger t is segmented with its neighbours t - d .. t + d (d = confirm_triggers),
     whose frames confirm or refuse its candidate targets, as ``rigd process`` does over a session."""
     tot = dict(leaves=0, detected=0, over=0, under=0, missed=0, cand=0, cand_ok=0, targets=0, ok=0, on=0,
-               refused=0, unconfirmed=0, ang=[], ms=[])
+               refused=0, unconfirmed=0, ang=[], ms=[], cpu_ms=[])
     span = p.confirm_triggers
     for seed in seeds:
         scene = make_scene(seed, preset)
@@ -74,11 +77,12 @@ def run(preset: str, seeds: list[int], triggers: list[int], p: TofParams, shared
                     continue
                 nbrs = [j for d in range(1, span + 1) for j in (t - d, t + d) if j >= 0]
                 segs = {j: segment_frame(*render_tof(scene, r, j)[:2], tm, p, height_cm=rig.height_cm) for j in nbrs}
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 segs[t] = seg = segment_frame(dist, amp, tm, p, height_cm=rig.height_cm)
                 cand = {lf.label: lf.target != "none" for lf in seg.leaves}
                 confirm_rig({j: segs[j] for j in [t] + nbrs}, position_cm, tm, p)  # all confirmed, t's counted
                 tot["ms"].append(1000 * (time.perf_counter() - t0))
+                tot["cpu_ms"].append(1000 * (time.process_time() - c0))
                 m = match(seg.labels, truth, SCORED_MIN_PX)
                 for k in ("leaves", "detected", "over", "under", "missed"):
                     tot[k] += m[k]
@@ -105,7 +109,8 @@ def run(preset: str, seeds: list[int], triggers: list[int], p: TofParams, shared
                 targets_per_detected=tot["targets"] / max(tot["detected"], 1),
                 probe_ok=tot["ok"] / max(tot["targets"], 1), on_leaf=tot["on"] / max(tot["targets"], 1),
                 angle_med=float(np.median(tot["ang"])) if tot["ang"] else float("nan"),
-                ms_per_frame=float(np.median(tot["ms"])) if tot["ms"] else float("nan"))
+                ms_per_frame=float(np.median(tot["ms"])) if tot["ms"] else float("nan"),
+                cpu_ms=float(np.median(tot["cpu_ms"])) if tot["cpu_ms"] else float("nan"))
 
 
 def main() -> None:
@@ -124,7 +129,7 @@ def main() -> None:
     res = {}
     print(f"{'preset':11s} {'frames':>6s} {'leaves':>6s} {'detected':>8s} {'over':>5s} {'under':>5s} "
           f"{'missed':>6s} {'cand':>5s} {'cand_ok':>7s} {'refused':>7s} {'unconf':>6s} {'targets':>7s} "
-          f"{'t/leaf':>6s} {'probe_ok':>8s} {'on_leaf':>7s} {'ang_med':>7s} {'ms/frame':>8s}")
+          f"{'t/leaf':>6s} {'probe_ok':>8s} {'on_leaf':>7s} {'ang_med':>7s} {'ms/frame':>8s} {'cpu_ms':>6s}")
     rows = [(pr, None) for pr in presets]
     if a.preset != CLEAN:
         rows += [(a.preset, False), (a.preset, True)]
@@ -136,9 +141,11 @@ def main() -> None:
         print(f"{name:11s} {r['frames']:6d} {r['leaves']:6d} {r['detected']:8.3f} {r['over']:5.3f} "
               f"{r['under']:5.3f} {r['missed']:6.3f} {r['candidates']:5d} {r['candidates_ok']:7.3f} "
               f"{r['refused']:7d} {r['unconfirmed']:6d} {r['targets']:7d} {r['targets_per_leaf']:6.3f} "
-              f"{r['probe_ok']:8.3f} {r['on_leaf']:7.3f} {r['angle_med']:7.1f} {r['ms_per_frame']:8.1f}",
+              f"{r['probe_ok']:8.3f} {r['on_leaf']:7.3f} {r['angle_med']:7.1f} {r['ms_per_frame']:8.1f} "
+              f"{r['cpu_ms']:6.1f}",
               flush=True)
     r = res[a.preset]
+    print(f"load average {os.getloadavg()[0]:.2f} (timings are wall clock on a shared machine)", file=sys.stderr)
     print(f"detected={r['detected']:.3f} probe_ok={r['probe_ok']:.3f} ms_per_frame={r['ms_per_frame']:.1f}")
 
 
