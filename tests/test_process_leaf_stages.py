@@ -59,3 +59,21 @@ def test_a_session_without_depth_camera_still_gets_tof_leaves_and_a_note(without
         res = run_leaf_stages(r, session_calibration(r, None), ["rig1"], range(0, 2))
     assert res["tables"]["leaf_lengths"] == [] and res["tables"]["tof_leaves"]
     assert any("no depth-camera frames" in n for n in res["notes"])
+
+
+def test_tof_frames_without_a_valid_pixel_give_a_note_and_the_other_stages_run(with_depthcam, tmp_path):
+    """A copy of the session whose rig1 ToF frames are all invalid (the O3D201's negative distance)."""
+    import shutil
+
+    import h5py
+
+    bad = tmp_path / with_depthcam.name
+    shutil.copy(with_depthcam, bad)
+    with h5py.File(bad, "r+") as f:
+        d = f["rigs/rig1/tof/distance"]
+        d[...] = np.full(d.shape, -1.0, d.dtype)
+    with open_reader(bad) as r:
+        res = run_leaf_stages(r, session_calibration(r, None), ["rig1"], range(0, 2))
+    assert res["tables"]["tof_leaves"] == []
+    assert any(n.startswith("tof rig1: 2 frame(s)") and "no valid ToF pixels" in n for n in res["notes"])
+    assert res["tables"]["leaf_lengths"]  # the depth-camera stage is not affected
