@@ -21,8 +21,10 @@ class TofParams(BaseModel):
     # merging over the adjacency graph (seed 001 steps 3-5)
     d3d_cm: float = Field(2.5, gt=0, description="segments are neighbours if adjacent boundary points are "
                                                  "closer than this in 3-D (seed 001: d_3D = 5 cm)")
-    d_merge_cm2: float = Field(1.0, gt=0, description="merge if min(E_i/j, E_j/i) and the merged fit's mean "
-                                                      "square error stay below this (seed 001: d_merge, cm²)")
+    d_merge_cm2: float = Field(3.0, gt=0, description="merge if min(E_i/j, E_j/i) and the merged fit's mean "
+                                                      "square error stay below this (seed 001: d_merge = 15 cm², "
+                                                      "seed 002: 1-5 cm²; 3 detects more leaves than 1 on "
+                                                      "every simulated row tried, bench/tof_segment.py)")
     amp_merge: float = Field(0.35, gt=0, description="and the median log amplitudes differ by less than this "
                                                      "(beyond the seeds: leaves touching at one depth)")
     min_fit_px: int = Field(8, ge=1, description="pieces smaller than this have no surface of their own: "
@@ -44,3 +46,13 @@ class TofParams(BaseModel):
                                                          "failed most, their depth and normal are poorest)")
     probe_max_rms_cm: float = Field(0.8, gt=0, description="no target on a leaf whose surface fits worse "
                                                             "(its normal is not to be trusted)")
+    # confirmation across triggers (beyond the seeds): a frame's errors that change from one
+    # trigger to the next (interference of another ToF on the same channel, flying pixels, sun
+    # noise) tilt the fitted normal differently in each; the leaf itself only moves by the
+    # encoder's travel. A candidate target stands only where every neighbouring trigger that
+    # sees it has a leaf surface there, at the same depth and with the same normal.
+    confirm_deg: float = Field(10.0, gt=0, le=90, description="largest normal difference to a neighbouring "
+                                                               "trigger's surface at the target")
+    confirm_dz_cm: float = Field(1.5, gt=0, description="largest depth difference to that surface at the target")
+    confirm_triggers: int = Field(2, ge=1, description="neighbouring triggers on each side checked (with 1, a "
+                                                       "rippled frame could agree with its one neighbour by chance)")

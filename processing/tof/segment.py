@@ -41,6 +41,13 @@ class TofLeaf:
     target_cm: tuple[float, float, float] | None = None
     approach: tuple[float, float, float] | None = None  # unit direction the probe moves in (= -normal)
     clearance_px: float = 0.0  # distance of the target from the leaf's border
+    # "none" (no safe spot in this frame), "candidate" (this frame alone), then after
+    # processing.tof.confirm: "ok" (the neighbouring triggers agree: the one to probe),
+    # "refused" (one disagrees), "unconfirmed" (no neighbouring trigger sees it)
+    target: str = "none"
+    confirm_deg: float = float("nan")  # largest normal difference to the neighbours' surfaces
+    confirm_dz_cm: float = float("nan")  # largest depth difference to them
+    confirm_views: int = 0  # neighbouring triggers that see the target
 
     def row(self) -> dict:
         t = self.target_cm or (np.nan,) * 3
@@ -49,9 +56,10 @@ class TofLeaf:
         return dict(leaf=self.label, pixels=self.pixels, area_cm2=self.area_cm2, rms_cm=self.rms_cm,
                     cx_cm=self.centroid_cm[0], cy_cm=self.centroid_cm[1], cz_cm=self.centroid_cm[2],
                     nx=self.normal[0], ny=self.normal[1], nz=self.normal[2], tilt_deg=self.tilt_deg,
-                    has_target=self.target_px is not None, tx_px=tp[0], ty_px=tp[1],
+                    has_target=self.target == "ok", target=self.target, tx_px=tp[0], ty_px=tp[1],
                     tx_cm=t[0], ty_cm=t[1], tz_cm=t[2], ax=a[0], ay=a[1], az=a[2],
-                    clearance_px=self.clearance_px,
+                    clearance_px=self.clearance_px, confirm_deg=self.confirm_deg,
+                    confirm_dz_cm=self.confirm_dz_cm, confirm_views=self.confirm_views,
                     q0=self.coef[0], q1=self.coef[1], q2=self.coef[2], q3=self.coef[3], q4=self.coef[4],
                     q5=self.coef[5], x0=self.bbox[0], y0=self.bbox[1], x1=self.bbox[2], y1=self.bbox[3])
 
@@ -91,7 +99,7 @@ class _Graph:
         self.m, self.amp, self.p = mom, amp_sum.astype(float), p
         k = len(mom.n)
         self.parent = np.arange(k)
-        self.coef = [S.fit(mom.AtA[i], mom.Atz[i], mom.n[i], p.ridge) for i in range(k)]
+        self.coef = S.fit_many(mom.AtA, mom.Atz, mom.n, p.ridge)  # (K, 6)
         self.nbrs: dict[int, set[int]] = {i: set() for i in range(k)}
         self.version = np.zeros(k, int)
         self.heap: list = []
@@ -102,42 +110,70 @@ class _Graph:
             i = self.parent[i]
         return i
 
-    def _cost(self, i: int, j: int):
-        """Seed 001's e_d = min(E_i/j, E_j/i), and the merged surface's own error, or None."""
+    def _merged(self, i: int, j: int):
+        """(coefficients, mean square error) of the surface fitted to i and j together."""
+        m = self.m
+        AtA, Atz, ztz, n = m.AtA[i] + m.AtA[j], m.Atz[i] + m.Atz[j], m.ztz[i] + m.ztz[j], m.n[i] + m.n[j]
+        coef = S.fit(AtA, Atz, n, self.p.ridge)
+        return coef, S.mse(coef, AtA, Atz, ztz, n)
+
+    def _push(self, i: int, j: int) -> None:
+        """One new edge after a merge, as :meth:`push_all` (scalar code is quicker for a merge's few
+        edges); between segments with surfaces of their own the merged fit waits until the edge is
+        popped (most are stale by then)."""
         m, p = self.m, self.p
         if abs(self.amp[i] / m.n[i] - self.amp[j] / m.n[j]) > p.amp_merge:
-            return None
-        e_ij = S.mse(self.coef[j], m.AtA[i], m.Atz[i], m.ztz[i], m.n[i])
-        e_ji = S.mse(self.coef[i], m.AtA[j], m.Atz[j], m.ztz[j], m.n[j])
-        AtA, Atz, ztz, n = m.AtA[i] + m.AtA[j], m.Atz[i] + m.Atz[j], m.ztz[i] + m.ztz[j], m.n[i] + m.n[j]
-        coef = S.fit(AtA, Atz, n, p.ridge)
-        e_m = S.mse(coef, AtA, Atz, ztz, n)
-        # a piece too small for its own surface (a plane or less) is judged by the merged fit alone
-        e_d = min(e_ij, e_ji) if min(m.n[i], m.n[j]) >= p.min_fit_px else e_m
-        if e_d >= p.d_merge_cm2 or e_m >= p.d_merge_cm2:
-            return None
-        return e_d, coef
+            return
+        coef = None
+        if min(m.n[i], m.n[j]) >= p.min_fit_px:
+            e_d = min(S.mse(self.coef[j], m.AtA[i], m.Atz[i], m.ztz[i], m.n[i]),
+                      S.mse(self.coef[i], m.AtA[j], m.Atz[j], m.ztz[j], m.n[j]))
+        else:
+            coef, e_d = self._merged(i, j)
+        if e_d < p.d_merge_cm2:
+            heapq.heappush(self.heap, (e_d, i, j, self.version[i], self.version[j], coef))
 
-    def push(self, i: int, j: int) -> None:
-        c = self._cost(i, j)
-        if c is not None:
-            heapq.heappush(self.heap, (c[0], i, j, self.version[i], self.version[j]))
+    def push_all(self, I: np.ndarray, J: np.ndarray) -> None:
+        """Edges (I[q], J[q]) into the heap, costed at once: seed 001's e_d = min(E_i/j, E_j/i)
+        and the merged surface's own error must stay below d_merge (and the amplitudes close)."""
+        m, p = self.m, self.p
+        if len(I) == 0:
+            return
+        n = m.n
+        keep = np.abs(self.amp[I] / n[I] - self.amp[J] / n[J]) <= p.amp_merge
+        I, J = I[keep], J[keep]
+        C = self.coef
+        e_ij = S.mse_many(C[J], m.AtA[I], m.Atz[I], m.ztz[I], n[I])
+        e_ji = S.mse_many(C[I], m.AtA[J], m.Atz[J], m.ztz[J], n[J])
+        # a piece too small for its own surface (a plane or less) is judged by the merged fit alone
+        own = np.minimum(n[I], n[J]) >= p.min_fit_px
+        keep = ~own | (np.minimum(e_ij, e_ji) < p.d_merge_cm2)  # else e_d is already too large
+        I, J, e_d, own = I[keep], J[keep], np.minimum(e_ij, e_ji)[keep], own[keep]
+        AtA, Atz, ztz, nn = m.AtA[I] + m.AtA[J], m.Atz[I] + m.Atz[J], m.ztz[I] + m.ztz[J], n[I] + n[J]
+        coef = S.fit_many(AtA, Atz, nn, p.ridge)
+        e_m = S.mse_many(coef, AtA, Atz, ztz, nn)
+        e_d = np.where(own, e_d, e_m)
+        ok = (e_d < p.d_merge_cm2) & (e_m < p.d_merge_cm2)
+        v = self.version
+        for q in np.nonzero(ok)[0]:
+            i, j = int(I[q]), int(J[q])
+            heapq.heappush(self.heap, (float(e_d[q]), i, j, v[i], v[j], coef[q]))
 
     def merge_all(self) -> None:
         m = self.m
         while self.heap:
-            _, i, j, vi, vj = heapq.heappop(self.heap)
+            _, i, j, vi, vj, coef = heapq.heappop(self.heap)  # (the sums are unchanged since: versions)
             if self.version[i] != vi or self.version[j] != vj or self.find(i) != i or self.find(j) != j:
                 continue
-            c = self._cost(i, j)  # unchanged since pushed (versions), but the fit is needed
-            if c is None:
-                continue
+            if coef is None:  # the merged surface must fit too
+                coef, e_m = self._merged(i, j)
+                if e_m >= self.p.d_merge_cm2:
+                    continue
             self.parent[j] = i
             m.AtA[i] += m.AtA[j]
             m.Atz[i] += m.Atz[j]
             m.ztz[i] += m.ztz[j]
             m.n[i] += m.n[j]
-            coef = c[1]
             self.amp[i] += self.amp[j]
             self.coef[i] = coef
             self.version[i] += 1
@@ -146,7 +182,7 @@ class _Graph:
             for k in nb:
                 self.nbrs[k].discard(j)
                 self.nbrs[k].add(i)
-                self.push(min(i, k), max(i, k))
+                self._push(min(i, k), max(i, k))
 
 
 def segment_frame(distance_m: np.ndarray, amplitude: np.ndarray, tof_model, params: TofParams | None = None,
@@ -192,11 +228,12 @@ def segment_frame(distance_m: np.ndarray, amplitude: np.ndarray, tof_model, para
     g = _Graph(mom, np.bincount(flat, la.ravel()[v], minlength=k), p)
     mean_z = mom.Atz[:, 5] / np.maximum(mom.n, 1)
     on_plant = (mean_z >= p.plant_z_min_cm) & (mean_z <= p.plant_z_max_cm)
-    for i, j in _edges(lab, P, p.d3d_cm):
-        if on_plant[i] and on_plant[j]:
-            g.nbrs[i].add(j)
-            g.nbrs[j].add(i)
-            g.push(i, j)
+    edges = [(i, j) for i, j in _edges(lab, P, p.d3d_cm) if on_plant[i] and on_plant[j]]
+    for i, j in edges:
+        g.nbrs[i].add(j)
+        g.nbrs[j].add(i)
+    I, J = (np.array(x, int) for x in zip(*edges)) if edges else (np.zeros(0, int), np.zeros(0, int))
+    g.push_all(I, J)
     g.merge_all()
     roots = np.array([g.find(i) for i in range(k)])
     merged = roots[lab]
@@ -270,11 +307,13 @@ def _leaf(mask, X, Y, Z, coef, origin, mom, r, tm, p: TofParams) -> TofLeaf:
 def _target(leaf: TofLeaf, mask, ys, xs, tm, coef, origin, p: TofParams) -> None:
     """The pixel farthest from the leaf's border (the frame edge and invalid pixels are border too:
     the zero padding and the mask see to that)."""
+    if leaf.rms_cm > p.probe_max_rms_cm or leaf.pixels < p.probe_min_leaf_px:
+        return
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     sub = np.pad(mask[y0:y1, x0:x1], 1)
     edt = ndimage.distance_transform_edt(sub)[1:-1, 1:-1]
     best = float(edt.max())
-    if best < p.probe_min_px or leaf.rms_cm > p.probe_max_rms_cm or leaf.pixels < p.probe_min_leaf_px:
+    if best < p.probe_min_px:
         return
     # among the pixels of (nearly) the best clearance, the one nearest the leaf's centre
     cand = np.argwhere(edt >= best - 0.5)
@@ -292,3 +331,4 @@ def _target(leaf: TofLeaf, mask, ys, xs, tm, coef, origin, p: TofParams) -> None
     leaf.target_cm = (float(X), float(Y), z)
     leaf.approach = tuple(float(-c) for c in n)
     leaf.clearance_px = float(edt[ty - y0, tx - x0])
+    leaf.target = "candidate"
