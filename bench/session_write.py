@@ -56,14 +56,15 @@ def trigger_bytes(frames) -> int:
     return sum(a.nbytes for a in (*colour, *dist, *amp, *head, *(depth or ())))
 
 
-def bench_writer(directory: Path, n: int, frames, codec: str, queue_size: int):
+def bench_writer(directory: Path, n: int, frames, codec: str, queue_size: int, encode_threads: int | None = None):
     from rigd.session import DepthRecord, RigFrame, RigSpec, SessionSpec, SessionWriter, TriggerRecord
 
     n_rigs = len(frames[0][0])
     depthcam = frames[0][4] is not None
     spec = SessionSpec(row_id="BENCH", compression=codec, depthcam=depthcam,
                        rigs=[RigSpec(name=f"rig{i}", height_cm=35 * i) for i in range(n_rigs)])
-    w = SessionWriter(directory, spec, flush_every=1, min_free_mb=0, queue_size=queue_size)
+    w = SessionWriter(directory, spec, flush_every=1, min_free_mb=0, queue_size=queue_size,
+                      encode_threads=encode_threads)
     w.start()
     waits = 0
     t0 = time.perf_counter()

@@ -68,10 +68,18 @@ class Codec:
 
             _blosc_setup(blosc)
             cname, clevel = ("lz4", 5) if self.name == "blosc-lz4" else ("zstd", 3)
+            # The settings are checked once here; per chunk the extension is called directly, because
+            # blosc.compress re-checks them and re-parses the library's version string on every call
+            # (~30 us with the GIL held, a dozen chunks per trigger).
+            blosc.compress(b"\0" * 64, typesize=itemsize, clevel=clevel, shuffle=blosc.BITSHUFFLE, cname=cname)
+            ext = getattr(getattr(blosc, "blosc_extension", None), "compress", None)
 
             def blosc_chunk(a: np.ndarray) -> bytes:
-                return blosc.compress(np.ascontiguousarray(a), typesize=itemsize, clevel=clevel,
-                                      shuffle=blosc.BITSHUFFLE, cname=cname)
+                a = np.ascontiguousarray(a)
+                if ext is None:
+                    return blosc.compress(a, typesize=itemsize, clevel=clevel, shuffle=blosc.BITSHUFFLE,
+                                          cname=cname)
+                return ext(a, itemsize, clevel, blosc.BITSHUFFLE, cname)
             return blosc_chunk
         return None
 

@@ -8,8 +8,8 @@ extent is grown with the low-level ``set_extent``. Requires the numpy dtype
 identical to the file's (layout.py guarantees it). A dataset with a filter
 (``storage.compression``, rigd/session/codecs.py) gets its one-row chunks
 encoded by the codec's ``encode`` (the bytes the filter pipeline would store,
-made without the GIL) or, for a codec without one, through HDF5's filter
-pipeline (a low-level write of one hyperslab).
+made without the GIL, often ahead on the writer's encoder threads) or, for a
+codec without one, through HDF5's filter pipeline (a low-level write of one hyperslab).
 """
 
 from __future__ import annotations
@@ -36,10 +36,11 @@ class ChunkRows:
     def extend(self, n: int) -> None:
         self.id.set_extent((n, *self.shape))
 
-    def frame(self, n: int, arr: np.ndarray) -> None:
-        """Write row ``n`` of a one-row-per-chunk dataset straight from ``arr`` (no copy if contiguous)."""
-        if self.encode is not None:
-            self.id.write_direct_chunk((n, *self.tail), self.encode(arr))
+    def frame(self, n: int, arr: np.ndarray, chunk: bytes | None = None) -> None:
+        """Write row ``n`` of a one-row-per-chunk dataset straight from ``arr`` (no copy if contiguous);
+        ``chunk``: ``arr`` already encoded (rigd/session/encode.py), written as it is."""
+        if chunk is not None or self.encode is not None:
+            self.id.write_direct_chunk((n, *self.tail), self.encode(arr) if chunk is None else chunk)
             return
         if self.filtered:
             fspace = self.id.get_space()

@@ -24,7 +24,7 @@ import shutil
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
@@ -34,6 +34,7 @@ import errno
 import numpy as np
 
 from rigd.session import layout as L
+from rigd.session.encode import AHEAD_TRIGGERS, ChunkEncoder, default_threads
 from rigd.session.errors import SessionError
 from rigd.session.lock import SessionLock
 from rigd.session.rows import ChunkRows
@@ -90,6 +91,7 @@ class _Item:
     frames: dict
     depth: DepthRecord | None
     submitted_ns: int
+    chunks: dict = field(default_factory=dict)  # ChunkRows -> Future of its frame's encoded chunk
 
 
 class _Stop(Exception):
@@ -135,7 +137,8 @@ class SessionWriter:
     thread before each trigger is written), ``on_commit(n)`` (called after each
     commit with the committed trigger count), ``session_id`` (explicit id),
     ``event_buffer`` (size of the pending-event buffer), ``extend_step`` (rows
-    the datasets grow by at a time).
+    the datasets grow by at a time), ``encode_threads`` (threads compressing frames
+    ahead of the writer thread, rigd/session/encode.py; 0 = the writer thread compresses).
     """
 
     def __init__(self, directory, spec: L.SessionSpec, flush_every: int = 1, fsync_every: int = 0,
@@ -144,7 +147,7 @@ class SessionWriter:
                  before_write: Callable[[TriggerRecord], None] | None = None,
                  on_commit: Callable[[int], None] | None = None,
                  session_id: str | None = None, event_buffer: int = 1024, poll_s: float = 0.05,
-                 extend_step: int = 16):
+                 extend_step: int = 16, encode_threads: int | None = None):
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
         if fsync_every < 0:
@@ -166,6 +169,9 @@ class SessionWriter:
         self._poll_s = poll_s
         self.extend_step = max(1, int(extend_step))
         self._extent = 0
+        self.encode_threads = default_threads() if encode_threads is None else max(0, int(encode_threads))
+        self._encoder: ChunkEncoder | None = None
+        self._ahead: collections.deque[_Item] = collections.deque()  # taken from the queue, compressing
 
         self.session_id: str | None = None
         self.path: Path | None = None  # current name (.partial while writing)
@@ -321,6 +327,8 @@ class SessionWriter:
             self._depth_ds = tuple(c[f"depthcam/{k}"] for k in ("rgb", "depth_mm", "levels", "status", "t_ns",
                                                                 "frame_id", "t_device_us"))
         self._small = [col for col in c.values() if col.buf is not None]
+        if self.encode_threads and any(col.encode is not None for col in c.values()):
+            self._encoder = ChunkEncoder(self.encode_threads)
         self._trig_row = np.zeros(1, dtype=L.TRIGGER_DTYPE)
         self._tele_row = np.zeros(1, dtype=L.TELEMETRY_DTYPE)
         self._status_row = np.zeros(1, dtype=self._ds_status.dtype)
@@ -379,11 +387,15 @@ class SessionWriter:
             self._plants[slot] = rec
 
     def stats(self) -> dict:
-        return dict(queue_depth=self._q.qsize(), dropped=self.dropped, written=self._n,
+        return dict(queue_depth=self._queued(), dropped=self.dropped, written=self._n,
                     committed=self._committed, last_write_ms=self._last_write_ms,
                     last_flush_ms=self._last_flush_ms, free_mb=self._free_mb,
                     events_lost=self.events_lost, rejected=self.rejected,
                     stopped_reason=self.stopped_reason)
+
+    def _queued(self) -> int:
+        """Triggers accepted but not yet written (the queue and those taken ahead to compress)."""
+        return self._q.qsize() + len(self._ahead)
 
     @property
     def running(self) -> bool:
@@ -420,10 +432,7 @@ class SessionWriter:
     def _run(self) -> None:
         try:
             while True:
-                try:
-                    item = self._q.get(timeout=self._poll_s)
-                except queue.Empty:
-                    item = None
+                item = self._take()
                 if item is not None:
                     self._write_marks(before_seq=item.seq)
                     self._write_trigger(item)
@@ -450,6 +459,43 @@ class SessionWriter:
         finally:
             self._finish()
 
+    def _take(self) -> _Item | None:
+        """The next trigger to write (None after ``poll_s`` without one), and the encoding of the
+        ones queued behind it started, so they compress while this one is written."""
+        if self._ahead:
+            item = self._ahead.popleft()
+        else:
+            try:
+                item = self._q.get(timeout=self._poll_s)
+            except queue.Empty:
+                return None
+            self._encode_ahead(item)
+        while self._encoder is not None and len(self._ahead) < AHEAD_TRIGGERS:
+            try:
+                nxt = self._q.get_nowait()
+            except queue.Empty:
+                break
+            self._encode_ahead(nxt)
+            self._ahead.append(nxt)
+        return item
+
+    def _encode_ahead(self, item: _Item) -> None:
+        if self._encoder is None:
+            return
+        for name, fr in item.frames.items():
+            _, colour, dist, amp, *_ = self._rig_ds[name]
+            for col, arr in ((colour, fr.colour), (dist, fr.tof_distance), (amp, fr.tof_amplitude)):
+                self._encode_one(item, col, arr)
+        if self.spec.depthcam and item.depth is not None:
+            rgb, dmm, lev = self._depth_ds[:3]
+            for col, arr in ((rgb, item.depth.rgb), (dmm, item.depth.depth_mm), (lev, item.depth.levels)):
+                self._encode_one(item, col, arr)
+
+    def _encode_one(self, item: _Item, col, arr) -> None:
+        fut = self._encoder.submit(col, arr)
+        if fut is not None:
+            item.chunks[col] = fut
+
     def _disk_full(self) -> None:
         """The disk filled between checks: give back the reserve, keep what /status vouched for.
 
@@ -468,7 +514,11 @@ class SessionWriter:
 
     def _discard_queue(self) -> int:
         """Empty the queue of triggers that will not be written; returns how many."""
-        n = 0
+        n = len(self._ahead)
+        for item in self._ahead:
+            for fut in item.chunks.values():
+                fut.cancel()
+        self._ahead.clear()
         while True:
             try:
                 self._q.get_nowait()
@@ -538,11 +588,11 @@ class SessionWriter:
                 self._event("error", f"{name}", f"trigger {trig.index}: unknown status {fr.status!r}")
                 code = L.STATUS_CODES["corrupt"]
             bad = False
-            bad |= not self._put(colour, n, fr.colour, spec.colour_shape, np.uint8, name, "colour", trig)
-            bad |= not self._put(dist, n, fr.tof_distance, spec.tof_shape, np.float32, name, "tof_distance", trig)
-            bad |= not self._put(amp, n, fr.tof_amplitude, spec.tof_shape, np.float32, name, "tof_amplitude", trig)
+            bad |= not self._put(colour, n, fr.colour, spec.colour_shape, np.uint8, name, "colour", item)
+            bad |= not self._put(dist, n, fr.tof_distance, spec.tof_shape, np.float32, name, "tof_distance", item)
+            bad |= not self._put(amp, n, fr.tof_amplitude, spec.tof_shape, np.float32, name, "tof_amplitude", item)
             bad |= not self._put(head, n, fr.tof_header, (spec.tof_header_len,), np.float32, name,
-                                 "tof_header", trig)
+                                 "tof_header", item)
             status.put(n, L.STATUS_CODES["corrupt"] if bad else code)
             t_ns.put(n, int(fr.t_ns))
             flash.put(n, 1 if fr.flash_fired else 0)
@@ -553,11 +603,11 @@ class SessionWriter:
                 dstat.put(n, miss)
             else:
                 code = L.STATUS_CODES.get(d.status, L.STATUS_CODES["corrupt"])
-                bad = not self._put(rgb, n, d.rgb, tuple(self.spec.depth_rgb_shape), np.uint8, "depthcam", "rgb", trig)
+                bad = not self._put(rgb, n, d.rgb, tuple(self.spec.depth_rgb_shape), np.uint8, "depthcam", "rgb", item)
                 bad |= not self._put(dmm, n, d.depth_mm, tuple(self.spec.depth_shape), np.float32, "depthcam",
-                                     "depth_mm", trig)
+                                     "depth_mm", item)
                 bad |= not self._put(lev, n, d.levels, tuple(self.spec.depth_shape), np.uint8, "depthcam",
-                                     "levels", trig)
+                                     "levels", item)
                 dstat.put(n, L.STATUS_CODES["corrupt"] if bad else code)
                 dt.put(n, int(d.t_ns))
                 fid.put(n, int(d.frame_id))
@@ -577,7 +627,7 @@ class SessionWriter:
         t["queue_wait_ms"] = (t_pick - item.submitted_ns) / 1e6
         t["write_ms"] = self._last_write_ms
         t["prev_flush_ms"] = self._last_flush_ms
-        t["queue_depth"] = self._q.qsize()
+        t["queue_depth"] = self._queued()
         t["dropped_total"] = self.dropped
         t["events_lost_total"] = self.events_lost
         t["free_mb"] = self._free_mb
@@ -588,17 +638,18 @@ class SessionWriter:
         self._since_flush += 1
         self._since_fsync += 1
 
-    def _put(self, col, n, arr, shape, dtype, rig, what, trig) -> bool:
+    def _put(self, col, n, arr, shape, dtype, rig, what, item: _Item) -> bool:
         """Write one frame; False (and an event) when it has the wrong shape or type."""
         if arr is None:
             return True
         a = np.asarray(arr)
         if a.shape != tuple(shape) or a.dtype != dtype:
-            self._event("error", rig, f"trigger {trig.index}: {what} has shape {a.shape} {a.dtype}, "
+            self._event("error", rig, f"trigger {item.trigger.index}: {what} has shape {a.shape} {a.dtype}, "
                         f"expected {tuple(shape)} {np.dtype(dtype)}; stored as corrupt")
             return False
         if col.buf is None:
-            col.frame(n, a)  # one chunk per frame: the bytes go straight to the file
+            fut = item.chunks.pop(col, None)  # compressed ahead (encode.py), else encoded here
+            col.frame(n, a, None if fut is None else fut.result())  # one chunk per frame, straight to the file
         else:
             col.put(n, a)
         return True
@@ -636,6 +687,8 @@ class SessionWriter:
         return bool(events or plants)
 
     def _write_status(self, state: str, n_triggers: int) -> None:
+        from h5py import h5s
+
         s = self._status_row
         s["n_triggers"] = n_triggers
         s["n_events"] = self._n_events
@@ -645,7 +698,8 @@ class SessionWriter:
         s["state"] = L.STATE_CODES[state]
         s["stopped_reason"] = L.fixed_bytes(self.stopped_reason or "", L.REASON_LEN)
         s["updated_utc_ns"] = time.time_ns()
-        self._ds_status[0] = s[0]
+        # The whole one-row dataset at once, low level: h5py's ds[0] = row builds a selection in Python.
+        self._ds_status.id.write(h5s.ALL, h5s.ALL, s)
 
     def _commit(self, state: str = "writing", fsync: bool = False) -> None:
         """Rows to disk first, then the count that vouches for them (see module docstring)."""
@@ -702,6 +756,8 @@ class SessionWriter:
                     pass
                 self._file = None
             self._release_reserve()
+            if self._encoder is not None:
+                self._encoder.close()
             if self._flock is not None:
                 self._flock.release()
             self._done.set()
