@@ -90,3 +90,63 @@ def test_plain_h5py_and_h5dump_read_a_plugin_codec(tmp_path):
     assert out.returncode == 0, out.stderr
     data = out.stdout.split("DATA {", 1)[1].split("}", 1)[0]
     assert [int(v) for v in re.findall(r"\d+", data)] == c[0, :4].ravel().tolist(), out.stdout
+
+
+def test_blosc_chunks_are_what_blosc_compress_makes():
+    import blosc
+
+    from rigd.session.codecs import codec
+
+    c, d, *_ = _frames(3)
+    for name, cname, clevel in (("blosc-lz4", "lz4", 5), ("blosc-zstd", "zstd", 3)):
+        for a in (c, d):
+            enc = codec(name).encoder(a.dtype.itemsize)
+            assert enc(a) == blosc.compress(a, typesize=a.dtype.itemsize, clevel=clevel,
+                                            shuffle=blosc.BITSHUFFLE, cname=cname)
+
+
+@pytest.mark.parametrize("threads", [0, 2])
+def test_frames_compressed_ahead_land_in_their_own_rows(tmp_path, threads):
+    """Triggers queued behind a busy writer compress ahead of their turn (encode.py): each still
+    lands in its row, a malformed frame is still stored as corrupt, a missing one as missing."""
+    import threading
+
+    gate, entered = threading.Event(), threading.Event()
+
+    def before_write(t):
+        if t.index == 0:
+            entered.set()
+            assert gate.wait(30), "test never opened the gate"
+
+    spec = SessionSpec(row_id="Z2", compression="blosc-lz4", rigs=[RigSpec(name="rig0"), RigSpec(name="rig1")])
+    w = SessionWriter(tmp_path, spec, min_free_mb=0, before_write=before_write, encode_threads=threads)
+    w.start()
+    n = 8
+
+    def frames(i):
+        c, d, a, h = _frames(i)
+        other = RigFrame(colour=c[:, ::-1], tof_distance=d + 1, tof_amplitude=a, tof_header=h, t_ns=i)
+        if i == 4:
+            other = RigFrame(colour=c[:100], tof_distance=d, tof_amplitude=a, tof_header=h, t_ns=i)  # wrong shape
+        return {"rig0": RigFrame(colour=c, tof_distance=d, tof_amplitude=a, tof_header=h, t_ns=i),
+                **({} if i == 5 else {"rig1": other})}
+
+    assert w.submit(TriggerRecord(0, 0, 0), frames(0)) and entered.wait(10)
+    for i in range(1, n):  # all queued while trigger 0 is held
+        assert w.submit(TriggerRecord(i, i, i), frames(i))
+    assert w.stats()["queue_depth"] == n - 1
+    gate.set()
+    path = w.close()
+    with open_session(path) as r:
+        assert r.n_triggers == n and list(r.triggers["index"]) == list(range(n))
+        assert r.rig("rig1").status_names[4:6] == ["corrupt", "missing"]
+        assert r.rig("rig0").status_names == ["ok"] * n
+        for i in range(n):
+            c, d, a, _ = _frames(i)
+            np.testing.assert_array_equal(r.rig("rig0").colour(i), c)
+            np.testing.assert_array_equal(r.rig("rig0").tof_amplitude(i), a)
+            if i not in (4, 5):
+                np.testing.assert_array_equal(r.rig("rig1").colour(i), c[:, ::-1])
+                np.testing.assert_array_equal(r.rig("rig1").tof_distance(i), d + 1)
+        assert not r.rig("rig1").colour(4).any() and not r.rig("rig1").colour(5).any()
+        assert any("trigger 4: colour has shape (100, 1280, 3)" in e["message"] for e in r.event_list())

@@ -129,3 +129,36 @@ def test_daemon_scan_on_a_filling_disk_ends_cleanly_status_count_is_file_count(s
         assert r.n_triggers == last["triggers"] >= 1
         assert r.info.stopped_reason in ("disk-low", "disk-full")
     _only_closed_session_left(small_fs)
+
+
+def test_disk_low_counts_triggers_taken_ahead_to_compress(small_fs):
+    """With a codec the writer takes the next triggers from its queue early to compress them
+    (rigd/session/encode.py); when the disk runs low those are lost like the queued ones, and
+    counted: every accepted trigger is either in the closed file or in the dropped count."""
+    import threading
+
+    gate, entered = threading.Event(), threading.Event()
+
+    def hold_first(trig):
+        if trig.index == 0:
+            entered.set()
+            assert gate.wait(30), "test never opened the gate"
+
+    spec = SessionSpec(row_id="FULL", compression="blosc-lz4", rigs=[RigSpec(name=f"rig{k}") for k in range(4)])
+    w = SessionWriter(small_fs, spec, min_free_mb=1, disk_check_every=1000, before_write=hold_first,
+                      encode_threads=2)
+    w.start()
+    n = 10  # random pixels, ~7.4 MB a trigger even compressed: far more than 30 MB
+    assert w.submit(TriggerRecord(0, 0, 0), _frames(0, 4)) and entered.wait(10)
+    for i in range(1, n):
+        assert w.submit(TriggerRecord(i, i, i), _frames(i, 4))
+    gate.set()
+    path = w.close()
+    assert w.stopped_reason == "disk-low" and w.error is None
+    assert check(path).ok
+    with open_session(path) as r:
+        assert 1 <= r.n_triggers < n
+        assert r.n_triggers + w.dropped == n, (r.n_triggers, w.dropped)
+        assert r.status["dropped"] == w.dropped
+        assert (r.file["rigs/rig3/colour"][r.n_triggers - 1] == _frames(r.n_triggers - 1, 4)["rig3"].colour).all()
+    _only_closed_session_left(small_fs)
