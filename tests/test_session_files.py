@@ -199,3 +199,19 @@ def test_check_finds_corrupt_chunk_index(tmp_path, cli):
     assert "Traceback" not in res.stderr
     pv = cli("session", "preview", str(p), "-o", str(tmp_path / "x.png"), timeout=60)
     _one_line_error(pv, 2, "damaged")
+
+
+def test_writeback_is_started_on_a_real_file_and_refused_on_a_closed_descriptor(tmp_path):
+    import os
+
+    from rigd.session.writeback import start_writeback
+
+    p = tmp_path / "f.bin"
+    fd = os.open(p, os.O_WRONLY | os.O_CREAT)
+    try:
+        os.write(fd, b"\x01" * 65536)
+        assert start_writeback(fd) == sys.platform.startswith("linux")
+    finally:
+        os.close(fd)
+    assert start_writeback(fd) is False  # EBADF: reported, not raised
+    assert p.read_bytes() == b"\x01" * 65536

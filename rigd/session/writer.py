@@ -35,6 +35,7 @@ import numpy as np
 
 from rigd.session import layout as L
 from rigd.session.encode import AHEAD_TRIGGERS, ChunkEncoder, default_threads
+from rigd.session.writeback import start_writeback
 from rigd.session.errors import SessionError
 from rigd.session.lock import SessionLock
 from rigd.session.rows import ChunkRows
@@ -147,7 +148,7 @@ class SessionWriter:
                  before_write: Callable[[TriggerRecord], None] | None = None,
                  on_commit: Callable[[int], None] | None = None,
                  session_id: str | None = None, event_buffer: int = 1024, poll_s: float = 0.05,
-                 extend_step: int = 16, encode_threads: int | None = None):
+                 extend_step: int = 16, encode_threads: int | None = None, writeback: bool = True):
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
         if fsync_every < 0:
@@ -171,6 +172,7 @@ class SessionWriter:
         self._extent = 0
         self.encode_threads = default_threads() if encode_threads is None else max(0, int(encode_threads))
         self._encoder: ChunkEncoder | None = None
+        self.writeback = bool(writeback)
         self._ahead: collections.deque[_Item] = collections.deque()  # taken from the queue, compressing
 
         self.session_id: str | None = None
@@ -711,6 +713,8 @@ class SessionWriter:
         if fsync or (self.fsync_every and self._since_fsync >= self.fsync_every):
             os.fsync(f.id.get_vfd_handle())
             self._since_fsync = 0
+        elif self.writeback:
+            start_writeback(f.id.get_vfd_handle())
         self._since_flush = 0
         self._last_flush_ms = (time.monotonic_ns() - t0) / 1e6
         with self._commit_cv:
