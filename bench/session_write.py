@@ -11,8 +11,10 @@ against raw compares what gets stored per second, whatever the codec does to the
     python bench/session_write.py [--triggers 200] [--dir .] [--repeat 3] [--codecs none,blosc-lz4]
 
 Per codec: MB per trigger on disk, compression ratio (frames' bytes / file bytes), writer MB/s,
-raw MB/s, ratio (best writer / best raw; target >= 0.8). Last line, for the default codec
-(``rigd.session.codecs.DEFAULT``): ``ratio=<x> mb_per_trigger=<y>`` (target <= 5 MB for 4 rigs).
+raw MB/s, ratio (best writer / best raw; target >= 0.8), the load average after them (on a
+shared machine load slows the compressing writer, which needs CPU, more than the raw write,
+which mostly waits for the disk). Last line, for the default codec (``rigd.session.codecs.DEFAULT``):
+``ratio=<x> mb_per_trigger=<y>`` (target <= 5 MB for 4 rigs).
 """
 
 from __future__ import annotations
@@ -110,6 +112,7 @@ def bench_raw(directory: Path, n: int, frames) -> tuple[float, int]:
 
 def main(argv=None) -> int:
     from rigd.session.codecs import CODECS, DEFAULT, NAMES
+    from rigd.session.encode import default_threads
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--triggers", type=int, default=200)
@@ -120,6 +123,8 @@ def main(argv=None) -> int:
     ap.add_argument("--queue-size", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved writer/raw runs per codec; best of each")
     ap.add_argument("--codecs", default=",".join(NAMES), help=f"comma-separated, of {', '.join(NAMES)}")
+    ap.add_argument("--encode-threads", type=int, default=None,
+                    help="the writer's encoder threads (default: its own, rigd.session.encode.default_threads)")
     a = ap.parse_args(argv)
     codecs = [c.strip() for c in a.codecs.split(",") if c.strip()]
     codecs += [DEFAULT] if DEFAULT not in codecs else []  # the last line is the default's
@@ -143,24 +148,26 @@ def main(argv=None) -> int:
               f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", file=sys.stderr)
         print("write rates are useful bytes/s: the frames' uncompressed bytes over the time taken; the raw "
               "baseline writes those same uncompressed bytes with os.write + fsync", file=sys.stderr)
+        print(f"writer: {a.encode_threads if a.encode_threads is not None else default_threads()} encoder "
+              f"threads (rigd/session/encode.py)", file=sys.stderr)
         # Warm-up (not counted): the first big write after other work pays for page-cache reclaim.
         dt0, _ = bench_raw(work, a.triggers, frames)
         print(f"warm-up raw write: {payload / dt0 / 1e6:.0f} MB/s (not counted)", file=sys.stderr)
         print(f"{'codec':<11} {'MB/trigger':>10} {'comp.ratio':>10} {'writer MB/s':>11} {'raw MB/s':>9} "
-              f"{'ratio':>6}  queue-full waits")
+              f"{'ratio':>6} {'load':>5}  queue-full waits")
         results = {}
         for name in codecs:
             best_w = best_r = 0.0
             size = waits = 0
             for _ in range(a.repeat):  # interleaved runs, best of each: the machine is shared and noisy
-                dt_w, size, waits = bench_writer(work, a.triggers, frames, name, a.queue_size)
+                dt_w, size, waits = bench_writer(work, a.triggers, frames, name, a.queue_size, a.encode_threads)
                 best_w = max(best_w, payload / dt_w / 1e6)
                 dt_r, total = bench_raw(work, a.triggers, frames)
                 best_r = max(best_r, total / dt_r / 1e6)
             mb = size / a.triggers / 1e6
             results[name] = (best_w / best_r, mb)
             print(f"{name:<11} {mb:>10.2f} {payload / size:>10.2f} {best_w:>11.0f} {best_r:>9.0f} "
-                  f"{best_w / best_r:>6.2f}  {waits}", flush=True)
+                  f"{best_w / best_r:>6.2f} {os.getloadavg()[0]:>5.1f}  {waits}", flush=True)
         print(f"default storage.compression = {DEFAULT}", file=sys.stderr)
         ratio, mb = results[DEFAULT]
         print(f"ratio={ratio:.2f} mb_per_trigger={mb:.2f}")
