@@ -9,6 +9,7 @@ The write rate is useful bytes per second (the frames' uncompressed bytes / time
 against raw compares what gets stored per second, whatever the codec does to the file size.
 
     python bench/session_write.py [--triggers 200] [--dir .] [--repeat 3] [--codecs none,blosc-lz4]
+                                  [--seed 1] [--preset clean|greenhouse] [--depthcam]
 
 Per codec: MB per trigger on disk, compression ratio (frames' bytes / file bytes), writer MB/s,
 raw MB/s, ratio (best writer / best raw; target >= 0.8), the load average after them (on a
@@ -33,11 +34,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def make_frames(n_rigs: int, n_distinct: int, depthcam: bool):
+def make_frames(n_rigs: int, n_distinct: int, depthcam: bool, seed: int = 1, preset: str = "clean"):
     """Per distinct trigger: (colours, distances, amplitudes, headers, depth or None)."""
     from rigd.demo.bank import FrameBank
 
-    bank = FrameBank(1, n_distinct, depthcam=depthcam)
+    bank = FrameBank(seed, n_distinct, depthcam=depthcam, preset=preset)
     head = np.zeros(94, np.float32)
     head[:8] = (1, 0, 0, 0, 500, 2000, 0, 0)
     out = []
@@ -113,12 +114,15 @@ def bench_raw(directory: Path, n: int, frames) -> tuple[float, int]:
 def main(argv=None) -> int:
     from rigd.session.codecs import CODECS, DEFAULT, NAMES
     from rigd.session.encode import default_threads
+    from rigd.sim.presets import PRESETS
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--triggers", type=int, default=200)
     ap.add_argument("--rigs", type=int, default=4)
     ap.add_argument("--distinct", type=int, default=4, help="simulated triggers rendered (then cycled)")
     ap.add_argument("--depthcam", action="store_true", help="add the RGB-D depth camera's frames")
+    ap.add_argument("--seed", type=int, default=1, help="the simulated scene's seed")
+    ap.add_argument("--preset", default="clean", choices=PRESETS, help="simulator preset")
     ap.add_argument("--dir", type=Path, default=Path.cwd(), help="where to write (default: current dir)")
     ap.add_argument("--queue-size", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=3, help="interleaved writer/raw runs per codec; best of each")
@@ -135,7 +139,7 @@ def main(argv=None) -> int:
     work = Path(tempfile.mkdtemp(prefix="rigd-bench-", dir=a.dir))
     try:
         print(f"rendering {a.distinct} simulated triggers …", file=sys.stderr)
-        frames = make_frames(a.rigs, a.distinct, a.depthcam)
+        frames = make_frames(a.rigs, a.distinct, a.depthcam, a.seed, a.preset)
         per = trigger_bytes(frames)
         payload = per * a.triggers
         need = payload * 1.1 / 1e6
@@ -143,7 +147,8 @@ def main(argv=None) -> int:
         if free < need:
             print(f"bench: need ~{need:.0f} MB free in {work}, have {free:.0f}", file=sys.stderr)
             return 2
-        print(f"{a.triggers} triggers x {a.rigs} rigs{' + depth camera' if a.depthcam else ''}, "
+        print(f"{a.triggers} triggers x {a.rigs} rigs{' + depth camera' if a.depthcam else ''} "
+              f"(scene seed {a.seed}, preset {a.preset}), "
               f"{per / 1e6:.2f} MB of frames per trigger, payload {payload / 1e6:.0f} MB, dir {a.dir}; "
               f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores", file=sys.stderr)
         print("write rates are useful bytes/s: the frames' uncompressed bytes over the time taken; the raw "
