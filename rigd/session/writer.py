@@ -7,9 +7,11 @@ and ``submit`` returns False (the trigger still gets a row, status
 also never block; the writer thread drains them.
 
 Commit protocol per flush: data rows -> ``flush()`` -> ``/status.n_triggers``
--> ``flush()`` (-> ``os.fsync`` every ``fsync_every`` triggers). So every row
-below the committed count was on disk before the count said so, and a reader
-or recovery after SIGKILL trusts exactly those rows. Datasets grow in steps of
+-> ``flush()`` (-> ``os.fsync`` every ``fsync_every`` triggers, else a write-out
+started without waiting, writeback.py). So every row below the committed count
+was on disk before the count said so, and a reader or recovery after SIGKILL
+trusts exactly those rows. With a codec, encoder threads compress the frames of
+the next queued triggers meanwhile (encode.py); the writes stay in trigger order. Datasets grow in steps of
 ``extend_step`` rows (fewer metadata writes per flush); rows past the
 committed count read as fill values and are cut off at close / recovery.
 """
@@ -139,7 +141,8 @@ class SessionWriter:
     commit with the committed trigger count), ``session_id`` (explicit id),
     ``event_buffer`` (size of the pending-event buffer), ``extend_step`` (rows
     the datasets grow by at a time), ``encode_threads`` (threads compressing frames
-    ahead of the writer thread, rigd/session/encode.py; 0 = the writer thread compresses).
+    ahead of the writer thread, rigd/session/encode.py; 0 = the writer thread compresses),
+    ``writeback`` (start the kernel's write-out after each commit, rigd/session/writeback.py).
     """
 
     def __init__(self, directory, spec: L.SessionSpec, flush_every: int = 1, fsync_every: int = 0,
