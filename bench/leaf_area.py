@@ -27,6 +27,7 @@ import argparse
 import sys
 import time
 from collections import Counter
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -35,7 +36,10 @@ from processing.errors import ProcessingError
 from processing.fuse import row_results
 from processing.params import Params
 from processing.report import area_stats
+from processing.depth.pipeline import depth_image
+from processing.measure.leaves import measure_leaves
 from processing.runner import process_image
+from processing.segment.leaves import segment
 from rigd.sim.params import TrolleyParams
 from rigd.sim.presets import PRESETS, PROCESSING_DEFAULT, make_scene
 from rigd.sim.render import render_trigger
@@ -52,8 +56,45 @@ def fmt(name, m, t) -> str:
     return f"{name:<28} n={len(m):4d}  r={r:.3f}  RMSE={rmse:6.2f} cm² ({pct:.1f} % of mean {np.mean(t):.1f})"
 
 
+def truth_leaves(leaf_id: np.ndarray, z: np.ndarray, min_px: int) -> tuple[np.ndarray, list]:
+    """The simulator's visible leaf masks as detections (label = truth leaf id), smallest dropped
+    as the detector drops them (``min_px``)."""
+    out = []
+    ids, n = np.unique(leaf_id[leaf_id > 0], return_counts=True)
+    for lid, c in zip(ids, n):
+        if c < min_px:
+            continue
+        m = leaf_id == lid
+        ys, xs = np.nonzero(m)
+        out.append(SimpleNamespace(label=int(lid), mask=m, pixels=int(c), median_disparity=float("nan"),
+                                   bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
+    labels = np.where(np.isin(leaf_id, [lf.label for lf in out]), leaf_id, 0).astype(np.int32)
+    return labels, out
+
+
+def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str):
+    """(labels, rows, detection + surface + area seconds, depth seconds) of one image."""
+    if masks == "detected" and disparity == "stereo":
+        dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, baseline_cm, params)
+        return labels, rows, as_, dep.seconds
+    t0 = time.perf_counter()
+    if disparity == "truth":
+        z = truth.colour_depth.astype(np.float32)
+    else:
+        z = depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, baseline_cm, params).z_cm
+    ds = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    if masks == "truth":
+        labels, leaves = truth_leaves(truth.colour_leaf_id, z, params.min_px)
+    else:
+        disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
+        labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)
+    rows = measure_leaves(z, labels, leaves, cm, params)
+    return labels, rows, time.perf_counter() - t1, ds
+
+
 def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | None, rigs: list[int],
-        params: Params, log=print) -> dict:
+        params: Params, log=print, masks: str = "detected", disparity: str = "stereo") -> dict:
     tp = TrolleyParams(sunlight=sunlight)
     scene = make_scene(seed, preset, tp, n_plants=plants)
     if triggers:
@@ -81,17 +122,15 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
             cp = tp.rigs[ri].camera
             cm, tm = ColourModel(cp.f), cp.tof_model()
             f0, f1 = frames[i].rigs[name], frames[i + 1].rigs[name]
+            truth = frames[i].truth.rigs[name]
             try:
-                dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
-                                                       tp.baseline_cm, params)
+                labels, rows, as_, ds = _view(f0, f1, truth, cm, tm, tp.baseline_cm, params, masks, disparity)
             except ProcessingError as exc:  # the depth stage refused the image: counted, not hidden
                 failed.append(f"{name} trigger {i}: {exc}")
-                rows, labels = [], None
-                dep = None
-            if dep is not None:
-                t_depth.append(dep.seconds)
+                rows, labels, as_ = [], None, None
+            if as_ is not None:
+                t_depth.append(ds)
                 t_area.append(as_)
-            truth = frames[i].truth.rigs[name]
             tid = truth.colour_leaf_id
             for row in rows:
                 lm = labels == row["leaf"]
@@ -171,7 +210,7 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     r, rmse, pct = rstats(fm, ft)
     s_img = float(np.median(t_area)) if t_area else float("nan")
     log(f"{n_img} images ({preset} preset, seed {seed}, {plants} plants, sunlight {sunlight}, triggers {lo}..{hi - 1}, "
-        f"rigs {rigs}); surface {params.surface}, stereo {params.method}")
+        f"rigs {rigs}); surface {params.surface}, stereo {params.method}; masks {masks}, disparity {disparity}")
     log(f"depth: median {np.median(t_depth):.2f} s/image; detection + surface + area: median {s_img:.2f} s/image "
         f"(paper 1 s + 44 s); row step (fuse + plants) {fuse_s:.2f} s")
     for f in failed:
@@ -206,9 +245,15 @@ def main() -> None:
     ap.add_argument("--rigs", default="0,1,2,3")
     ap.add_argument("--surface", default=None, help="loess (default), local-linear, raw")
     ap.add_argument("--method", default=None, help="stereo optimiser (default: the params default)")
+    ap.add_argument("--masks", choices=("detected", "truth"), default="detected",
+                    help="truth: the simulator's visible leaf masks instead of detection (isolates surface, "
+                         "area, fusion and plant errors)")
+    ap.add_argument("--disparity", choices=("stereo", "truth"), default="stereo",
+                    help="truth: the simulator's exact depth instead of stereo (isolates depth errors)")
     a = ap.parse_args()
     p = Params(**{k: v for k, v in (("surface", a.surface), ("method", a.method)) if v})
-    res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p)
+    res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p,
+              masks=a.masks, disparity=a.disparity)
     print(f"detected={res['detected']:.3f} r={res['r']:.3f} rmse_pct={res['rmse_pct']:.1f} "
           f"plant_err_pct={res['plant_err_pct']:.1f} s_per_image={res['s_per_image']:.2f}")
 

@@ -16,7 +16,8 @@ Layout (format ``rigd-process-results`` version 2)::
     /leaves      (version 3 adds) area_raw_cm2 (no smoothing), span (LOESS beta of eq. 20,
                  NaN for other surfaces), cx_cm cy_cm cz_cm (centroid, camera-local), facing
                  (|n_z| of the leaf plane), whole (not cut by the frame), x_cm (along the row,
-                 trolley frame), physical (row of /physical_leaves)
+                 trolley frame), physical (row of /physical_leaves), occluded (share of the
+                 outline bordering a nearer leaf: a partly hidden view)
     /physical_leaves (K,) leaf_id, rig, plant_id (S64, "" = no plant row), area_cm2 (fused),
                  area_raw_cm2, n_views, n_used (views the fused area is the median of), spread
                  (relative std over those), whole, x_cm y_cm z_cm, first_trigger last_trigger,
@@ -55,7 +56,7 @@ LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("ar
                        ("x0", "<i4"), ("y0", "<i4"), ("x1", "<i4"), ("y1", "<i4"),
                        ("baseline_cm", "<f4"), ("area_raw_cm2", "<f4"), ("span", "<f4"),
                        ("cx_cm", "<f4"), ("cy_cm", "<f4"), ("cz_cm", "<f4"), ("facing", "<f4"),
-                       ("whole", "?"), ("x_cm", "<f4"), ("physical", "<i4")])
+                       ("whole", "?"), ("x_cm", "<f4"), ("physical", "<i4"), ("occluded", "<f4")])
 PHYSICAL_DTYPE = np.dtype([("leaf_id", "<i4"), ("rig", "S16"), ("plant_id", "S64"), ("area_cm2", "<f4"),
                            ("area_raw_cm2", "<f4"), ("n_views", "<i4"), ("n_used", "<i4"), ("spread", "<f4"),
                            ("whole", "?"), ("x_cm", "<f4"), ("y_cm", "<f4"), ("z_cm", "<f4"),

@@ -78,8 +78,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     Pure per-image work (detection + surface + area): the rows carry everything the
     cross-view step (:mod:`processing.fuse`) needs, in camera-local cm."""
     from processing.depth.pipeline import depth_image
-    from processing.measure.area import leaf_surface
-    from processing.measure.pose import leaf_pose
+    from processing.measure.leaves import measure_leaves
     from processing.segment.leaves import segment
 
     p = params or Params()
@@ -87,17 +86,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     t1 = time.perf_counter()
     disp, z = dep.disparity, dep.z_cm
     labels, leaves = segment(ref, disp, params=p, d_far=abs(baseline_cm) * cm.f / p.plant_z_max_cm)
-    rows = []
-    for lf in leaves:
-        x0, y0, x1, y1 = lf.bbox
-        srf = leaf_surface(z, lf.mask, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
-                           b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True)
-        if not srf["area_cm2"] > 0:
-            continue  # a green region with no depth at all (every pixel failed the check): not measurable
-        rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
-                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(z[lf.mask])),
-                         median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
-                         **leaf_pose(z, lf.mask, cm)))
+    rows = measure_leaves(z, labels, leaves, cm, p)
     return dep, labels, rows, time.perf_counter() - t1
 
 

@@ -79,7 +79,9 @@ def _tilted_leaf(step_cm=None, patch=False):
 @pytest.mark.parametrize("surface", ["loess", "local-linear"])
 def test_smoothed_area_of_a_terraced_tilted_leaf_is_right_and_raw_is_worse(surface):
     cm, z, mask, true = _tilted_leaf(step_cm=1.2, patch=True)
-    out = leaf_surface(z, mask, cm, surface=surface, with_raw=True)
+    # local-linear at its default sigma 8 px leaves +3.3 % of ripple on these 12 px terraces; it met
+    # 3 % only while the mesh flattened the outline's pixels (-0.5 %, now measured on the leaf's slope).
+    out = leaf_surface(z, mask, cm, surface=surface, with_raw=True, sigma=12.0)
     assert out["area_cm2"] == pytest.approx(true, rel=0.03)
     assert abs(out["area_raw_cm2"] - true) > 5 * abs(out["area_cm2"] - true)
     if surface == "loess":

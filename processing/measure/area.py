@@ -98,7 +98,7 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
 def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: str = "loess",
                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, b: float = 0.2, t_h: float = 0.1,
                  span_min: float = 0.05, with_raw: bool = False, robust: bool = True,
-                 robust_cm: float = 1.5) -> dict:
+                 robust_cm: float = 4.0) -> dict:
     """``{"area_cm2", "span", "area_raw_cm2" (with_raw)}`` of the leaf ``mask``.
 
     surface: ``loess`` (eq. 20 span rule, :mod:`processing.measure.loess`), ``local-linear``
@@ -118,13 +118,18 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
     y1, x1 = min(y1 + pad, z.shape[0]), min(x1 + pad, z.shape[1])
     m = mask[y0:y1, x0:x1]
     zs = z[y0:y1, x0:x1]
-    if with_raw:
-        out["area_raw_cm2"] = _mesh_area(np.where(m, zs, np.nan), m, cm, x0, y0)
-    if surface == "raw":
-        out["area_cm2"] = out.get("area_raw_cm2") or _mesh_area(np.where(m, zs, np.nan), m, cm, x0, y0)
-        return out
+    if with_raw or surface == "raw":
+        # Raw: the depths as they are (terraces, noise); pixels without one take the nearest
+        # leaf depth, as the smoothed surface does, so raw and smoothed differ by smoothing only.
+        raw = _mesh_area(np.where(m, nearest_fill(np.where(m, zs, np.nan)), np.nan), m, cm, x0, y0)
+        out["area_raw_cm2"] = raw
+        if surface == "raw":
+            out["area_cm2"] = raw
+            return out
     # Stereo mismatches are spikes: fit only to depths near their 5x5 median.
-    med = cv2.medianBlur(np.where(m & np.isfinite(zs), zs, 0).astype(np.float32), 5)
+    # (Outside the leaf and in its holes the nearest leaf depth: a 0 there pulled the median of
+    # the outline's pixels to 0 and dropped them, most of a thin or edge-on leaf.)
+    med = cv2.medianBlur(nearest_fill(np.where(m, zs, np.nan).astype(np.float32)), 5)
     with np.errstate(invalid="ignore"):
         fit = np.abs(zs - med) <= outlier_cm
     known = m & np.isfinite(zs)
@@ -140,14 +145,18 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
 
         use = m & np.isfinite(zs) & fit
         fy, fx = np.nonzero(use)
+        my, mx = np.nonzero(m)
         try:
-            vals, span = loess_eq20(fx, fy, zs[use], b=b, t_h=t_h, span_min=span_min)
+            # The surface at every leaf pixel: those left out of the fit (no depth, spikes,
+            # patches on the wrong surface) lie on it too instead of a flat nearest-value patch.
+            vals, span = loess_eq20(fx, fy, zs[use], b=b, t_h=t_h, span_min=span_min,
+                                    at=(mx.astype(float), my.astype(float)))
         except ValueError:  # dloess refuses degenerate point sets (a sliver, one row): local planes
             vals = None
         if vals is not None:
             zc = np.full(m.shape, np.nan, np.float32)
-            zc[use] = vals
-            # Pixels left out of the fit (no depth, spikes): the nearest fitted value.
+            zc[my, mx] = vals
+            # Outside the fitted points' box (dloess does not extrapolate): the nearest value.
             zc = np.where(m, nearest_fill(zc), np.nan).astype(np.float32)
             out["span"] = float(span)
     if zc is None:
@@ -156,27 +165,46 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
     return out
 
 
+def _slopes(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dZ/dx, dZ/dy per pixel: central differences inside the leaf, one-sided at its outline
+    (NaN = not leaf), 0 for a pixel with no leaf neighbour along that axis."""
+    zp = np.pad(z, 1, constant_values=np.nan)
+    out = []
+    for fwd, bwd in ((zp[1:-1, 2:] - z, z - zp[1:-1, :-2]), (zp[2:, 1:-1] - z, z - zp[:-2, 1:-1])):
+        f_ok, b_ok = np.isfinite(fwd), np.isfinite(bwd)
+        g = np.where(f_ok & b_ok, 0.5 * (fwd + bwd), np.where(f_ok, fwd, np.where(b_ok, bwd, 0.0)))
+        out.append(g)
+    return out[0], out[1]
+
+
 def _mesh_area(zc: np.ndarray, m: np.ndarray, cm: ColourModel, x0: int, y0: int) -> float:
-    """Two triangles per leaf pixel between its corners (corner depth: mean of its leaf pixels)."""
-    # Corner depth: mean of the leaf pixels around each corner (corner (i, j) is between
-    # pixel rows i-1, i and columns j-1, j).
+    """Two triangles per leaf pixel between its four corners. Inside the leaf a corner's depth is
+    the mean of the four pixels' depths; on the outline (fewer leaf pixels) it is the mean of those
+    pixels' tangent planes (depth and slopes) at the corner, the leaf's own slope carried out. (Plain means of the depths flatten the outline's ring of pixels on a
+    slanted leaf: -2 to -5 % with exact depth in the simulator; this mesh is within 0.3 %.)"""
+    m = m & np.isfinite(zc)
+    z = np.where(m, zc, np.nan).astype(np.float64)
+    gx, gy = _slopes(z)
     h, w = m.shape
-    zp = np.zeros((h + 2, w + 2), np.float64)
-    mp = np.zeros((h + 2, w + 2), np.float64)
-    mp[1:-1, 1:-1] = m & np.isfinite(zc)
-    zp[1:-1, 1:-1] = np.where(mp[1:-1, 1:-1] > 0, zc, 0)
-    s = zp[:-1, :-1] + zp[1:, :-1] + zp[:-1, 1:] + zp[1:, 1:]
-    n = mp[:-1, :-1] + mp[1:, :-1] + mp[:-1, 1:] + mp[1:, 1:]
+    s = np.zeros((h + 1, w + 1))
+    st = np.zeros((h + 1, w + 1))
+    n = np.zeros((h + 1, w + 1))
+    mf = m.astype(np.float64)
+    z0 = np.where(m, z, 0.0)
+    # Pixel (i, j) touches corners (i + di, j + dj), di, dj in {0, 1}, at offsets -0.5 / +0.5.
+    for di in (0, 1):
+        for dj in (0, 1):
+            s[di:di + h, dj:dj + w] += z0
+            st[di:di + h, dj:dj + w] += np.where(m, z0 + (dj - 0.5) * gx + (di - 0.5) * gy, 0.0)
+            n[di:di + h, dj:dj + w] += mf
     with np.errstate(invalid="ignore", divide="ignore"):
-        Zc = s / n  # (h+1, w+1)
+        # Inside (4 leaf pixels): the mean depth; on the outline: the mean tangent-plane value.
+        Zc = np.where(n == 4, s, st) / n  # (h+1, w+1); NaN at corners of no leaf pixel (unused)
     # Corner image coordinates: pixel centres are integers, so corners sit at -0.5 offsets.
     cy, cx = np.mgrid[0:h + 1, 0:w + 1].astype(np.float64)
-    cx += x0 - 0.5
-    cy += y0 - 0.5
-    X, Y = cm.backproject(cx, cy, Zc)
+    X, Y = cm.backproject(cx + (x0 - 0.5), cy + (y0 - 0.5), Zc)
     P = np.stack([X, Y, Zc], axis=-1)
     py, px = np.nonzero(m)
     a, b = P[py, px], P[py, px + 1]
     c, d = P[py + 1, px], P[py + 1, px + 1]
-    area = _tri_area(a, b, d) + _tri_area(a, d, c)
-    return float(np.nansum(area))
+    return float(np.sum(_tri_area(a, b, d) + _tri_area(a, d, c)))

@@ -2,22 +2,53 @@
 
 Centroid: the mean 3-D point of the leaf's pixels with a depth. Facing: |n_z| of the
 least-squares plane through those points (1 = faces the camera). Whole: the leaf's mask
-does not touch the image border (a leaf cut by the frame is a partial view).
+does not touch the image border (a leaf cut by the frame is a partial view). Occluded: the
+share of the leaf's outline that borders another leaf nearer the camera (with the label map):
+a leaf partly hidden behind another is a partial view too, though inside the frame.
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from calibration.models import ColourModel
 
 
-def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel) -> dict:
+NEARER_CM = 1.0  # a neighbouring leaf this much nearer (median depth) hides part of this one
+
+
+def occluded_share(z: np.ndarray, mask: np.ndarray, labels: np.ndarray) -> float:
+    """Share of the pixels just outside ``mask`` that belong to another, nearer leaf of ``labels``."""
+    ys, xs = np.nonzero(mask)
+    y0, y1 = max(ys.min() - 2, 0), min(ys.max() + 3, mask.shape[0])
+    x0, x1 = max(xs.min() - 2, 0), min(xs.max() + 3, mask.shape[1])
+    m = mask[y0:y1, x0:x1]
+    ring = cv2.dilate(m.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & ~m
+    if not ring.any():
+        return 0.0
+    lab, zc = labels[y0:y1, x0:x1], z[y0:y1, x0:x1]
+    own = np.nanmedian(zc[m]) if np.isfinite(zc[m]).any() else np.nan
+    hidden = 0
+    for other in np.unique(lab[ring]):
+        if other == 0 or (lab[m] == other).all():
+            continue
+        there = ring & (lab == other)
+        with np.errstate(invalid="ignore"):
+            zo = np.nanmedian(np.where(lab == other, zc, np.nan)) if np.isfinite(zc[lab == other]).any() else np.nan
+        if np.isfinite(zo) and np.isfinite(own) and zo < own - NEARER_CM:
+            hidden += int(there.sum())
+    return hidden / int(ring.sum())
+
+
+def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel, labels: np.ndarray | None = None) -> dict:
     h, w = mask.shape
     border = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+    occ = occluded_share(z, mask, labels) if labels is not None and mask.any() else 0.0
     ys, xs = np.nonzero(mask & np.isfinite(z) & (z > 0))
     if len(ys) < 3:
-        return dict(cx_cm=float("nan"), cy_cm=float("nan"), cz_cm=float("nan"), facing=0.0, whole=not border)
+        return dict(cx_cm=float("nan"), cy_cm=float("nan"), cz_cm=float("nan"), facing=0.0, whole=not border,
+                    occluded=occ)
     Z = z[ys, xs].astype(float)
     # Depths matched to another surface would tip the plane: keep those near the median depth.
     med = np.median(Z)
@@ -31,4 +62,4 @@ def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel) -> dict:
     # The plane's normal: the direction of least spread.
     _, _, vt = np.linalg.svd(q[:: max(1, len(q) // 4000)], full_matrices=False)
     return dict(cx_cm=float(c[0]), cy_cm=float(c[1]), cz_cm=float(c[2]), facing=float(abs(vt[-1][2])),
-                whole=not border)
+                whole=not border, occluded=occ)

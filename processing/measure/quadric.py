@@ -32,7 +32,8 @@ def fit_quadric(x, y, z, *, k: float = 3.0, floor_cm: float = 1.0, iters: int = 
     for _ in range(iters):
         if keep.sum() < 12:
             break
-        coef, *_ = np.linalg.lstsq(A[keep], z[keep], rcond=None)
+        Ak = A[keep]  # normal equations: 6 x 6, far faster than lstsq on thousands of rows
+        coef = np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ z[keep])
         res = z - A @ coef
         s = 1.4826 * np.median(np.abs(res[keep]))
         new = np.abs(res) <= max(k * s, floor_cm)

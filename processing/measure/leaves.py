@@ -1,0 +1,32 @@
+"""Every leaf of one image measured: surface, area (smoothed and raw) and pose, one row each.
+
+The per-image measuring step after detection, shared by :func:`processing.runner.process_image`
+and bench/leaf_area.py's truth-mask mode, so both measure a leaf the same way whatever found it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calibration.models import ColourModel
+from processing.measure.area import leaf_surface
+from processing.measure.pose import leaf_pose
+from processing.params import Params
+
+
+def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, params: Params) -> list[dict]:
+    """One row per measurable leaf of ``leaves`` (objects with ``label``, ``mask``, ``pixels``,
+    ``median_disparity``, ``bbox``); ``labels`` is the image's label map (0 = no leaf)."""
+    p = params
+    rows = []
+    for lf in leaves:
+        x0, y0, x1, y1 = lf.bbox
+        srf = leaf_surface(z, lf.mask, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
+                           b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True)
+        if not srf["area_cm2"] > 0:
+            continue  # a green region with no depth at all (every pixel failed the check): not measurable
+        rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
+                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(z[lf.mask])),
+                         median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
+                         **leaf_pose(z, lf.mask, cm, labels)))
+    return rows
