@@ -224,9 +224,11 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     log(fmt("fused per leaf, smoothed", fm, ft))
     log(fmt("fused per leaf, raw", fr, ft))
     for err, pl, lid in sorted(worst, key=lambda w: -w[0])[:5]:
-        views = [round(d["area_cm2"], 1) for d in placed if d["physical"] == pl["leaf_id"]]
+        views = [f"{d['area_cm2']:.0f}/{d['facing']:.2f}/{d.get('occluded', 0):.2f}{'' if d['whole'] else 'b'}"
+                 for d in placed if d["physical"] == pl["leaf_id"]]
         log(f"  worst fused: truth leaf {lid} {true_area[lid]:.1f} cm², fused {pl['area_cm2']:.1f} "
-            f"({pl['n_used']}/{pl['n_views']} views used) views {views}")
+            f"({pl['n_used']}/{pl['n_views']} views used) views (area/facing/occluded, b = cut by the frame) "
+            f"{' '.join(views)}")
     for ln in lines:
         log(ln)
     pe = float(np.mean(plant_err)) if plant_err else float("nan")

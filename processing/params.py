@@ -94,6 +94,11 @@ class Params(BaseModel):
     link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
     facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
                            "plane is at least this", ge=0, le=1)
+    occluded_max: float = _p(0.1, "", "share", "", "a view whose outline borders a nearer leaf over more than "
+                             "this share is partly hidden: fused only when no clearer view exists", ge=0, le=1)
+    full_share: float = _p(0.85, "", "share", "", "views showing at least this share of the most pixels any "
+                           "clear view of the leaf shows are fused (fewer: hidden in part or turned away)",
+                           ge=0, le=1)
     pot_spacing_cm: float = _p(40.0, "", "cm", "", "nominal pot spacing along the row: places a plant "
                                "back-filled from the scan's start when fewer than three labels were read", gt=0)
     label_z_cm: float = _p(77.0, "", "cm", "", "depth of the pot labels (plant positions from the "

@@ -10,10 +10,10 @@ computed elsewhere are merged:
 2. :func:`link` — detections of one rig are taken trigger by trigger; each joins the track
    whose last centroid is nearest within ``link_cm`` with an area within ``link_area_ratio``
    (at most one detection per track per image), else starts a new track.
-3. :func:`fuse` — one area per track: the median over its *preferred* views (whole — not cut
-   by the frame — and camera-facing, |n_z| >= ``facing_min``), else over its whole views,
-   else the largest partial view (flagged ``whole = False``); with the number of views and
-   their spread (relative std of the preferred views).
+3. :func:`fuse` — one area per track: the median over its *preferred* views
+   (:func:`preferred_views`: whole — not cut by the frame —, not hidden behind a nearer leaf,
+   showing the leaf at its fullest, camera-facing), else the largest partial view (flagged
+   ``whole = False``); with the number of views and their spread (relative std of those used).
 """
 
 from __future__ import annotations
@@ -79,6 +79,20 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
     return track
 
 
+def preferred_views(whole: list[dict], p: Params) -> list[dict]:
+    """The views of one leaf its fused area comes from: of the views not cut by the frame, those
+    not partly hidden behind a nearer leaf (``occluded`` <= ``occluded_max``), then those showing
+    the leaf at its fullest (pixels >= ``full_share`` of the most any such view shows: a stem, a
+    pot or a small leaf in front, or the leaf turned away, only ever lose pixels), then the
+    camera-facing ones (``facing_min``); each step is skipped when it would leave none."""
+    if not whole:
+        return []
+    clear = [v for v in whole if v.get("occluded", 0.0) <= p.occluded_max] or whole
+    top = max(v.get("pixels", 0) for v in clear)
+    full = [v for v in clear if v.get("pixels", 0) >= p.full_share * top] or clear
+    return [v for v in full if v["facing"] >= p.facing_min] or full
+
+
 def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[dict]:
     """One row per physical leaf: ``leaf_id``, rig, area_cm2, area_raw_cm2, n_views, n_used,
     spread, whole, x_cm, y_cm, z_cm, first_trigger, last_trigger, best_trigger, best_leaf."""
@@ -90,7 +104,7 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
     for k in sorted(groups):
         views = groups[k]
         whole = [v for v in views if v["whole"]]
-        pref = [v for v in whole if v["facing"] >= p.facing_min] or whole
+        pref = preferred_views(whole, p)
         if pref:
             areas = np.array([v["area_cm2"] for v in pref])
             area = float(np.median(areas))
