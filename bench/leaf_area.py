@@ -205,6 +205,10 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
             plant_err.append(100 * abs(meas / tru - 1))
         lines.append(f"  plant {pid or '(none)':<18} leaves {prow['n_leaves']:3d}  total {prow['total_area_cm2']:8.1f} cm²"
                      f"  | complete leaves: measured {meas:8.1f} true {tru:8.1f} cm²")
+    # Plant assignment: fused leaves of a truth-complete leaf given to the truth leaf's own plant.
+    assigned = [pl["plant_id"] == id_of.get(plant_of.get(phys_truth[pl["leaf_id"]])) for pl in phys
+                if phys_truth[pl["leaf_id"]] in targets]
+    lines.append(f"  plant assignment: {sum(assigned)}/{len(assigned)} leaves on their own plant")
     vm, vr, vt = (np.array(x) for x in zip(*view_scores)) if view_scores else (np.zeros(0),) * 3
     detected = len(found_in_complete & targets) / max(len(targets), 1)
     r, rmse, pct = rstats(fm, ft)

@@ -6,7 +6,7 @@ import pytest
 from calibration.models import ColourModel
 from processing.fuse import link, physical_leaves, place, row_results
 from processing.measure.area import leaf_surface
-from processing.measure.loess import SPANS, loess_eq20, loess_fit, terrace_score
+from processing.measure.loess import SPANS, _model, loess_eq20, loess_fit, loess_predict, terrace_score
 from processing.measure.quadric import eval_quadric, fit_quadric
 from processing.params import Params
 from processing.plants import UNKNOWN_PREFIX, assign_plants, label_positions
@@ -38,6 +38,38 @@ def test_eq20_grows_the_span_on_terraces_and_stops_on_smooth_noise():
     noisy = true + np.random.default_rng(0).normal(0, 0.5, true.size)
     _, span_n = loess_eq20(x, y, noisy)
     assert span_n == SPANS[0]  # no peak at 0: eq. 20 holds at once
+
+
+def test_loess_predicts_other_points_with_the_same_layout():
+    # The span search fits a subsample and predicts the rest: predict's predictors need the same
+    # layout rule as the fit's (a C-ordered (n, 2) array would be read column-major there too).
+    x, y = _grid(80, 60)
+    bowl = 80 + 0.002 * (x - 40) ** 2 + 0.003 * (y - 30) ** 2 + 0.05 * x
+    sub = (x % 2 == 0) & (y % 2 == 0)
+    lo = _model(x[sub], y[sub], bowl[sub], 0.05)
+    got = loess_predict(lo, x, y, (x[sub].min(), x[sub].max(), y[sub].min(), y[sub].max()))
+    inside = np.isfinite(got)
+    assert inside.mean() > 0.95 and not inside[(x == 79) | (y == 59)].any()  # no extrapolation
+    assert np.abs(got[inside] - bowl[inside]).mean() < 0.05
+
+
+def test_eq20_keeps_the_least_smoothing_on_depth_without_terraces():
+    # Exact (unquantised) depth: every residual of a small span is in the 0 bin, so eq. 20 alone
+    # would grow beta to the largest span and flatten the curved leaf; there are no terraces.
+    x, y = _grid(80, 60)
+    bowl = 80 + 0.001 * (x - 40) ** 2 + 0.001 * (y - 30) ** 2
+    assert all(terrace_score(bowl - loess_fit(x, y, bowl, s), 0.2) >= 0.1 for s in SPANS[:-1])
+    _, span = loess_eq20(x, y, bowl)
+    assert span == SPANS[0]
+    _, span_t = loess_eq20(x, y, np.round(bowl / 1.0) * 1.0)  # the same leaf with 1 cm terraces
+    assert span_t > SPANS[0]
+
+
+def test_mesh_measures_a_slanted_leaf_to_its_outline():
+    # Exact depth on a plane tilted 40 degrees: the outline's pixels carry the slope too (corners
+    # at the mean of the leaf pixels' depths only made the outline ring flat: area too small).
+    cm, z, mask, true = _tilted_leaf()
+    assert leaf_surface(z, mask, cm, surface="raw")["area_cm2"] == pytest.approx(true, rel=1e-3)
 
 
 def test_robust_quadric_ignores_a_patch_matched_to_the_background():
@@ -110,6 +142,20 @@ def test_leaves_are_linked_across_triggers_and_fused_from_whole_facing_views():
     assert a["n_views"] == 6 and a["n_used"] == 4  # trigger 1 partial, trigger 5 cut by the frame
     assert a["area_cm2"] == pytest.approx(np.median([100, 102, 103, 104]))
     assert b["n_used"] == 5 and b["area_cm2"] == 60.0 and b["spread"] == 0.0
+
+
+def test_fusion_prefers_unhidden_views_showing_the_whole_leaf():
+    pos = np.arange(10) * 5.0
+    dets = [_det("rig0", t, 30 - pos[t], 100.0) for t in range(6)]
+    for t, d in enumerate(dets):
+        d["pixels"] = 4000
+    dets[0].update(area_cm2=70.0, pixels=2800)  # a stem in front: fewer pixels, smaller area
+    dets[1].update(area_cm2=75.0, pixels=3000)
+    dets[2].update(area_cm2=60.0, occluded=0.4)  # partly behind a nearer leaf
+    dets[3].update(area_cm2=104.0)
+    (a,), _ = physical_leaves(dets, pos, Params())
+    assert a["n_views"] == 6 and a["n_used"] == 3
+    assert a["area_cm2"] == pytest.approx(100.0)
 
 
 def test_other_rigs_and_far_detections_are_not_linked():
