@@ -98,8 +98,10 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
 def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: str = "loess",
                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, b: float = 0.2, t_h: float = 0.1,
                  span_min: float = 0.05, with_raw: bool = False, robust: bool = True,
-                 robust_cm: float = 4.0) -> dict:
+                 robust_cm: float = 4.0, origin: tuple[int, int] = (0, 0)) -> dict:
     """``{"area_cm2", "span", "area_raw_cm2" (with_raw)}`` of the leaf ``mask``.
+
+    ``origin``: the image pixel (x, y) of ``z[0, 0]`` when z and mask are a window of the image.
 
     surface: ``loess`` (eq. 20 span rule, :mod:`processing.measure.loess`), ``local-linear``
     (Gaussian-weighted local planes of fixed width sigma, the first version), ``raw`` (no
@@ -118,10 +120,13 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
     y1, x1 = min(y1 + pad, z.shape[0]), min(x1 + pad, z.shape[1])
     m = mask[y0:y1, x0:x1]
     zs = z[y0:y1, x0:x1]
+    # The leaf's depths, each pixel without one (and outside the leaf) at the nearest leaf depth.
+    filled = nearest_fill(np.where(m, zs, np.nan))
+    x0, y0 = x0 + origin[0], y0 + origin[1]
     if with_raw or surface == "raw":
         # Raw: the depths as they are (terraces, noise); pixels without one take the nearest
         # leaf depth, as the smoothed surface does, so raw and smoothed differ by smoothing only.
-        raw = _mesh_area(np.where(m, nearest_fill(np.where(m, zs, np.nan)), np.nan), m, cm, x0, y0)
+        raw = _mesh_area(np.where(m, filled, np.nan), m, cm, x0, y0)
         out["area_raw_cm2"] = raw
         if surface == "raw":
             out["area_cm2"] = raw
@@ -129,7 +134,7 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
     # Stereo mismatches are spikes: fit only to depths near their 5x5 median.
     # (Outside the leaf and in its holes the nearest leaf depth: a 0 there pulled the median of
     # the outline's pixels to 0 and dropped them, most of a thin or edge-on leaf.)
-    med = cv2.medianBlur(nearest_fill(np.where(m, zs, np.nan).astype(np.float32)), 5)
+    med = cv2.medianBlur(filled, 5)
     with np.errstate(invalid="ignore"):
         fit = np.abs(zs - med) <= outlier_cm
     known = m & np.isfinite(zs)
@@ -183,6 +188,12 @@ def _mesh_area(zc: np.ndarray, m: np.ndarray, cm: ColourModel, x0: int, y0: int)
     pixels' tangent planes (depth and slopes) at the corner, the leaf's own slope carried out. (Plain means of the depths flatten the outline's ring of pixels on a
     slanted leaf: -2 to -5 % with exact depth in the simulator; this mesh is within 0.3 %.)"""
     m = m & np.isfinite(zc)
+    if not m.any():
+        return 0.0
+    ys, xs = np.nonzero(m)  # the leaf's own box (the caller's window is padded for smoothing)
+    ty0, tx0 = ys.min(), xs.min()
+    m, zc = m[ty0:ys.max() + 1, tx0:xs.max() + 1], zc[ty0:ys.max() + 1, tx0:xs.max() + 1]
+    x0, y0 = x0 + tx0, y0 + ty0
     z = np.where(m, zc, np.nan).astype(np.float64)
     gx, gy = _slopes(z)
     h, w = m.shape
@@ -201,10 +212,21 @@ def _mesh_area(zc: np.ndarray, m: np.ndarray, cm: ColourModel, x0: int, y0: int)
         # Inside (4 leaf pixels): the mean depth; on the outline: the mean tangent-plane value.
         Zc = np.where(n == 4, s, st) / n  # (h+1, w+1); NaN at corners of no leaf pixel (unused)
     # Corner image coordinates: pixel centres are integers, so corners sit at -0.5 offsets.
-    cy, cx = np.mgrid[0:h + 1, 0:w + 1].astype(np.float64)
-    X, Y = cm.backproject(cx + (x0 - 0.5), cy + (y0 - 0.5), Zc)
-    P = np.stack([X, Y, Zc], axis=-1)
-    py, px = np.nonzero(m)
-    a, b = P[py, px], P[py, px + 1]
-    c, d = P[py + 1, px], P[py + 1, px + 1]
-    return float(np.sum(_tri_area(a, b, d) + _tri_area(a, d, c)))
+    cx = np.arange(w + 1, dtype=np.float64)[None, :] + (x0 - 0.5)
+    cy = np.arange(h + 1, dtype=np.float64)[:, None] + (y0 - 0.5)
+    X, Y = cm.backproject(cx, cy, Zc)
+    Zc = np.where(np.isfinite(Zc), Zc, 0.0)
+    X, Y = np.where(np.isfinite(X), X, 0.0), np.where(np.isfinite(Y), Y, 0.0)
+    # Quad a b / c d (a top-left) of every pixel: triangles a-b-d and a-d-c, by components.
+    ab = [P[:-1, 1:] - P[:-1, :-1] for P in (X, Y, Zc)]
+    ad = [P[1:, 1:] - P[:-1, :-1] for P in (X, Y, Zc)]
+    ac = [P[1:, :-1] - P[:-1, :-1] for P in (X, Y, Zc)]
+
+    def half_cross(u, v):
+        cx_ = u[1] * v[2] - u[2] * v[1]
+        cy_ = u[2] * v[0] - u[0] * v[2]
+        cz_ = u[0] * v[1] - u[1] * v[0]
+        return 0.5 * np.sqrt(cx_ * cx_ + cy_ * cy_ + cz_ * cz_)
+
+    area = half_cross(ab, ad) + half_cross(ad, ac)
+    return float(area[m].sum())

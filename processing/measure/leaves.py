@@ -18,15 +18,23 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, p
     """One row per measurable leaf of ``leaves`` (objects with ``label``, ``mask``, ``pixels``,
     ``median_disparity``, ``bbox``); ``labels`` is the image's label map (0 = no leaf)."""
     p = params
+    h, w = labels.shape
+    # Each leaf in a window around its box (whole-image masks made every step scan 600k pixels):
+    # wide enough for the local-linear kernel and the occlusion ring.
+    pad = int(3 * p.smooth_sigma) + 3
     rows = []
     for lf in leaves:
         x0, y0, x1, y1 = lf.bbox
-        srf = leaf_surface(z, lf.mask, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
-                           b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True)
+        wx0, wy0, wx1, wy1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+        win = (slice(wy0, wy1), slice(wx0, wx1))
+        zw, mw = z[win], lf.mask[win]
+        srf = leaf_surface(zw, mw, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
+                           b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True,
+                           origin=(wx0, wy0))
         if not srf["area_cm2"] > 0:
             continue  # a green region with no depth at all (every pixel failed the check): not measurable
         rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
-                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(z[lf.mask])),
+                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(zw[mw])),
                          median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
-                         **leaf_pose(z, lf.mask, cm, labels)))
+                         **leaf_pose(zw, mw, cm, labels[win], origin=(wx0, wy0), frame=(h, w))))
     return rows

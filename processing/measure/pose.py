@@ -41,11 +41,19 @@ def occluded_share(z: np.ndarray, mask: np.ndarray, labels: np.ndarray) -> float
     return hidden / int(ring.sum())
 
 
-def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel, labels: np.ndarray | None = None) -> dict:
-    h, w = mask.shape
-    border = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-    occ = occluded_share(z, mask, labels) if labels is not None and mask.any() else 0.0
-    ys, xs = np.nonzero(mask & np.isfinite(z) & (z > 0))
+def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel, labels: np.ndarray | None = None,
+              origin: tuple[int, int] = (0, 0), frame: tuple[int, int] | None = None) -> dict:
+    """``origin``: the image pixel (x, y) of ``z[0, 0]`` for a window; ``frame``: the image's
+    (height, width) then (default: the arrays are the whole image)."""
+    h, w = frame or mask.shape
+    my, mx = np.nonzero(mask)
+    ox, oy = origin
+    border = bool(my.size) and bool(my.min() + oy == 0 or my.max() + oy == h - 1 or mx.min() + ox == 0
+                                    or mx.max() + ox == w - 1)
+    occ = occluded_share(z, mask, labels) if labels is not None and my.size else 0.0
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(z[my, mx]) & (z[my, mx] > 0)
+    ys, xs = my[ok], mx[ok]
     if len(ys) < 3:
         return dict(cx_cm=float("nan"), cy_cm=float("nan"), cz_cm=float("nan"), facing=0.0, whole=not border,
                     occluded=occ)
@@ -55,7 +63,7 @@ def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel, labels: np.ndarr
     near = np.abs(Z - med) <= 3 * 1.4826 * np.median(np.abs(Z - med)) + 1.0
     if near.sum() >= 3:
         ys, xs, Z = ys[near], xs[near], Z[near]
-    X, Y = cm.backproject(xs, ys, Z)
+    X, Y = cm.backproject(xs + ox, ys + oy, Z)
     P = np.stack([X, Y, Z], 1)
     c = np.median(P, 0)
     q = P - P.mean(0)
