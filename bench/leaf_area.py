@@ -223,6 +223,11 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         f"{len(found_in_complete & targets)} ({100 * detected:.1f} %)")
     log(f"physical leaves: {len(phys)} tracks from {len(dets)} detections; complete truth leaves split over "
         f"several tracks: {sum(1 for v in seen.values() if v > 1)}")
+    for lid in sorted(k for k, v in seen.items() if v > 1):
+        parts = [f"{pl['rig']} t{pl['first_trigger']}-{pl['last_trigger']} n={pl['n_views']} x={pl['x_cm']:.1f} "
+                 f"y={pl['y_cm']:.1f} z={pl['z_cm']:.1f} {pl['area_cm2']:.0f} cm²"
+                 for pl in phys if phys_truth[pl["leaf_id"]] == lid and pl["whole"]]
+        log(f"  split: truth leaf {lid} ({true_area[lid]:.0f} cm²): " + "; ".join(parts))
     log(fmt("single view, smoothed", vm, vt))
     log(fmt("single view, raw", vr, vt))
     log(fmt("fused per leaf, smoothed", fm, ft))

@@ -86,11 +86,14 @@ class Params(BaseModel):
     loess_b: float = _p(0.2, "b", "cm", "20", "residual-histogram bin width of the span rule", gt=0)
     loess_T_h: float = _p(0.1, "T_h", "", "20", "span rule: stop growing beta once "
                           "min(h(0)-h(-b), h(0)-h(b))/h(0) < T_h", gt=0, le=1)
-    loess_span_min: float = _p(0.05, "beta", "share of px", "20", "smallest LOESS span tried (smaller "
-                               "spans follow stereo noise: +3.6 % area at 0.03 on a terraced test leaf)", ge=0, le=1)
+    loess_span_min: float = _p(0.02, "beta", "share of px", "20", "smallest LOESS span tried, the one used on "
+                               "leaves without terraces (simulated leaves, exact depth: RMSE 6.5 % at 0.02, 8.9 % at "
+                               "0.05; integer-disparity terraces: 6.7 % vs 8.7 %)", ge=0, le=1)
     # --- fuse: leaves across views, plants (section 7) ---
     link_cm: float = _p(4.0, "", "cm", "", "two detections in trolley coordinates this close (centroids) "
                         "can be one leaf", gt=0)
+    link_gap_cm: float = _p(8.0, "", "cm", "", "two tracks of one rig, one ending a trigger or more before the "
+                            "other starts, median centroids this close, are one leaf hidden for a while", ge=0)
     link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
     facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
                            "plane is at least this", ge=0, le=1)

@@ -76,7 +76,52 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                 if placed[i]["trigger"] == t and track[i] < 0:  # no position: a track of its own
                     track[i] = n_tracks
                     n_tracks += 1
-    return track
+    return _join_gaps(placed, track, p)
+
+
+def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
+    """One leaf hidden for a few triggers (behind another, under the size limit) comes back as a
+    new track, its centroid moved by what hid it: tracks of one rig, one ending at least a trigger
+    before the other starts, whose median centroids are within ``link_gap_cm``, are one leaf
+    (nearest first).
+    Renumbered 0.. in order of first appearance."""
+    members: dict[int, list[int]] = {}
+    for i, k in enumerate(track):
+        members.setdefault(k, []).append(i)
+
+    def summary(k):
+        idx = members[k]
+        c = np.median([[placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]] for i in idx], 0)
+        return placed[idx[0]]["rig"], {placed[i]["trigger"] for i in idx}, c
+
+    info = {k: summary(k) for k in members}
+    while True:
+        best = None
+        keys = sorted(info)
+        for a_i, a in enumerate(keys):
+            ra, ta, ca = info[a]
+            for b in keys[a_i + 1:]:
+                rb, tb, cb = info[b]
+                # One after the other with at least one trigger between (adjacent triggers were
+                # already refused by the link step).
+                apart = min(tb) > max(ta) + 1 or min(ta) > max(tb) + 1
+                if ra != rb or not apart or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
+                    continue
+                dist = float(np.linalg.norm(ca - cb))
+                if dist <= p.link_gap_cm and (best is None or dist < best[0]):
+                    best = (dist, a, b)
+        if best is None:
+            break
+        _, a, b = best
+        members[a] += members.pop(b)
+        info.pop(b)
+        info[a] = summary(a)
+    new = [-1] * len(track)
+    order = sorted(members, key=lambda k: min(members[k]))
+    for n, k in enumerate(order):
+        for i in members[k]:
+            new[i] = n
+    return new
 
 
 def preferred_views(whole: list[dict], p: Params) -> list[dict]:

@@ -29,6 +29,7 @@ from processing.params import Params
 # of the fit (stereo mismatches).
 SMOOTH_SIGMA = Params().smooth_sigma
 OUTLIER_CM = Params().outlier_cm
+SPAN_MIN = Params().loess_span_min
 
 
 def smooth_depth(z: np.ndarray, mask: np.ndarray, sigma: float = SMOOTH_SIGMA,
@@ -89,7 +90,7 @@ def _tri_area(a, b, c):
 
 def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: bool = True,
                   sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, surface: str = "local-linear",
-                  b: float = 0.2, t_h: float = 0.1, span_min: float = 0.05) -> float:
+                  b: float = 0.2, t_h: float = 0.1, span_min: float = SPAN_MIN) -> float:
     """Surface area (cm²) of the leaf ``mask`` given per-pixel depth ``z`` (cm)."""
     return leaf_surface(z, mask, cm, surface=surface if smooth else "raw", sigma=sigma, outlier_cm=outlier_cm,
                         b=b, t_h=t_h, span_min=span_min)["area_cm2"]
@@ -97,7 +98,7 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
 
 def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: str = "loess",
                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, b: float = 0.2, t_h: float = 0.1,
-                 span_min: float = 0.05, with_raw: bool = False, robust: bool = True,
+                 span_min: float = SPAN_MIN, with_raw: bool = False, robust: bool = True,
                  robust_cm: float = 4.0, origin: tuple[int, int] = (0, 0)) -> dict:
     """``{"area_cm2", "span", "area_raw_cm2" (with_raw)}`` of the leaf ``mask``.
 
