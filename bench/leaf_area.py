@@ -203,7 +203,8 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         tru = sum(true_area[lid] for lid in true_set)
         if tru > 0:
             plant_err.append(100 * abs(meas / tru - 1))
-        lines.append(f"  plant {pid or '(none)':<18} leaves {prow['n_leaves']:3d}  total {prow['total_area_cm2']:8.1f} cm²"
+        where = f" x {prow['x_cm']:6.1f} (true {scene.plants[k].x_cm:6.1f})" if k is not None else ""
+        lines.append(f"  plant {pid or '(none)':<18}{where} leaves {prow['n_leaves']:3d}  total {prow['total_area_cm2']:8.1f} cm²"
                      f"  | complete leaves: measured {meas:8.1f} true {tru:8.1f} cm²")
     # Plant assignment: fused leaves of a truth-complete leaf given to the truth leaf's own plant.
     assigned = [pl["plant_id"] == id_of.get(plant_of.get(phys_truth[pl["leaf_id"]])) for pl in phys

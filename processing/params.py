@@ -104,6 +104,8 @@ class Params(BaseModel):
                            ge=0, le=1)
     pot_spacing_cm: float = _p(40.0, "", "cm", "", "nominal pot spacing along the row: places a plant "
                                "back-filled from the scan's start when fewer than three labels were read", gt=0)
+    label_size_cm: float = _p(8.0, "", "cm", "", "side of the pot labels' QR card (quiet zone included): a "
+                              "label is first read whole when its far edge enters the view", ge=0)
     label_z_cm: float = _p(77.0, "", "cm", "", "depth of the pot labels (plant positions from the "
                            "trigger a label was first read at)", gt=0)
 

@@ -4,7 +4,7 @@ The daemon gives every trigger to the plant whose QR label was read last, so a p
 ``first_trigger`` is where its label was first read. Labels are read once wholly in view:
 at that trigger the label sits near the leading edge of the view, so its position along
 the row is ``x(first_trigger) + travel_sign * (half the view width at label_z_cm -
-half a step)``. Each plant owns the stretch of row nearer its label than any other label
+half a step - half the card)``. Each plant owns the stretch of row nearer its label than any other label
 (boundaries half-way between neighbouring labels). A plant whose row starts the session
 (``first_trigger`` = the first trigger: triggers back-filled before the first label) is
 placed one median plant spacing before the next label (the nominal ``pot_spacing_cm``
@@ -23,11 +23,12 @@ UNKNOWN_PREFIX = "unknown-"  # the daemon's name rule for unreadable labels (rig
 
 
 def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: float,
-                    step_cm: float, start: int = 0, spacing_cm: float = 40.0) -> list[float]:
+                    step_cm: float, start: int = 0, spacing_cm: float = 40.0, card_cm: float = 0.0) -> list[float]:
     """Estimated label position along the row (cm, trolley frame) of every plant row
-    (``start``: the first trigger of the scan; a plant starting there was back-filled)."""
+    (``start``: the first trigger of the scan; a plant starting there was back-filled;
+    ``card_cm``: the label card's side — wholly in view means its far edge just entered)."""
     sign = 1.0 if len(position_cm) < 2 or position_cm[-1] >= position_cm[0] else -1.0
-    lead = sign * (half_view_cm - step_cm / 2)
+    lead = sign * (half_view_cm - step_cm / 2 - card_cm / 2)
     xs = [float(position_cm[min(max(pl["first_trigger"], 0), len(position_cm) - 1)]) + lead for pl in plants]
     order = np.argsort([pl["first_trigger"] for pl in plants], kind="stable")
     if len(plants) >= 2:
