@@ -92,6 +92,8 @@ class Params(BaseModel):
     # --- fuse: leaves across views, plants (section 7) ---
     link_cm: float = _p(4.0, "", "cm", "", "two detections in trolley coordinates this close (centroids) "
                         "can be one leaf", gt=0)
+    link_hidden: float = _p(1.5, "", "", "", "reach added per share of area two views of a leaf differ by, "
+                            "times the leaf's size (sqrt area): a partly hidden view's centroid moves", ge=0)
     link_gap_cm: float = _p(8.0, "", "cm", "", "two tracks of one rig, one ending a trigger or more before the "
                             "other starts, median centroids this close, are one leaf hidden for a while", ge=0)
     link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)

@@ -8,7 +8,9 @@ computed elsewhere are merged:
    encoder travel (``/triggers`` position_mm) along the row; rigs keep their own vertical
    frame (the calibration does not hold the rigs' heights), so leaves are linked within a rig.
 2. :func:`link` — detections of one rig are taken trigger by trigger; each joins the track
-   whose last centroid is nearest within ``link_cm`` with an area within ``link_area_ratio``
+   whose last centroid is nearest within ``link_cm`` (plus ``link_hidden`` x the share by which
+   the two areas differ x the leaf's size: a partly hidden view's centroid is off the whole
+   leaf's) with an area within ``link_area_ratio``
    (at most one detection per track per image), else starts a new track.
 3. :func:`fuse` — one area per track: the median over its *preferred* views
    (:func:`preferred_views`: whole — not cut by the frame —, not hidden behind a nearer leaf,
@@ -54,7 +56,10 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     ratio = max(ai, ak) / max(min(ai, ak), 1e-6)
                     # A partial view (cut by the frame) may be much smaller than the whole leaf.
                     ok_area = ratio <= p.link_area_ratio or not placed[i]["whole"]
-                    if dist <= p.link_cm and ok_area:
+                    # Part of a leaf hidden (or coming back into view) moves its visible centroid,
+                    # by up to about the hidden share times the leaf's size.
+                    reach = p.link_cm + p.link_hidden * (1 - 1 / ratio) * np.sqrt(max(ai, ak))
+                    if dist <= reach and ok_area:
                         pairs.append((dist, i, k))
             used_i, used_k = set(), set()
             for dist, i, k in sorted(pairs):
@@ -82,8 +87,9 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
 def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
     """One leaf hidden for a few triggers (behind another, under the size limit) comes back as a
     new track, its centroid moved by what hid it: tracks of one rig, one ending at least a trigger
-    before the other starts, whose median centroids are within ``link_gap_cm``, are one leaf
-    (nearest first).
+    before the other starts (or just before, when one of them has no clear view or never reaches
+    ``full_share`` of the other's largest area), whose median
+    centroids are within ``link_gap_cm``, are one leaf (nearest first).
     Renumbered 0.. in order of first appearance."""
     members: dict[int, list[int]] = {}
     for i, k in enumerate(track):
@@ -92,20 +98,25 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
     def summary(k):
         idx = members[k]
         c = np.median([[placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]] for i in idx], 0)
-        return placed[idx[0]]["rig"], {placed[i]["trigger"] for i in idx}, c
+        clear = any(placed[i]["whole"] and placed[i].get("occluded", 0.0) <= p.occluded_max for i in idx)
+        top = max(placed[i]["area_cm2"] for i in idx)
+        return placed[idx[0]]["rig"], {placed[i]["trigger"] for i in idx}, c, clear, top
 
     info = {k: summary(k) for k in members}
     while True:
         best = None
         keys = sorted(info)
         for a_i, a in enumerate(keys):
-            ra, ta, ca = info[a]
+            ra, ta, ca, clear_a, top_a = info[a]
             for b in keys[a_i + 1:]:
-                rb, tb, cb = info[b]
+                rb, tb, cb, clear_b, top_b = info[b]
                 # One after the other with at least one trigger between (adjacent triggers were
-                # already refused by the link step).
-                apart = min(tb) > max(ta) + 1 or min(ta) > max(tb) + 1
-                if ra != rb or not apart or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
+                # refused by the link step), or right after when one track never shows the leaf
+                # clearly or whole (hidden in part, cut by the frame: its centroid is off).
+                gap = max(min(tb) - max(ta), min(ta) - max(tb))
+                part = not (clear_a and clear_b) or min(top_a, top_b) < p.full_share * max(top_a, top_b)
+                joinable = gap > 1 or (gap == 1 and part)
+                if ra != rb or not joinable or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
                     continue
                 dist = float(np.linalg.norm(ca - cb))
                 if dist <= p.link_gap_cm and (best is None or dist < best[0]):
