@@ -27,7 +27,6 @@ import argparse
 import sys
 import time
 from collections import Counter
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -37,7 +36,7 @@ from processing.fuse import row_results
 from processing.params import Params
 from processing.report import area_stats
 from processing.depth.pipeline import depth_image
-from processing.measure.leaves import measure_leaves
+from processing.measure.leaves import leaves_from_labels, measure_leaves
 from processing.runner import process_image
 from processing.segment.leaves import segment
 from rigd.sim.params import TrolleyParams
@@ -56,22 +55,6 @@ def fmt(name, m, t) -> str:
     return f"{name:<28} n={len(m):4d}  r={r:.3f}  RMSE={rmse:6.2f} cm² ({pct:.1f} % of mean {np.mean(t):.1f})"
 
 
-def truth_leaves(leaf_id: np.ndarray, z: np.ndarray, min_px: int) -> tuple[np.ndarray, list]:
-    """The simulator's visible leaf masks as detections (label = truth leaf id), smallest dropped
-    as the detector drops them (``min_px``)."""
-    out = []
-    ids, n = np.unique(leaf_id[leaf_id > 0], return_counts=True)
-    for lid, c in zip(ids, n):
-        if c < min_px:
-            continue
-        m = leaf_id == lid
-        ys, xs = np.nonzero(m)
-        out.append(SimpleNamespace(label=int(lid), mask=m, pixels=int(c), median_disparity=float("nan"),
-                                   bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
-    labels = np.where(np.isin(leaf_id, [lf.label for lf in out]), leaf_id, 0).astype(np.int32)
-    return labels, out
-
-
 def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str):
     """(labels, rows, detection + surface + area seconds, depth seconds) of one image."""
     if masks == "detected" and disparity == "stereo":
@@ -85,7 +68,7 @@ def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str
     ds = time.perf_counter() - t0
     t1 = time.perf_counter()
     if masks == "truth":
-        labels, leaves = truth_leaves(truth.colour_leaf_id, z, params.min_px)
+        labels, leaves = leaves_from_labels(truth.colour_leaf_id, params.min_px)
     else:
         disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
         labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)

@@ -42,13 +42,13 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
     for i, d in enumerate(placed):
         by_rig.setdefault(d["rig"], []).append(i)
     for rig, idx in by_rig.items():
-        last: dict[int, tuple[np.ndarray, float, int]] = {}  # track -> (centroid, area, trigger)
+        last: dict[int, tuple] = {}  # track -> (centroid, reference area, trigger, has a whole view)
         for t in sorted({placed[i]["trigger"] for i in idx}):
             here = [i for i in idx if placed[i]["trigger"] == t and np.isfinite(placed[i]["x_cm"])]
             pairs = []
             for i in here:
                 c = np.array([placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]])
-                for k, (ck, ak, tk) in last.items():
+                for k, (ck, ak, tk, _) in last.items():
                     if tk == t:
                         continue
                     dist = float(np.linalg.norm(c - ck))
@@ -73,10 +73,14 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     track[i] = n_tracks
                     n_tracks += 1
                 d = placed[i]
-                # The track's reference area comes from whole views (a partial one is any size).
+                # The track's reference area comes from whole views (a partial one is any size);
+                # until it has one, the largest part seen (a leaf entering the frame grows).
                 prev = last.get(track[i])
-                area = d["area_cm2"] if d["whole"] or prev is None else prev[1]
-                last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t)
+                if d["whole"] or prev is None:
+                    area, seen_whole = d["area_cm2"], d["whole"]
+                else:
+                    area, seen_whole = (prev[1], True) if prev[3] else (max(prev[1], d["area_cm2"]), False)
+                last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t, seen_whole)
             for i in idx:
                 if placed[i]["trigger"] == t and track[i] < 0:  # no position: a track of its own
                     track[i] = n_tracks

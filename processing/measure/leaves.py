@@ -6,6 +6,8 @@ and bench/leaf_area.py's truth-mask mode, so both measure a leaf the same way wh
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from calibration.models import ColourModel
@@ -38,3 +40,19 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, p
                          median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
                          **leaf_pose(zw, mw, cm, labels[win], origin=(wx0, wy0), frame=(h, w))))
     return rows
+
+
+def leaves_from_labels(label_map: np.ndarray, min_px: int) -> tuple[np.ndarray, list]:
+    """Leaves of a given label map (a simulator's truth ids, hand-drawn masks; 0 = none) as the
+    detector would hand them on: label = the map's id, regions under ``min_px`` dropped."""
+    out = []
+    ids, n = np.unique(label_map[label_map > 0], return_counts=True)
+    for lid, c in zip(ids, n):
+        if c < min_px:
+            continue
+        m = label_map == lid
+        ys, xs = np.nonzero(m)
+        out.append(SimpleNamespace(label=int(lid), mask=m, pixels=int(c), median_disparity=float("nan"),
+                                   bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
+    labels = np.where(np.isin(label_map, [lf.label for lf in out]), label_map, 0).astype(np.int32)
+    return labels, out
