@@ -55,6 +55,9 @@ def fmt(name, m, t) -> str:
     return f"{name:<28} n={len(m):4d}  r={r:.3f}  RMSE={rmse:6.2f} cm² ({pct:.1f} % of mean {np.mean(t):.1f})"
 
 
+MEASURE_CPU: list[tuple[float, int]] = []  # (CPU s of surface + area, leaves) per image (truth-mask runs)
+
+
 def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str):
     """(labels, rows, detection + surface + area seconds, depth seconds) of one image."""
     if masks == "detected" and disparity == "stereo":
@@ -72,7 +75,9 @@ def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str
     else:
         disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
         labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)
+    c0 = time.process_time()
     rows = measure_leaves(z, labels, leaves, cm, params)
+    MEASURE_CPU.append((time.process_time() - c0, len(leaves)))
     return labels, rows, time.perf_counter() - t1, ds
 
 
@@ -93,12 +98,14 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     found_in_complete: set[int] = set()
     label_first: dict[int, int] = {}
     n_img = (hi - lo) * len(rigs)
+    truth_only = masks == "truth" and disparity == "truth"
     failed: list[str] = []
     done = 0
     for i in range(lo, hi):
         for t in (i, i + 1):
             if t not in frames:
-                frames[t] = render_trigger(scene, t, depthcam=False, rigs=rigs)
+                # Truth masks and depth need no images: the noise-free render is ~8x faster.
+                frames[t] = render_trigger(scene, t, depthcam=False, rigs=rigs, noise=not truth_only)
         frames.pop(i - 1, None)
         for ri in rigs:
             name = tp.rigs[ri].name
@@ -201,6 +208,10 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         f"rigs {rigs}); surface {params.surface}, stereo {params.method}; masks {masks}, disparity {disparity}")
     log(f"depth: median {np.median(t_depth):.2f} s/image; detection + surface + area: median {s_img:.2f} s/image "
         f"(paper 1 s + 44 s); row step (fuse + plants) {fuse_s:.2f} s")
+    if MEASURE_CPU:
+        cpu = np.array(MEASURE_CPU, float)
+        log(f"surface + area alone: median {np.median(cpu[:, 0]):.2f} CPU s/image ({cpu[:, 1].mean():.1f} leaves/image, "
+            f"{cpu[:, 0].sum() / max(cpu[:, 1].sum(), 1):.3f} CPU s/leaf; CPU time, less inflated by other jobs than wall)")
     for f in failed:
         log(f"depth failed: {f}")
     log(f"leaves complete in >= 1 view: {len(targets)}; detected (IoU >= 0.5 in a complete view): "
