@@ -8,7 +8,8 @@ half a step - half the card)``. Each plant owns the stretch of row nearer its la
 (boundaries half-way between neighbouring labels). A plant whose row starts the session
 (``first_trigger`` = the first trigger: triggers back-filled before the first label) is
 placed one median plant spacing before the next label (the nominal ``pot_spacing_cm``
-when fewer than three labels were read).
+when fewer than three labels were read), then moved to the middle of its leaves
+(:func:`place_backfilled`).
 
 ``unknown-N`` plants (labels seen but unreadable) keep their id and are marked
 ``known = False``; a leaf with no plant row at all belongs to plant ``""`` (none), never a
@@ -40,6 +41,37 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
             spacing = float(np.median(np.abs(gaps))) if len(gaps) else spacing_cm
             xs[first] = rest[0] - sign * spacing if sign > 0 else rest[-1] - sign * spacing
     return xs
+
+
+def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float], start: int,
+                     spacing_cm: float) -> list[float]:
+    """A plant back-filled from the scan's start has no label reading of its own: its position
+    ("one spacing before the next label") is a guess. With at least three of its leaves (by that
+    guess) it moves to their area-weighted median x — the leaves spread around the stem —, kept
+    within half a spacing of the guess."""
+    if len(plants) < 2:
+        return list(label_x)
+    first = int(np.argmin([pl["first_trigger"] for pl in plants]))
+    if plants[first]["first_trigger"] > start:
+        return list(label_x)
+    guess = np.asarray(label_x, float)
+    xs = guess.copy()
+    lx = np.array([lf["x_cm"] for lf in leaves], float)
+    w = np.array([max(lf["area_cm2"], 0.0) for lf in leaves], float)
+    ok = np.isfinite(lx)
+    for _ in range(5):  # its leaves, their middle, its leaves again (the boundary moves with it)
+        mine = ok.copy()
+        mine[ok] = np.argmin(np.abs(lx[ok, None] - xs[None, :]), axis=1) == first
+        if mine.sum() < 3 or w[mine].sum() <= 0:
+            break
+        order = np.argsort(lx[mine])
+        cw = np.cumsum(w[mine][order])
+        med = float(lx[mine][order][np.searchsorted(cw, cw[-1] / 2)])
+        new = float(np.clip(med, guess[first] - spacing_cm / 2, guess[first] + spacing_cm / 2))
+        if abs(new - xs[first]) < 0.1:
+            break
+        xs[first] = new
+    return [float(x) for x in xs]
 
 
 def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float]) -> tuple[list[dict], list[dict]]:

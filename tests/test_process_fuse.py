@@ -9,7 +9,7 @@ from processing.measure.area import leaf_surface
 from processing.measure.loess import SPANS, _model, loess_eq20, loess_fit, loess_predict, terrace_score
 from processing.measure.quadric import eval_quadric, fit_quadric
 from processing.params import Params
-from processing.plants import UNKNOWN_PREFIX, assign_plants, label_positions
+from processing.plants import UNKNOWN_PREFIX, assign_plants, label_positions, place_backfilled
 
 
 def _grid(nx=60, ny=40):
@@ -201,3 +201,12 @@ def test_back_filled_first_plant_with_one_other_label_uses_the_nominal_spacing()
     plants = [dict(plant_id="P01", first_trigger=0), dict(plant_id="P02", first_trigger=4)]
     xs = label_positions(plants, pos, half_view_cm=45.0, step_cm=5.0, spacing_cm=40.0)
     assert xs == [pytest.approx(20 + 42.5 - 40), pytest.approx(20 + 42.5)]
+
+
+def test_back_filled_plant_moves_to_the_middle_of_its_leaves():
+    plants = [dict(plant_id="P01", first_trigger=0), dict(plant_id="P02", first_trigger=4)]
+    leaves = [dict(x_cm=x, area_cm2=50.0) for x in (2.0, 8.0, 10.0, 12.0, 18.0, 33.0, 38.0, 43.0)]
+    xs = place_backfilled(leaves, plants, [-2.0, 38.0], start=0, spacing_cm=40.0)
+    assert xs[1] == 38.0 and xs[0] == pytest.approx(10.0, abs=2.0)
+    # A plant with a label reading of its own stays where the reading puts it.
+    assert place_backfilled(leaves, [dict(plants[0], first_trigger=1), plants[1]], [-2.0, 38.0], 0, 40.0) == [-2.0, 38.0]
