@@ -29,7 +29,11 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, p
         x0, y0, x1, y1 = lf.bbox
         wx0, wy0, wx1, wy1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
         win = (slice(wy0, wy1), slice(wx0, wx1))
-        zw, mw = z[win], lf.mask[win]
+        mw = lf.mask[win]
+        # A depth beyond the row's farthest plant is the background seen through or beside the
+        # leaf (stereo matched past it): no depth there, as the detector's plant mask has it.
+        with np.errstate(invalid="ignore"):
+            zw = np.where(z[win] <= p.plant_z_max_cm, z[win], np.nan).astype(np.float32)
         srf = leaf_surface(zw, mw, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
                            b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True,
                            origin=(wx0, wy0))
