@@ -35,7 +35,10 @@ from processing.errors import ProcessingError
 from processing.fuse import row_results
 from processing.params import Params
 from processing.report import area_stats
+from processing.depth.pipeline import depth_image
+from processing.measure.leaves import leaves_from_labels, measure_leaves
 from processing.runner import process_image
+from processing.segment.leaves import segment
 from rigd.sim.params import TrolleyParams
 from rigd.sim.presets import PRESETS, PROCESSING_DEFAULT, make_scene
 from rigd.sim.render import render_trigger
@@ -52,8 +55,34 @@ def fmt(name, m, t) -> str:
     return f"{name:<28} n={len(m):4d}  r={r:.3f}  RMSE={rmse:6.2f} cm² ({pct:.1f} % of mean {np.mean(t):.1f})"
 
 
+MEASURE_CPU: list[tuple[float, int]] = []  # (CPU s of surface + area, leaves) per image (truth-mask runs)
+
+
+def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str):
+    """(labels, rows, detection + surface + area seconds, depth seconds) of one image."""
+    if masks == "detected" and disparity == "stereo":
+        dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, baseline_cm, params)
+        return labels, rows, as_, dep.seconds
+    t0 = time.perf_counter()
+    if disparity == "truth":
+        z = truth.colour_depth.astype(np.float32)
+    else:
+        z = depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, baseline_cm, params).z_cm
+    ds = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    if masks == "truth":
+        labels, leaves = leaves_from_labels(truth.colour_leaf_id, params.min_px)
+    else:
+        disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
+        labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)
+    c0 = time.process_time()
+    rows = measure_leaves(z, labels, leaves, cm, params)
+    MEASURE_CPU.append((time.process_time() - c0, len(leaves)))
+    return labels, rows, time.perf_counter() - t1, ds
+
+
 def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | None, rigs: list[int],
-        params: Params, log=print) -> dict:
+        params: Params, log=print, masks: str = "detected", disparity: str = "stereo") -> dict:
     tp = TrolleyParams(sunlight=sunlight)
     scene = make_scene(seed, preset, tp, n_plants=plants)
     if triggers:
@@ -69,29 +98,29 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     found_in_complete: set[int] = set()
     label_first: dict[int, int] = {}
     n_img = (hi - lo) * len(rigs)
+    truth_only = masks == "truth" and disparity == "truth"
     failed: list[str] = []
     done = 0
     for i in range(lo, hi):
         for t in (i, i + 1):
             if t not in frames:
-                frames[t] = render_trigger(scene, t, depthcam=False, rigs=rigs)
+                # Truth masks and depth need no images: the noise-free render is ~8x faster.
+                frames[t] = render_trigger(scene, t, depthcam=False, rigs=rigs, noise=not truth_only)
         frames.pop(i - 1, None)
         for ri in rigs:
             name = tp.rigs[ri].name
             cp = tp.rigs[ri].camera
             cm, tm = ColourModel(cp.f), cp.tof_model()
             f0, f1 = frames[i].rigs[name], frames[i + 1].rigs[name]
+            truth = frames[i].truth.rigs[name]
             try:
-                dep, labels, rows, as_ = process_image(f0.colour, f1.colour, f0.tof_distance, cm, tm,
-                                                       tp.baseline_cm, params)
+                labels, rows, as_, ds = _view(f0, f1, truth, cm, tm, tp.baseline_cm, params, masks, disparity)
             except ProcessingError as exc:  # the depth stage refused the image: counted, not hidden
                 failed.append(f"{name} trigger {i}: {exc}")
-                rows, labels = [], None
-                dep = None
-            if dep is not None:
-                t_depth.append(dep.seconds)
+                rows, labels, as_ = [], None, None
+            if as_ is not None:
+                t_depth.append(ds)
                 t_area.append(as_)
-            truth = frames[i].truth.rigs[name]
             tid = truth.colour_leaf_id
             for row in rows:
                 lm = labels == row["leaf"]
@@ -164,30 +193,46 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         tru = sum(true_area[lid] for lid in true_set)
         if tru > 0:
             plant_err.append(100 * abs(meas / tru - 1))
-        lines.append(f"  plant {pid or '(none)':<18} leaves {prow['n_leaves']:3d}  total {prow['total_area_cm2']:8.1f} cm²"
+        where = f" x {prow['x_cm']:6.1f} (true {scene.plants[k].x_cm:6.1f})" if k is not None else ""
+        lines.append(f"  plant {pid or '(none)':<18}{where} leaves {prow['n_leaves']:3d}  total {prow['total_area_cm2']:8.1f} cm²"
                      f"  | complete leaves: measured {meas:8.1f} true {tru:8.1f} cm²")
+    # Plant assignment: fused leaves of a truth-complete leaf given to the truth leaf's own plant.
+    assigned = [pl["plant_id"] == id_of.get(plant_of.get(phys_truth[pl["leaf_id"]])) for pl in phys
+                if phys_truth[pl["leaf_id"]] in targets]
+    lines.append(f"  plant assignment: {sum(assigned)}/{len(assigned)} leaves on their own plant")
     vm, vr, vt = (np.array(x) for x in zip(*view_scores)) if view_scores else (np.zeros(0),) * 3
     detected = len(found_in_complete & targets) / max(len(targets), 1)
     r, rmse, pct = rstats(fm, ft)
     s_img = float(np.median(t_area)) if t_area else float("nan")
     log(f"{n_img} images ({preset} preset, seed {seed}, {plants} plants, sunlight {sunlight}, triggers {lo}..{hi - 1}, "
-        f"rigs {rigs}); surface {params.surface}, stereo {params.method}")
+        f"rigs {rigs}); surface {params.surface}, stereo {params.method}; masks {masks}, disparity {disparity}")
     log(f"depth: median {np.median(t_depth):.2f} s/image; detection + surface + area: median {s_img:.2f} s/image "
         f"(paper 1 s + 44 s); row step (fuse + plants) {fuse_s:.2f} s")
+    if MEASURE_CPU:
+        cpu = np.array(MEASURE_CPU, float)
+        log(f"surface + area alone: median {np.median(cpu[:, 0]):.2f} CPU s/image ({cpu[:, 1].mean():.1f} leaves/image, "
+            f"{cpu[:, 0].sum() / max(cpu[:, 1].sum(), 1):.3f} CPU s/leaf; CPU time, less inflated by other jobs than wall)")
     for f in failed:
         log(f"depth failed: {f}")
     log(f"leaves complete in >= 1 view: {len(targets)}; detected (IoU >= 0.5 in a complete view): "
         f"{len(found_in_complete & targets)} ({100 * detected:.1f} %)")
     log(f"physical leaves: {len(phys)} tracks from {len(dets)} detections; complete truth leaves split over "
         f"several tracks: {sum(1 for v in seen.values() if v > 1)}")
+    for lid in sorted(k for k, v in seen.items() if v > 1):
+        parts = [f"{pl['rig']} t{pl['first_trigger']}-{pl['last_trigger']} n={pl['n_views']} x={pl['x_cm']:.1f} "
+                 f"y={pl['y_cm']:.1f} z={pl['z_cm']:.1f} {pl['area_cm2']:.0f} cm²"
+                 for pl in phys if phys_truth[pl["leaf_id"]] == lid and pl["whole"]]
+        log(f"  split: truth leaf {lid} ({true_area[lid]:.0f} cm²): " + "; ".join(parts))
     log(fmt("single view, smoothed", vm, vt))
     log(fmt("single view, raw", vr, vt))
     log(fmt("fused per leaf, smoothed", fm, ft))
     log(fmt("fused per leaf, raw", fr, ft))
     for err, pl, lid in sorted(worst, key=lambda w: -w[0])[:5]:
-        views = [round(d["area_cm2"], 1) for d in placed if d["physical"] == pl["leaf_id"]]
+        views = [f"{d['area_cm2']:.0f}/{d['facing']:.2f}/{d.get('occluded', 0):.2f}{'' if d['whole'] else 'b'}"
+                 for d in placed if d["physical"] == pl["leaf_id"]]
         log(f"  worst fused: truth leaf {lid} {true_area[lid]:.1f} cm², fused {pl['area_cm2']:.1f} "
-            f"({pl['n_used']}/{pl['n_views']} views used) views {views}")
+            f"({pl['n_used']}/{pl['n_views']} views used) views (area/facing/occluded, b = cut by the frame) "
+            f"{' '.join(views)}")
     for ln in lines:
         log(ln)
     pe = float(np.mean(plant_err)) if plant_err else float("nan")
@@ -206,9 +251,15 @@ def main() -> None:
     ap.add_argument("--rigs", default="0,1,2,3")
     ap.add_argument("--surface", default=None, help="loess (default), local-linear, raw")
     ap.add_argument("--method", default=None, help="stereo optimiser (default: the params default)")
+    ap.add_argument("--masks", choices=("detected", "truth"), default="detected",
+                    help="truth: the simulator's visible leaf masks instead of detection (isolates surface, "
+                         "area, fusion and plant errors)")
+    ap.add_argument("--disparity", choices=("stereo", "truth"), default="stereo",
+                    help="truth: the simulator's exact depth instead of stereo (isolates depth errors)")
     a = ap.parse_args()
     p = Params(**{k: v for k, v in (("surface", a.surface), ("method", a.method)) if v})
-    res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p)
+    res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p,
+              masks=a.masks, disparity=a.disparity)
     print(f"detected={res['detected']:.3f} r={res['r']:.3f} rmse_pct={res['rmse_pct']:.1f} "
           f"plant_err_pct={res['plant_err_pct']:.1f} s_per_image={res['s_per_image']:.2f}")
 

@@ -8,12 +8,14 @@ computed elsewhere are merged:
    encoder travel (``/triggers`` position_mm) along the row; rigs keep their own vertical
    frame (the calibration does not hold the rigs' heights), so leaves are linked within a rig.
 2. :func:`link` — detections of one rig are taken trigger by trigger; each joins the track
-   whose last centroid is nearest within ``link_cm`` with an area within ``link_area_ratio``
+   whose last centroid is nearest within ``link_cm`` (plus ``link_hidden`` x the share by which
+   the two areas differ x the leaf's size: a partly hidden view's centroid is off the whole
+   leaf's) with an area within ``link_area_ratio``
    (at most one detection per track per image), else starts a new track.
-3. :func:`fuse` — one area per track: the median over its *preferred* views (whole — not cut
-   by the frame — and camera-facing, |n_z| >= ``facing_min``), else over its whole views,
-   else the largest partial view (flagged ``whole = False``); with the number of views and
-   their spread (relative std of the preferred views).
+3. :func:`fuse` — one area per track: the median over its *preferred* views
+   (:func:`preferred_views`: whole — not cut by the frame —, not hidden behind a nearer leaf,
+   showing the leaf at its fullest, camera-facing), else the largest partial view (flagged
+   ``whole = False``); with the number of views and their spread (relative std of those used).
 """
 
 from __future__ import annotations
@@ -40,13 +42,13 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
     for i, d in enumerate(placed):
         by_rig.setdefault(d["rig"], []).append(i)
     for rig, idx in by_rig.items():
-        last: dict[int, tuple[np.ndarray, float, int]] = {}  # track -> (centroid, area, trigger)
+        last: dict[int, tuple] = {}  # track -> (centroid, reference area, trigger, has a whole view)
         for t in sorted({placed[i]["trigger"] for i in idx}):
             here = [i for i in idx if placed[i]["trigger"] == t and np.isfinite(placed[i]["x_cm"])]
             pairs = []
             for i in here:
                 c = np.array([placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]])
-                for k, (ck, ak, tk) in last.items():
+                for k, (ck, ak, tk, _) in last.items():
                     if tk == t:
                         continue
                     dist = float(np.linalg.norm(c - ck))
@@ -54,7 +56,10 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     ratio = max(ai, ak) / max(min(ai, ak), 1e-6)
                     # A partial view (cut by the frame) may be much smaller than the whole leaf.
                     ok_area = ratio <= p.link_area_ratio or not placed[i]["whole"]
-                    if dist <= p.link_cm and ok_area:
+                    # Part of a leaf hidden (or coming back into view) moves its visible centroid,
+                    # by up to about the hidden share times the leaf's size.
+                    reach = p.link_cm + p.link_hidden * (1 - 1 / ratio) * np.sqrt(max(ai, ak))
+                    if dist <= reach and ok_area:
                         pairs.append((dist, i, k))
             used_i, used_k = set(), set()
             for dist, i, k in sorted(pairs):
@@ -68,15 +73,84 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     track[i] = n_tracks
                     n_tracks += 1
                 d = placed[i]
-                # The track's reference area comes from whole views (a partial one is any size).
+                # The track's reference area comes from whole views (a partial one is any size);
+                # until it has one, the largest part seen (a leaf entering the frame grows).
                 prev = last.get(track[i])
-                area = d["area_cm2"] if d["whole"] or prev is None else prev[1]
-                last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t)
+                if d["whole"] or prev is None:
+                    area, seen_whole = d["area_cm2"], d["whole"]
+                else:
+                    area, seen_whole = (prev[1], True) if prev[3] else (max(prev[1], d["area_cm2"]), False)
+                last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t, seen_whole)
             for i in idx:
                 if placed[i]["trigger"] == t and track[i] < 0:  # no position: a track of its own
                     track[i] = n_tracks
                     n_tracks += 1
-    return track
+    return _join_gaps(placed, track, p)
+
+
+def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
+    """One leaf hidden for a few triggers (behind another, under the size limit) comes back as a
+    new track, its centroid moved by what hid it: tracks of one rig, one ending at least a trigger
+    before the other starts (or just before, when one of them has no clear view or never reaches
+    ``full_share`` of the other's largest area), whose median
+    centroids are within ``link_gap_cm``, are one leaf (nearest first).
+    Renumbered 0.. in order of first appearance."""
+    members: dict[int, list[int]] = {}
+    for i, k in enumerate(track):
+        members.setdefault(k, []).append(i)
+
+    def summary(k):
+        idx = members[k]
+        c = np.median([[placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]] for i in idx], 0)
+        clear = any(placed[i]["whole"] and placed[i].get("occluded", 0.0) <= p.occluded_max for i in idx)
+        top = max(placed[i]["area_cm2"] for i in idx)
+        return placed[idx[0]]["rig"], {placed[i]["trigger"] for i in idx}, c, clear, top
+
+    info = {k: summary(k) for k in members}
+    while True:
+        best = None
+        keys = sorted(info)
+        for a_i, a in enumerate(keys):
+            ra, ta, ca, clear_a, top_a = info[a]
+            for b in keys[a_i + 1:]:
+                rb, tb, cb, clear_b, top_b = info[b]
+                # One after the other with at least one trigger between (adjacent triggers were
+                # refused by the link step), or right after when one track never shows the leaf
+                # clearly or whole (hidden in part, cut by the frame: its centroid is off).
+                gap = max(min(tb) - max(ta), min(ta) - max(tb))
+                part = not (clear_a and clear_b) or min(top_a, top_b) < p.full_share * max(top_a, top_b)
+                joinable = gap > 1 or (gap == 1 and part)
+                if ra != rb or not joinable or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
+                    continue
+                dist = float(np.linalg.norm(ca - cb))
+                if dist <= p.link_gap_cm and (best is None or dist < best[0]):
+                    best = (dist, a, b)
+        if best is None:
+            break
+        _, a, b = best
+        members[a] += members.pop(b)
+        info.pop(b)
+        info[a] = summary(a)
+    new = [-1] * len(track)
+    order = sorted(members, key=lambda k: min(members[k]))
+    for n, k in enumerate(order):
+        for i in members[k]:
+            new[i] = n
+    return new
+
+
+def preferred_views(whole: list[dict], p: Params) -> list[dict]:
+    """The views of one leaf its fused area comes from: of the views not cut by the frame, those
+    not partly hidden behind a nearer leaf (``occluded`` <= ``occluded_max``), then those showing
+    the leaf at its fullest (pixels >= ``full_share`` of the most any such view shows: a stem, a
+    pot or a small leaf in front, or the leaf turned away, only ever lose pixels), then the
+    camera-facing ones (``facing_min``); each step is skipped when it would leave none."""
+    if not whole:
+        return []
+    clear = [v for v in whole if v.get("occluded", 0.0) <= p.occluded_max] or whole
+    top = max(v.get("pixels", 0) for v in clear)
+    full = [v for v in clear if v.get("pixels", 0) >= p.full_share * top] or clear
+    return [v for v in full if v["facing"] >= p.facing_min] or full
 
 
 def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[dict]:
@@ -90,7 +164,7 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
     for k in sorted(groups):
         views = groups[k]
         whole = [v for v in views if v["whole"]]
-        pref = [v for v in whole if v["facing"] >= p.facing_min] or whole
+        pref = preferred_views(whole, p)
         if pref:
             areas = np.array([v["area_cm2"] for v in pref])
             area = float(np.median(areas))
@@ -125,14 +199,17 @@ def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[di
     physical leaves with ``plant_id``, plants). ``plants``: the session's ``/plants`` rows
     (``plant_id``, ``first_trigger``); ``half_view_cm``: half the colour view's width at the
     labels' depth."""
-    from processing.plants import assign_plants, label_positions
+    from processing.plants import assign_plants, label_positions, place_backfilled
 
     p = params or Params()
     # Along the row from the session's first trigger (the simulator's world X, trigger 0 at 0).
     position_cm = np.asarray(position_cm, float) - float(position_cm[0]) if len(position_cm) else position_cm
     phys, tracks = physical_leaves(detections, position_cm, p)
     step = float(np.median(np.abs(np.diff(position_cm)))) if len(position_cm) > 1 else 0.0
-    label_x = label_positions(plants, position_cm, half_view_cm, step, start, p.pot_spacing_cm)
+    label_x = label_positions(plants, position_cm, half_view_cm, step, start, p.pot_spacing_cm, p.label_size_cm)
+    gaps = np.diff(sorted(label_x))
+    spacing = float(np.median(np.abs(gaps[1:]))) if len(gaps) > 1 else p.pot_spacing_cm
+    label_x = place_backfilled(phys, plants, label_x, start, spacing)
     phys, plant_rows = assign_plants(phys, plants, label_x)
     placed = place(detections, position_cm)
     dets = [dict(d, physical=k) for d, k in zip(placed, tracks)]

@@ -1,0 +1,62 @@
+"""Every leaf of one image measured: surface, area (smoothed and raw) and pose, one row each.
+
+The per-image measuring step after detection, shared by :func:`processing.runner.process_image`
+and bench/leaf_area.py's truth-mask mode, so both measure a leaf the same way whatever found it.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from calibration.models import ColourModel
+from processing.measure.area import leaf_surface
+from processing.measure.pose import leaf_pose
+from processing.params import Params
+
+
+def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, params: Params) -> list[dict]:
+    """One row per measurable leaf of ``leaves`` (objects with ``label``, ``mask``, ``pixels``,
+    ``median_disparity``, ``bbox``); ``labels`` is the image's label map (0 = no leaf)."""
+    p = params
+    h, w = labels.shape
+    # Each leaf in a window around its box (whole-image masks made every step scan 600k pixels):
+    # wide enough for the local-linear kernel and the occlusion ring.
+    pad = int(3 * p.smooth_sigma) + 3
+    rows = []
+    for lf in leaves:
+        x0, y0, x1, y1 = lf.bbox
+        wx0, wy0, wx1, wy1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+        win = (slice(wy0, wy1), slice(wx0, wx1))
+        mw = lf.mask[win]
+        # A depth beyond the row's farthest plant is the background seen through or beside the
+        # leaf (stereo matched past it): no depth there, as the detector's plant mask has it.
+        with np.errstate(invalid="ignore"):
+            zw = np.where(z[win] <= p.plant_z_max_cm, z[win], np.nan).astype(np.float32)
+        srf = leaf_surface(zw, mw, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
+                           b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True,
+                           origin=(wx0, wy0))
+        if not srf["area_cm2"] > 0:
+            continue  # a green region with no depth at all (every pixel failed the check): not measurable
+        rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
+                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(zw[mw])),
+                         median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
+                         **leaf_pose(zw, mw, cm, labels[win], origin=(wx0, wy0), frame=(h, w))))
+    return rows
+
+
+def leaves_from_labels(label_map: np.ndarray, min_px: int) -> tuple[np.ndarray, list]:
+    """Leaves of a given label map (a simulator's truth ids, hand-drawn masks; 0 = none) as the
+    detector would hand them on: label = the map's id, regions under ``min_px`` dropped."""
+    out = []
+    ids, n = np.unique(label_map[label_map > 0], return_counts=True)
+    for lid, c in zip(ids, n):
+        if c < min_px:
+            continue
+        m = label_map == lid
+        ys, xs = np.nonzero(m)
+        out.append(SimpleNamespace(label=int(lid), mask=m, pixels=int(c), median_disparity=float("nan"),
+                                   bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
+    labels = np.where(np.isin(label_map, [lf.label for lf in out]), label_map, 0).astype(np.int32)
+    return labels, out
