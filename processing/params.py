@@ -73,6 +73,23 @@ class Params(BaseModel):
     edge_d: float = _p(1.5, "", "px / px", "19", "disparity Sobel magnitude that counts as a full edge", gt=0)
     plant_z_max_cm: float = _p(200.0, "", "cm", "5", "farthest plant depth: green pixels whose stereo depth is "
                                "farther are background (greenhouse wall, other rows)", gt=0)
+    segment_method: Literal["watershed", "table1", "interiors"] = _p(
+        "watershed", "", "", "5", "leaf detection: watershed (colour interiors split at necks, merged by "
+        "their quadric disparity surfaces; default), table1 (seed 000 Table 1 as written), interiors "
+        "(eq. 19 thresholded interiors + opening, the first version)")
+    plane_tol: float = _p(1.0, "", "px", "Table 1", "table1: pixels this close to the largest disparity left "
+                          "form the nearest plane", gt=0)
+    max_seeds: int = _p(400, "", "", "Table 1", "table1: most seeds tried per image", ge=1)
+    t_int: float = _p(0.25, "", "", "5", "watershed: colour-edge magnitude (M(I) scaled as in eq. 19) below "
+                      "which a plant pixel is leaf interior", gt=0, le=1)
+    near_win: int = _p(31, "", "px", "5", "watershed: window of the near/far vote that keeps green background "
+                       "(next row, wall) out of the plant mask where the disparity is missing or noisy", ge=1)
+    merge_edge: float = _p(0.35, "", "", "5", "watershed: two touching segments merge only across a boundary "
+                           "whose mean colour edge is below this", ge=0)
+    merge_tol: float = _p(0.05, "", "share of d", "5", "watershed: ... and when each one's quadric disparity "
+                          "surface predicts the other's disparity within this share", gt=0)
+    merge_ab: float = _p(6.0, "", "Lab units", "5", "watershed: ... and their mean chroma (a, b) differ by "
+                         "less than this", gt=0)
     min_px: int = _p(300, "", "px", "5", "smallest leaf interior", ge=1)
     open_r: int = _p(8, "", "px", "5", "opening radius that cuts stems off the interiors", ge=0)
     grow_px: int = _p(8, "", "px", "5", "how far a leaf grows back over edge pixels", ge=0)

@@ -1,0 +1,161 @@
+"""Default leaf detection (``segment_method = "watershed"``): colour interiors, split at necks,
+merged by their 3-D surfaces.
+
+Why not eq. 19's depth edges: on the greenhouse preset half of a leaf's pixels have no
+disparity and the rest are noisy, so M(d) marks edges all over every leaf and no interior
+survives (0 of 6 complete leaves found). Colour edges alone outline the leaves well (flash-lit
+leaves against a darker background, shading between overlapping leaves); depth is used where a
+region's many pixels can outvote the noise:
+
+1. Plant mask: excess green and brightness (``leaves.plant_mask``), minus the pixels whose
+   ``near_win`` window votes farther than the plants (``leaves.near_share`` < 0.5): the green
+   wall and the next row, also where their own disparity is missing.
+2. Interiors: plant pixels with colour edge ``M(I) < t_int``, opened with a disk of ``open_r``
+   (cuts stems and petioles off).
+3. Split at necks: the interiors' distance transform, smoothed; each regional maximum deeper
+   than ``open_r`` is a marker, and a watershed of the distance from the markers splits two
+   leaves that touch through a narrow bridge (overlapping leaves at similar depth).
+4. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
+5. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
+   merge when the mean colour edge on their boundary is below ``merge_edge``, their mean chroma
+   differs by less than ``merge_ab`` and each one's robust quadric disparity surface
+   (``measure.quadric``, seeds 001/002) predicts the other's median disparity within
+   ``merge_tol`` of it. Without disparity in either, colour alone never merges.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from skimage.segmentation import watershed
+
+from processing.measure.quadric import eval_quadric, fit_quadric
+from processing.params import Params
+from processing.segment.leaves import colour_edges, green_lit, grow_into, lab_image, near_share
+
+_FIT_PX = 400  # pixels per segment the quadric is fitted on (a random subset: the fit is for a test)
+_MIN_VALID = 30  # a segment needs this many pixels with a disparity to have a surface
+
+
+def plant_pixels(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
+    plant = green_lit(rgb, p.exg_t, p.min_grey)
+    if d_far is not None:
+        plant &= near_share(disp, d_far, p.near_win) >= 0.5
+    return plant
+
+
+def split_at_necks(interior: np.ndarray, open_r: int) -> np.ndarray:
+    """Label the interiors, one label per distance-transform peak deeper than ``open_r``."""
+    dist = cv2.distanceTransform(interior, cv2.DIST_L2, 5)
+    ds = cv2.GaussianBlur(dist, (0, 0), 2.0)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (4 * open_r + 1, 4 * open_r + 1))
+    peaks = (ds >= cv2.dilate(ds, k) - 1e-3) & (dist > open_r)
+    _, markers = cv2.connectedComponents(peaks.astype(np.uint8), connectivity=8)
+    return watershed(-ds, markers, mask=interior.astype(bool)).astype(np.int32)
+
+
+def _boundaries(labels: np.ndarray, edges: np.ndarray) -> dict[tuple[int, int], float]:
+    """Mean colour edge over the pixel pairs 1 or 3 px apart that join two segments (a, b), a < b."""
+    n = int(labels.max()) + 1
+    keys = []
+    vals = []
+    for dy, dx in ((0, 1), (1, 0), (0, 3), (3, 0)):
+        h, w = labels.shape[0] - dy, labels.shape[1] - dx
+        a, b = labels[:h, :w], labels[dy:, dx:]
+        m = (a > 0) & (b > 0) & (a != b)
+        if m.any():
+            aa, bb = a[m].astype(np.int64), b[m].astype(np.int64)
+            keys.append(np.minimum(aa, bb) * n + np.maximum(aa, bb))
+            vals.append(np.maximum(edges[:h, :w][m], edges[dy:, dx:][m]))
+    if not keys:
+        return {}
+    u, inv = np.unique(np.concatenate(keys), return_inverse=True)
+    sums = np.bincount(inv, np.concatenate(vals))
+    cnts = np.bincount(inv)
+    return {(int(k // n), int(k % n)): s / c for k, s, c in zip(u, sums, cnts) if c >= 20}
+
+
+def _surfaces(labels: np.ndarray, disp: np.ndarray, rng: np.random.Generator):
+    """Per segment: (quadric model, median disparity) from its pixels with a disparity, or None."""
+    ys, xs = np.nonzero((labels > 0) & np.isfinite(disp))
+    lab = labels[ys, xs]
+    o = np.argsort(lab, kind="stable")
+    ys, xs, lab = ys[o], xs[o], lab[o]
+    n = int(labels.max()) + 1
+    starts = np.searchsorted(lab, np.arange(n + 1))
+    out = [None] * n
+    for i in range(1, n):
+        s, e = starts[i], starts[i + 1]
+        if e - s < _MIN_VALID:
+            continue
+        pick = np.arange(s, e) if e - s <= _FIT_PX else rng.choice(np.arange(s, e), _FIT_PX, replace=False)
+        x, y, d = xs[pick].astype(float), ys[pick].astype(float), disp[ys[pick], xs[pick]].astype(float)
+        model, inl = fit_quadric(x, y, d, floor_cm=1.0)  # (disparity px here: 1 px floor)
+        out[i] = (model, float(np.median(d[inl])) if inl.any() else float(np.median(d)), x[inl], y[inl], d[inl])
+    return out
+
+
+def _one_surface(sa, sb, tol: float) -> bool:
+    """One quadric through both segments' disparities: most of each one's own inliers stay within
+    ``tol`` of the shared surface (a stem or a vein between two halves of one leaf leaves them on
+    one smooth surface; a leaf in front of another does not)."""
+    x = np.concatenate([sa[2], sb[2]])
+    y = np.concatenate([sa[3], sb[3]])
+    d = np.concatenate([sa[4], sb[4]])
+    model, _ = fit_quadric(x, y, d, floor_cm=1.0)
+    res = np.abs(eval_quadric(model, x, y) - d) <= np.maximum(tol * d, 1.0)
+    na = sa[2].size
+    return bool(res[:na].mean() >= 0.5 and res[na:].mean() >= 0.5)
+
+
+def merge_segments(labels: np.ndarray, disp: np.ndarray, lab: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
+    """Union of touching segments that are one surface (see the module docstring, step 5)."""
+    n = int(labels.max()) + 1
+    if n <= 2:
+        return labels
+    cnt = np.maximum(np.bincount(labels.ravel(), minlength=n), 1)
+    ma = np.bincount(labels.ravel(), lab[..., 1].ravel(), n) / cnt
+    mb = np.bincount(labels.ravel(), lab[..., 2].ravel(), n) / cnt
+    surf = _surfaces(labels, disp, np.random.default_rng(0))
+    cand = []
+    for (a, b), be in _boundaries(labels, edges).items():
+        if be > p.merge_edge or abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) > p.merge_ab:
+            continue
+        sa, sb = surf[a], surf[b]
+        if sa is None or sb is None:
+            continue
+        ok = _one_surface(sa, sb, p.merge_tol)
+        if ok:
+            cand.append((be, a, b))
+    parent = np.arange(n)
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for _, a, b in sorted(cand):  # weakest boundary first
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[rb] = ra
+    root = np.array([find(i) for i in range(n)], np.int32)
+    return root[labels]
+
+
+def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
+    """Label image (int32, 0 = no leaf; regions under ``min_px`` are dropped by the caller)."""
+    plant = plant_pixels(rgb, disp, p, d_far)
+    lab = lab_image(rgb)
+    edges = colour_edges(rgb, p.edge_i, lab)
+    interior = (plant & (edges < p.t_int)).astype(np.uint8)
+    if p.open_r > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.open_r + 1, 2 * p.open_r + 1))
+        interior = cv2.morphologyEx(interior, cv2.MORPH_OPEN, k)
+    seeds = split_at_necks(interior, p.open_r)
+    counts = np.bincount(seeds.ravel())
+    small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
+    small[0] = True
+    seeds[small[seeds]] = 0
+    labels = grow_into(seeds, plant, p.grow_px)
+    return merge_segments(labels, disp, lab, edges, p)
