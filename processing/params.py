@@ -88,8 +88,10 @@ class Params(BaseModel):
                            "whose mean colour edge is below this", ge=0)
     merge_tol: float = _p(0.05, "", "share of d", "5", "watershed: ... and when each one's quadric disparity "
                           "surface predicts the other's disparity within this share", gt=0)
-    merge_ab: float = _p(6.0, "", "Lab units", "5", "watershed: ... and their mean chroma (a, b) differ by "
-                         "less than this", gt=0)
+    merge_chroma: float = _p(0.015, "", "", "5", "watershed: ... and their mean chromaticities (r, g) = "
+                             "(R, G) / (R + G + B) differ by less than this (L1)", gt=0)
+    max_texture: float = _p(0.13, "", "1 / px", "5", "watershed: a segment whose interior's mean "
+                            "|grad log grey| is above this is the blotchy background, not a leaf", gt=0)
     min_px: int = _p(300, "", "px", "5", "smallest leaf interior", ge=1)
     open_r: int = _p(8, "", "px", "5", "opening radius that cuts stems off the interiors", ge=0)
     grow_px: int = _p(8, "", "px", "5", "how far a leaf grows back over edge pixels", ge=0)

@@ -17,8 +17,8 @@ region's many pixels can outvote the noise:
    leaves that touch through a narrow bridge (overlapping leaves at similar depth).
 4. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
 5. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
-   merge when the mean colour edge on their boundary is below ``merge_edge``, their mean chroma
-   differs by less than ``merge_ab`` and each one's robust quadric disparity surface
+   merge when the mean colour edge on their boundary is below ``merge_edge``, their mean
+   chromaticities (r, g) differ by less than ``merge_chroma`` (L1) and each one's robust quadric disparity surface
    (``measure.quadric``, seeds 001/002) predicts the other's median disparity within
    ``merge_tol`` of it. Without disparity in either, colour alone never merges.
 """
@@ -31,7 +31,7 @@ from skimage.segmentation import watershed
 
 from processing.measure.quadric import eval_quadric, fit_quadric
 from processing.params import Params
-from processing.segment.leaves import colour_edges, green_lit, grow_into, lab_image, near_share
+from processing.segment.leaves import _sobel_mag, colour_edges, green_lit, grow_into, lab_image, near_share
 
 _FIT_PX = 400  # pixels per segment the quadric is fitted on (a random subset: the fit is for a test)
 _MIN_VALID = 30  # a segment needs this many pixels with a disparity to have a surface
@@ -108,18 +108,22 @@ def _one_surface(sa, sb, tol: float) -> bool:
     return bool(res[:na].mean() >= 0.5 and res[na:].mean() >= 0.5)
 
 
-def merge_segments(labels: np.ndarray, disp: np.ndarray, lab: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
+def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
     """Union of touching segments that are one surface (see the module docstring, step 5)."""
     n = int(labels.max()) + 1
     if n <= 2:
         return labels
+    # Mean chromaticities r = R / (R + G + B), g = G / (R + G + B): shading and the flash's
+    # fall-off scale R, G and B alike and leave them, unlike CIELAB's a and b.
+    c = rgb.astype(np.float32)
+    s = c.sum(axis=2) + 1e-6
     cnt = np.maximum(np.bincount(labels.ravel(), minlength=n), 1)
-    ma = np.bincount(labels.ravel(), lab[..., 1].ravel(), n) / cnt
-    mb = np.bincount(labels.ravel(), lab[..., 2].ravel(), n) / cnt
+    ma = np.bincount(labels.ravel(), (c[..., 0] / s).ravel(), n) / cnt
+    mb = np.bincount(labels.ravel(), (c[..., 1] / s).ravel(), n) / cnt
     surf = _surfaces(labels, disp, np.random.default_rng(0))
     cand = []
     for (a, b), be in _boundaries(labels, edges).items():
-        if be > p.merge_edge or abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) > p.merge_ab:
+        if be > p.merge_edge or abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) > p.merge_chroma:
             continue
         sa, sb = surf[a], surf[b]
         if sa is None or sb is None:
@@ -157,5 +161,37 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
     small[0] = True
     seeds[small[seeds]] = 0
-    labels = grow_into(seeds, plant, p.grow_px)
-    return merge_segments(labels, disp, lab, edges, p)
+    labels = merge_segments(grow_into(seeds, plant, p.grow_px), disp, rgb, edges, p)
+    labels = drop_textured(labels, interior.astype(bool), rgb, p.max_texture)
+    return drop_far(labels, disp, d_far) if d_far is not None else labels
+
+
+def log_gradient(rgb: np.ndarray) -> np.ndarray:
+    """|grad log(grey + 3)| per px: contrast relative to the local brightness, the same for a
+    flash-lit leaf and a dim one."""
+    g = cv2.GaussianBlur(np.log(rgb.astype(np.float32).mean(axis=2) + 3), (0, 0), 1.0)
+    return _sobel_mag(g)
+
+
+def drop_textured(labels: np.ndarray, interior: np.ndarray, rgb: np.ndarray, max_texture: float) -> np.ndarray:
+    """Segments whose interior is blotchy (mean relative gradient above ``max_texture``) are the
+    out-of-focus rows behind, not a (smooth, waxy) leaf."""
+    n = int(labels.max()) + 1
+    lg = log_gradient(rgb)
+    li = labels[interior]
+    tex = np.bincount(li, lg[interior], n) / np.maximum(np.bincount(li, minlength=n), 1)
+    bad = tex > max_texture
+    bad[0] = False
+    return np.where(bad[labels], 0, labels).astype(np.int32)
+
+
+def drop_far(labels: np.ndarray, disp: np.ndarray, d_far: float) -> np.ndarray:
+    """Segments whose pixels with a disparity mostly lie farther than the plants are background
+    (a patch of the next row whose window vote was fooled by a leaf beside it)."""
+    n = int(labels.max()) + 1
+    valid = np.isfinite(disp)
+    nv = np.bincount(labels[valid], minlength=n)
+    nn = np.bincount(labels[valid & (disp >= d_far)], minlength=n)
+    far = nn < 0.5 * nv
+    far[0] = False
+    return np.where(far[labels], 0, labels).astype(np.int32)

@@ -1,0 +1,113 @@
+"""Leaf detection methods (processing/segment/) on a drawn scene whose truth is known pixel for pixel.
+
+The scene has what the greenhouse images have and defeats eq. 19's depth edges: a green
+textured background (the next row, the wall) that has no disparity on half its pixels, leaves
+whose disparity is noisy with 40 % holes, two overlapping leaves at nearly the same depth, and a
+stem crossing a leaf in front of it.
+"""
+
+import cv2
+import numpy as np
+import pytest
+
+from processing.params import Params
+from processing.segment.leaves import segment
+
+H, W = 360, 640
+D_FAR = 27.5  # disparity of the farthest plant depth (200 cm at f = 1100 px, s = 5 cm)
+
+
+def _leaf(mask_list, centre, axes, angle):
+    m = np.zeros((H, W), np.uint8)
+    cv2.ellipse(m, centre, axes, angle, 0, 360, 1, -1)
+    mask_list.append(m.astype(bool))
+
+
+def drawn_scene(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    # Background: dark green blotches (the far rows), disparity 8 on half of its pixels.
+    blot = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 3)
+    rgb = np.stack([14 + 6 * blot, 30 + 14 * blot, 12 + 5 * blot], -1)
+    disp = np.full((H, W), 8.0, np.float32)
+    truth = np.zeros((H, W), np.int32)
+    leaves: list[np.ndarray] = []
+    _leaf(leaves, (150, 110), (95, 45), 20)  # 1: behind 2, same depth within 3 %
+    _leaf(leaves, (250, 150), (90, 45), -25)  # 2: overlaps 1, in front
+    _leaf(leaves, (470, 120), (90, 50), 10)  # 3: a stem crosses it
+    _leaf(leaves, (330, 280), (80, 40), 0)  # 4: alone
+    shade = [(40, 120, 35), (60, 160, 45), (50, 140, 40), (45, 130, 40)]
+    depth = [68.0, 70.0, 64.0, 72.0]
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    for i, (m, c, d) in enumerate(zip(leaves, shade, depth), 1):
+        gain = 1.0 + 0.002 * (xx - xx[m].mean())  # flash fall-off across the leaf
+        rgb[m] = (np.array(c, np.float32) * gain[m, None])
+        disp[m] = d + 0.01 * (yy[m] - yy[m].mean())  # a slightly tilted leaf
+        truth[m] = i
+    stem = (np.abs(xx - 470) < 6) & (yy > 40)
+    rgb[stem] = (70, 175, 60)
+    disp[stem] = 76.0
+    truth[stem] = 0
+    rgb = np.clip(rgb + rng.normal(0, 3, rgb.shape), 0, 255).astype(np.uint8)
+    disp = disp + rng.normal(0, 1.5, disp.shape).astype(np.float32)
+    disp[rng.random((H, W)) < 0.4] = np.nan  # the left-right check's holes (on the background: 50 %)
+    disp[(truth == 0) & ~stem & (rng.random((H, W)) < 0.2)] = np.nan
+    return rgb, disp, truth
+
+
+def detected(labels: np.ndarray, truth: np.ndarray) -> list[float]:
+    """Best IoU of a detection with each truth leaf."""
+    out = []
+    for lid in range(1, truth.max() + 1):
+        tm = truth == lid
+        out.append(max(((labels == k) & tm).sum() / ((labels == k) | tm).sum()
+                       for k in range(1, labels.max() + 1)) if labels.max() else 0.0)
+    return out
+
+
+def test_default_finds_overlapping_and_stem_crossed_leaves_on_noisy_depth():
+    rgb, disp, truth = drawn_scene()
+    labels, leaves = segment(rgb, disp, params=Params(), d_far=D_FAR)
+    ious = detected(labels, truth)
+    # Every leaf (>= 90 %): leaf 3 only when its two halves beside the stem are merged into one
+    # (each half alone has IoU < 0.5), leaves 1 and 2 only when kept apart.
+    assert min(ious) >= 0.5, ious
+    assert np.mean(ious) >= 0.75, ious
+    # No detection on the green background or the stem: each is mostly one truth leaf.
+    for lf in leaves:
+        ids, cnt = np.unique(truth[lf.mask], return_counts=True)
+        assert ids[np.argmax(cnt)] != 0 and cnt.max() / lf.pixels >= 0.8, (lf.label, dict(zip(ids, cnt)))
+    assert labels.max() == len(leaves)
+    meds = [lf.median_disparity for lf in leaves]
+    assert meds == sorted(meds, reverse=True)  # nearest first, as Table 1 visits them
+
+
+def test_eq19_interiors_fail_on_this_depth():
+    """The evidence for the default: on the same scene eq. 19's depth edges break the leaves up."""
+    rgb, disp, truth = drawn_scene()
+    ious = detected(segment(rgb, disp, params=Params(segment_method="interiors"), d_far=D_FAR)[0], truth)
+    assert sum(i >= 0.5 for i in ious) < len(ious), ious
+
+
+@pytest.mark.parametrize("method", ["table1", "watershed", "interiors"])
+def test_methods_on_clean_depth(method):
+    """With exact disparity every method finds the separate leaves; Table 1 walks nearest first."""
+    rgb, _, truth = drawn_scene(1)
+    depth = np.array([0, 68.0, 70.0, 64.0, 72.0], np.float32)
+    disp = np.where(truth > 0, depth[truth], 8.0).astype(np.float32)
+    labels, leaves = segment(rgb, disp, params=Params(segment_method=method), d_far=D_FAR)
+    ious = detected(labels, truth)
+    assert ious[3] >= 0.8 and ious[1] >= 0.5, ious  # the lone leaf and the front one of the pair
+    if method == "table1":
+        # Nearest plane first: leaf 4 (d = 72), leaf 2 (70), leaf 1 (68), leaf 3 (64); each leaf's
+        # main region (its rim of edge pixels may be grown as a region of its own, as in the paper).
+        main = [np.bincount(labels[truth == k][labels[truth == k] > 0]).argmax() for k in (4, 2, 1, 3)]
+        assert main == sorted(main), main
+
+
+def test_params_choose_the_method_and_reject_unknown():
+    from processing.errors import ProcessingError
+    from processing.params import make_params
+
+    assert Params().segment_method == "watershed"
+    with pytest.raises(ProcessingError, match="segment_method"):
+        make_params({"segment_method": "grabcut"})
