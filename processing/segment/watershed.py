@@ -18,9 +18,16 @@ region's many pixels can outvote the noise:
 4. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
 5. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
    merge when the mean colour edge on their boundary is below ``merge_edge``, their mean
-   chromaticities (r, g) differ by less than ``merge_chroma`` (L1) and each one's robust quadric disparity surface
-   (``measure.quadric``, seeds 001/002) predicts the other's median disparity within
-   ``merge_tol`` of it. Without disparity in either, colour alone never merges.
+   chromaticities (r, g) differ by less than ``merge_chroma`` (L1; shading and the flash's
+   fall-off leave them, unlike CIELAB's a, b) and one robust quadric (``measure.quadric``, seeds
+   001/002) through both segments' disparities holds at least half of each one's own quadric
+   inliers within ``merge_tol`` of it. A segment with too few disparities never merges.
+6. Drop the blotchy segments: mean ``|grad log grey|`` over the interior above ``max_texture``
+   (the out-of-focus rows behind, whose stereo disparity is often the leaves' beside them).
+7. Drop the segments whose disparities mostly say farther than the plants (``d_far``).
+
+Measured (docs/processing.md): with the real depth pipeline 19 of 23 complete greenhouse leaves
+against 0 for Table 1 and 7 for eq. 19 interiors; with exact disparity eq. 19 interiors do as well.
 """
 
 from __future__ import annotations
