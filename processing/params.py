@@ -86,8 +86,8 @@ class Params(BaseModel):
                        "(next row, wall) out of the plant mask where the disparity is missing or noisy", ge=1)
     merge_edge: float = _p(0.35, "", "", "5", "watershed: two touching segments merge only across a boundary "
                            "whose mean colour edge is below this", ge=0)
-    merge_tol: float = _p(0.05, "", "share of d", "5", "watershed: ... and when each one's quadric disparity "
-                          "surface predicts the other's disparity within this share", gt=0)
+    merge_tol: float = _p(0.05, "", "share of d", "5", "watershed: ... and when one quadric disparity surface "
+                          "through both holds half of each one's inliers within this share (at least 1 px)", gt=0)
     merge_chroma: float = _p(0.015, "", "", "5", "watershed: ... and their mean chromaticities (r, g) = "
                              "(R, G) / (R + G + B) differ by less than this (L1)", gt=0)
     max_texture: float = _p(0.13, "", "1 / px", "5", "watershed: a segment whose interior's mean "
