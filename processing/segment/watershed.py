@@ -82,24 +82,25 @@ def _boundaries(labels: np.ndarray, edges: np.ndarray) -> dict[tuple[int, int], 
     return {(int(k // n), int(k % n)): s / c for k, s, c in zip(u, sums, cnts) if c >= 20}
 
 
-def _surfaces(labels: np.ndarray, disp: np.ndarray, rng: np.random.Generator):
-    """Per segment: (quadric model, median disparity) from its pixels with a disparity, or None."""
+def _pixels_by_label(labels: np.ndarray, disp: np.ndarray):
+    """(xs, ys, label starts) of the labelled pixels with a disparity, grouped by label."""
     ys, xs = np.nonzero((labels > 0) & np.isfinite(disp))
     lab = labels[ys, xs]
     o = np.argsort(lab, kind="stable")
-    ys, xs, lab = ys[o], xs[o], lab[o]
-    n = int(labels.max()) + 1
-    starts = np.searchsorted(lab, np.arange(n + 1))
-    out = [None] * n
-    for i in range(1, n):
-        s, e = starts[i], starts[i + 1]
-        if e - s < _MIN_VALID:
-            continue
-        pick = np.arange(s, e) if e - s <= _FIT_PX else rng.choice(np.arange(s, e), _FIT_PX, replace=False)
-        x, y, d = xs[pick].astype(float), ys[pick].astype(float), disp[ys[pick], xs[pick]].astype(float)
-        model, inl = fit_quadric(x, y, d, floor_cm=1.0)  # (disparity px here: 1 px floor)
-        out[i] = (model, float(np.median(d[inl])) if inl.any() else float(np.median(d)), x[inl], y[inl], d[inl])
-    return out
+    return xs[o], ys[o], np.searchsorted(lab[o], np.arange(int(labels.max()) + 2))
+
+
+def _surface(i: int, groups, disp: np.ndarray, rng: np.random.Generator):
+    """Segment ``i``'s robust quadric of disparity over (x, y): (model, median, x, y, d of its
+    inliers), or None with fewer than ``_MIN_VALID`` disparities."""
+    xs, ys, starts = groups
+    s, e = starts[i], starts[i + 1]
+    if e - s < _MIN_VALID:
+        return None
+    pick = np.arange(s, e) if e - s <= _FIT_PX else rng.choice(np.arange(s, e), _FIT_PX, replace=False)
+    x, y, d = xs[pick].astype(float), ys[pick].astype(float), disp[ys[pick], xs[pick]].astype(float)
+    model, inl = fit_quadric(x, y, d, floor_cm=1.0)  # (disparity px here: a 1 px floor)
+    return model, float(np.median(d[inl])) if inl.any() else float(np.median(d)), x[inl], y[inl], d[inl]
 
 
 def _one_surface(sa, sb, tol: float) -> bool:
@@ -120,23 +121,29 @@ def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges:
     n = int(labels.max()) + 1
     if n <= 2:
         return labels
-    # Mean chromaticities r = R / (R + G + B), g = G / (R + G + B): shading and the flash's
-    # fall-off scale R, G and B alike and leave them, unlike CIELAB's a and b.
-    c = rgb.astype(np.float32)
-    s = c.sum(axis=2) + 1e-6
-    cnt = np.maximum(np.bincount(labels.ravel(), minlength=n), 1)
-    ma = np.bincount(labels.ravel(), (c[..., 0] / s).ravel(), n) / cnt
-    mb = np.bincount(labels.ravel(), (c[..., 1] / s).ravel(), n) / cnt
-    surf = _surfaces(labels, disp, np.random.default_rng(0))
+    # Chromaticities r = R / (R + G + B), g = G / (R + G + B) of each segment's summed colour:
+    # shading and the flash's fall-off scale R, G and B alike and leave them, unlike CIELAB's a, b.
+    flat = labels.ravel()
+    sums = [np.bincount(flat, rgb[..., k].ravel().astype(np.float64), n) for k in range(3)]
+    tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
+    ma, mb = sums[0] / tot, sums[1] / tot
+    groups = _pixels_by_label(labels, disp)
+    rng = np.random.default_rng(0)
+    surf: dict[int, object] = {}
+
+    def surface(i: int):
+        if i not in surf:  # fitted only for segments a colour-compatible neighbour asks about
+            surf[i] = _surface(i, groups, disp, rng)
+        return surf[i]
+
     cand = []
-    for (a, b), be in _boundaries(labels, edges).items():
+    for (a, b), be in sorted(_boundaries(labels, edges).items()):
         if be > p.merge_edge or abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) > p.merge_chroma:
             continue
-        sa, sb = surf[a], surf[b]
+        sa, sb = surface(a), surface(b)
         if sa is None or sb is None:
             continue
-        ok = _one_surface(sa, sb, p.merge_tol)
-        if ok:
+        if _one_surface(sa, sb, p.merge_tol):
             cand.append((be, a, b))
     parent = np.arange(n)
 
@@ -196,9 +203,11 @@ def drop_far(labels: np.ndarray, disp: np.ndarray, d_far: float) -> np.ndarray:
     """Segments whose pixels with a disparity mostly lie farther than the plants are background
     (a patch of the next row whose window vote was fooled by a leaf beside it)."""
     n = int(labels.max()) + 1
+    flat = labels.ravel()
     valid = np.isfinite(disp)
-    nv = np.bincount(labels[valid], minlength=n)
-    nn = np.bincount(labels[valid & (disp >= d_far)], minlength=n)
+    nv = np.bincount(flat, valid.ravel().astype(np.float64), n)
+    with np.errstate(invalid="ignore"):
+        nn = np.bincount(flat, (disp >= d_far).ravel().astype(np.float64), n)
     far = nn < 0.5 * nv
     far[0] = False
     return np.where(far[labels], 0, labels).astype(np.int32)
