@@ -26,8 +26,9 @@ region's many pixels can outvote the noise:
    (the out-of-focus rows behind, whose stereo disparity is often the leaves' beside them).
 7. Drop the segments whose disparities mostly say farther than the plants (``d_far``).
 
-Measured (docs/processing.md): with the real depth pipeline 19 of 23 complete greenhouse leaves
-against 0 for Table 1 and 7 for eq. 19 interiors; with exact disparity eq. 19 interiors do as well.
+Measured (docs/processing.md): with the real depth pipeline 26 of 34 complete greenhouse leaves
+(7 of 11 on sets not tuned on) against 0 for Table 1 and 9 for eq. 19 interiors; with exact
+disparity eq. 19 interiors do slightly better (33 of 37 against 31).
 """
 
 from __future__ import annotations
