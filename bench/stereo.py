@@ -38,6 +38,7 @@ from calibration.models import ColourModel  # noqa: E402
 from processing.depth.energy import energy, terms  # noqa: E402
 from processing.depth.pipeline import depth_image  # noqa: E402
 from processing.depth.quality import total_score  # noqa: E402
+from processing.depth.tof_range import disparity_range  # noqa: E402
 from processing.params import Params  # noqa: E402
 from processing.stereo import _labels, match_detail, resolve_range  # noqa: E402
 
@@ -169,6 +170,7 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
                   f"{100 * np.mean(~(ef <= 1)):4.1f} %)   "
                   f"marked {100 * np.mean(np.isnan(e)):4.1f} %   sum S {sum(scores):6.2f}   "
                   f"ToF range on {100 * np.mean(shares):4.1f} % of pixels")
+    tof_coverage(pairs_, tp.baseline_cm)
     for m in METHODS:
         gain = rows[(m, True)] / rows[(m, False)] - 1 if rows[(m, False)] > 0 else float("inf")
         print(f"  {m}: sum S with ToF vs GC: {100 * gain:+.0f} % (paper, Table 3: +24 % .. +112 %)")
@@ -192,6 +194,27 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
                 default_s = s
             print(f"  {m + ('+ToF' if tof else ' GC'):11s} {s:6.2f} s")
     return default_s
+
+
+def tof_coverage(pairs_, baseline_cm: float) -> None:
+    """Share of the leaf pixels with a ToF range whose true disparity lies inside it (the
+    integer labels searched), with the default margins for the ToF's error modes and without."""
+    p = Params()
+    cells = []
+    for label, far, near in (("default margins", p.tof_reads_far, p.tof_reads_near), ("no margin", 0.0, 0.0)):
+        inside, width = [], []
+        for f0, _f1, t, cm, tm, f in pairs_:
+            rng = disparity_range(f0.tof_distance, cm, tm, baseline_cm, r=p.r, k=p.k,
+                                  z_far_cm=p.z_far_cm if p.open_missing else None, z_near_cm=p.z_near_cm,
+                                  reads_far=far, reads_near=near)
+            sel = (t.colour_leaf_id > 0) & rng.valid
+            d = baseline_cm * f / t.colour_depth[sel]
+            lo, hi = np.ceil(rng.d_min[sel]), np.floor(rng.d_max[sel])
+            inside.append((np.rint(d) >= lo) & (np.rint(d) <= hi))
+            width.append(hi - lo + 1)
+        cells.append(f"{label} (far {far:g}, near {near:g}): {100 * np.mean(np.concatenate(inside)):.1f} %, "
+                     f"median {np.median(np.concatenate(width)):.0f} labels")
+    print("  ToF range holds the true disparity on the leaf pixels it covers: " + "; ".join(cells))
 
 
 def main() -> None:

@@ -129,7 +129,8 @@ def match_detail(left, right, d_min=None, d_max=None, method: str | None = None,
     if method == "guided":
         from processing.depth.guided import guided_match
 
-        raw, dr = guided_match(L, R, lo, hi, t_d=p.T_d, radius=p.gf_radius, eps=p.gf_eps)
+        raw, dr = guided_match(L, R, lo, hi, t_d=p.T_d, radius=p.gf_radius, eps=p.gf_eps,
+                               data_term=p.data_term)
         if want_energy:
             C, w = terms(L, R, lo, hi, d0, n, p)
             e = energy(C, _labels(raw, d0, n), w, p.T_k)

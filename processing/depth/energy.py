@@ -120,10 +120,17 @@ def edge_weights(img: np.ndarray, t_e: float, alpha_v: float, n_v: float,
 
 def terms(left: np.ndarray, right: np.ndarray, lo: np.ndarray, hi: np.ndarray, d0: int, n: int, p,
           diagonals: bool = False) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Eq. 10 costs and eq. 12 weights of a pair after ``normalise_pair`` (``p``: Params), the
-    one place the matchers and the benches build the energy from."""
+    """Eq. 10 costs (``p.data_term``: abs = eq. 10, census = depth/census.py) and eq. 12 weights
+    of a pair after ``normalise_pair`` (``p``: Params), the one place the matchers and the
+    benches build the energy from."""
     a, b, _gain = normalise_pair(left, right)
-    return (cost_volume(a, b, lo, hi, d0, n, p.T_d, p.bt),
+    if getattr(p, "data_term", "abs") == "census":
+        from processing.depth.census import census_volume
+
+        C = census_volume(a, b, lo, hi, d0, n, p.T_d)
+    else:
+        C = cost_volume(a, b, lo, hi, d0, n, p.T_d, p.bt)
+    return (C,
             edge_weights(a, p.T_e, p.alpha_v, p.n_v, diagonals=diagonals))
 
 

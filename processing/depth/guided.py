@@ -33,8 +33,10 @@ class _GuidedFilter:
 
 
 def guided_match(left: np.ndarray, right: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, t_d: float,
-                 radius: int, eps: float) -> tuple[np.ndarray, np.ndarray]:
-    """(left disparity with sub-pixel, right-view integer disparity), NaN where none."""
+                 radius: int, eps: float, data_term: str = "abs") -> tuple[np.ndarray, np.ndarray]:
+    """(left disparity with sub-pixel, right-view integer disparity), NaN where none.
+
+    ``data_term``: "abs" (eq. 10) or "census" (depth/census.py), both truncated at T_d."""
     H, W = left.shape[:2]
     a = left.astype(np.float32)
     b = right.astype(np.float32)
@@ -47,9 +49,16 @@ def guided_match(left: np.ndarray, right: np.ndarray, lo: np.ndarray, hi: np.nda
     best_r = np.full((H, W), np.inf, np.float32)
     dr = np.full((H, W), np.nan, np.float32)
     td = np.float32(t_d)
+    if data_term == "census":
+        from processing.depth.census import census_slice, codes_of, half_bits
+
+        ca, cb, hb = codes_of(a), codes_of(b), half_bits()
     for d in range(int(lo.min()), int(hi.max()) + 1):
         cost = np.full((H, W), td, np.float32)
-        if 0 <= d < W:
+        if data_term == "census":
+            if -W < d < W:
+                cost = census_slice(ca, cb, d, float(t_d), hb)
+        elif 0 <= d < W:
             cost[:, d:] = np.minimum(np.abs(a[:, d:] - b[:, : W - d]).mean(axis=2), td)
         elif -W < d < 0:
             cost[:, : W + d] = np.minimum(np.abs(a[:, : W + d] - b[:, -d:]).mean(axis=2), td)

@@ -46,7 +46,7 @@ def depth_image(ref: np.ndarray, partner: np.ndarray, dist_m: np.ndarray | None,
     dropped = 0
     if p.use_tof and dist_m is not None:
         rng = disparity_range(dist_m, cm, tm, s, r=p.r, k=p.k, z_far_cm=p.z_far_cm if p.open_missing else None,
-                              z_near_cm=p.z_near_cm)
+                              z_near_cm=p.z_near_cm, reads_far=p.tof_reads_far, reads_near=p.tof_reads_near)
         d_min, d_max, dropped = rng.d_min, rng.d_max, rng.n_dropped
     if d_min is None or not np.isfinite(d_min).any():
         # No ToF range anywhere: the row's whole depth span (the paper's GC baseline).

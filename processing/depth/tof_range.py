@@ -79,7 +79,7 @@ def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tu
 
 def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_cm: float,
                     r: int = R_PATCH, k: float = K_PAD, z_far_cm: float | None = None,
-                    z_near_cm: float | None = None) -> DisparityRange:
+                    z_near_cm: float | None = None, reads_far: float = 0.0, reads_near: float = 0.0) -> DisparityRange:
     """Eqs. 13-15 for every colour pixel; ``baseline_cm`` is |s| of the stereo pair.
 
     ``z_far_cm``: a patch that also holds colour pixels without a ToF depth (an invalid,
@@ -87,6 +87,12 @@ def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_
     taken as ``z_far_cm``, so background pixels next to a leaf are not forced to the
     leaf's depth. ``None``: the paper's min/max over the measured pixels only.
     ``z_near_cm``: readings nearer than this are dropped (module docstring); ``None`` keeps all.
+    ``reads_far`` / ``reads_near``: the ToF's known error modes as a fraction of Z. A reading
+    may be up to ``reads_far`` too far (multipath: indirect light arrives late; a phase
+    error from a second ToF on the same channel), so the true disparity may be up to
+    ``(1 + reads_far)`` times the one of the nearest reading: ``d_max`` is widened by that
+    factor before ``+ k``; likewise ``d_min`` by ``(1 - reads_near)`` before ``- k``.
+    Proportional to the disparity, so the margin is bounded (a few px at the row's depths).
     """
     z, dropped = _splat(dist_m, cm, tm, z_near_cm)
     ok = np.isfinite(z)
@@ -98,6 +104,6 @@ def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_
     have = zmax > 0
     s = abs(float(baseline_cm))
     with np.errstate(divide="ignore", invalid="ignore"):
-        d_min = np.where(have, s * cm.f / zmax - k, np.nan).astype(np.float32)
-        d_max = np.where(have, s * cm.f / zmin + k, np.nan).astype(np.float32)
+        d_min = np.where(have, (1.0 - reads_near) * s * cm.f / zmax - k, np.nan).astype(np.float32)
+        d_max = np.where(have, (1.0 + reads_far) * s * cm.f / zmin + k, np.nan).astype(np.float32)
     return DisparityRange(z_tof=z, d_min=d_min, d_max=d_max, n_dropped=dropped)
