@@ -59,6 +59,23 @@ def test_true_disparity_inside_tof_range(pair):
     assert np.median(rng.d_max[cov] - rng.d_min[cov]) < 12
 
 
+def test_tof_error_margins_widen_the_range_by_their_fraction(pair):
+    # tof_reads_far / tof_reads_near: the ToF may read that fraction of Z too far / too near
+    # (multipath), so the disparity bounds scale by (1 + far) and (1 - near) before +-k.
+    base, k = pair["rng"], 1.0
+    wide = disparity_range(pair["dist"], pair["cm"], pair["tm"], pair["tp"].baseline_cm, k=k,
+                           reads_far=0.1, reads_near=0.05)
+    ok = base.valid
+    assert np.array_equal(ok, wide.valid)
+    np.testing.assert_allclose(wide.d_max[ok], 1.1 * (base.d_max[ok] - k) + k, rtol=1e-5)
+    np.testing.assert_allclose(wide.d_min[ok], 0.95 * (base.d_min[ok] + k) - k, rtol=1e-5)
+    # ... and the range holds the true disparity on at least as many leaf pixels.
+    leaf = ok & (pair["t"].colour_leaf_id > 0)
+    d = pair["d_true"][leaf]
+    inside = lambda r: np.mean((d >= r.d_min[leaf]) & (d <= r.d_max[leaf]))  # noqa: E731
+    assert inside(wide) > inside(base)
+
+
 def test_near_tof_artefacts_are_dropped(pair):
     # Flying pixels at a leaf/background edge scatter along their rays, a few down to cm
     # (the greenhouse preset: Z of 7 cm). Kept, one sets d_max = s f / Z ~ 780 px and the
