@@ -1,6 +1,7 @@
 """Stereo benchmark: every matcher with and without the ToF range, on Middlebury and the simulator.
 
     .venv/bin/python bench/stereo.py [--preset greenhouse,clean] [--seed 1] [--no-expansion] [--repeats 3]
+                                     [--params '{"data_term": "census"}']
 
 1. Middlebury (../shared/benchdata/stereo, SOURCE.md there): bad > 1 px over GT-known pixels
    of each method with the synthetic low-resolution ToF range (bench/middlebury.py) and
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import json
 import sys
 import time
 from pathlib import Path
@@ -39,10 +41,12 @@ from processing.depth.energy import energy, terms  # noqa: E402
 from processing.depth.pipeline import depth_image  # noqa: E402
 from processing.depth.quality import total_score  # noqa: E402
 from processing.depth.tof_range import disparity_range  # noqa: E402
-from processing.params import Params  # noqa: E402
+from processing.errors import ProcessingError  # noqa: E402
+from processing.params import Params, make_params  # noqa: E402
 from processing.stereo import _labels, match_detail, resolve_range  # noqa: E402
 
 METHODS = ("sgm", "guided")
+EXTRA: dict = {}  # --params: parameter overrides for every run (e.g. {"data_term": "census"})
 
 
 def have_expansion() -> bool:
@@ -82,7 +86,7 @@ def bad_table(source, title: str) -> float:
         for m in METHODS:
             for tof in (True, False):
                 r = match_detail(L, R, lo if tof else None, hi if tof else None, m,
-                                 dict(d_full_min=f0, d_full_max=f1))
+                                 dict(d_full_min=f0, d_full_max=f1, **EXTRA))
                 cells.append(f"{bad1(r.raw, gt, known):9.1f} /{bad1(r.disparity, gt, known):5.1f} /"
                              f"{bad1(r.filled, gt, known):5.1f}  ")
                 if m == Params().method and tof:
@@ -102,7 +106,7 @@ def energy_table(expansion: bool) -> None:
     for name, L, R, gt, known in pairs():
         lo_f, hi_f = synthetic_tof_range(gt, known)
         f0, f1 = full_range(gt)
-        p = Params(d_full_min=f0, d_full_max=f1)
+        p = Params(d_full_min=f0, d_full_max=f1, **EXTRA)
         lo, hi, _, _ = resolve_range(L.shape[:2], lo_f, hi_f, p)
         d0, n = int(lo.min()), int(hi.max() - lo.min() + 1)
         C, w = terms(L, R, lo, hi, d0, n, p)
@@ -153,7 +157,7 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
             errs, raws, fills, scores, shares, secs = [], [], [], [], [], []
             for f0, f1, t, cm, tm, f in pairs_:
                 dep = depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, tp.baseline_cm,
-                                  Params(method=m, use_tof=tof))
+                                  Params(method=m, use_tof=tof, **EXTRA))
                 leaf = t.colour_leaf_id > 0
                 d_true = tp.baseline_cm * f / t.colour_depth[leaf]
                 errs.append(np.abs(dep.disparity[leaf] - d_true))
@@ -187,7 +191,7 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
             for _ in range(repeats if m != "expansion" else 1):
                 t0 = time.perf_counter()
                 depth_image(f0.colour, f1.colour, f0.tof_distance, cm, tm, tp.baseline_cm,
-                            Params(method=m, use_tof=tof))
+                            Params(method=m, use_tof=tof, **EXTRA))
                 ts.append(time.perf_counter() - t0)
             s = float(np.median(ts))
             if m == Params().method and tof:
@@ -198,10 +202,11 @@ def simulated(preset: str | None, seed: int, repeats: int, expansion: bool,
 
 def tof_coverage(pairs_, baseline_cm: float) -> None:
     """Share of the leaf pixels with a ToF range whose true disparity lies inside it (the
-    integer labels searched), with the default margins for the ToF's error modes and without."""
-    p = Params()
+    integer labels searched), with the default margins for the ToF's error modes (params
+    tof_reads_far / tof_reads_near) and with 5 % each way."""
+    p = Params(**EXTRA)
     cells = []
-    for label, far, near in (("default margins", p.tof_reads_far, p.tof_reads_near), ("no margin", 0.0, 0.0)):
+    for label, far, near in (("default", p.tof_reads_far, p.tof_reads_near), ("margins", 0.05, 0.05)):
         inside, width = [], []
         for f0, _f1, t, cm, tm, f in pairs_:
             rng = disparity_range(f0.tof_distance, cm, tm, baseline_cm, r=p.r, k=p.k,
@@ -226,7 +231,14 @@ def main() -> None:
     ap.add_argument("--no-expansion", action="store_true", help="skip the alpha-expansion reference")
     ap.add_argument("--expansion-full-pair", action="store_true",
                     help="also time alpha-expansion on a 1280 x 480 pair (minutes)")
+    ap.add_argument("--params", default="{}", help='JSON parameter overrides, e.g. \'{"data_term": "census"}\'')
     a = ap.parse_args()
+    try:
+        EXTRA.update(json.loads(a.params))
+        make_params(EXTRA)  # an unknown key or bad value stops here, naming it
+    except (ValueError, ProcessingError) as e:
+        print(f"--params: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     expansion = have_expansion() and not a.no_expansion
     if not expansion:
         print("(alpha-expansion reference skipped: install the rigd[gc] extra, PyMaxflow, GPL)")
