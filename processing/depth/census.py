@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from processing.depth.energy import COST_SCALE
+from processing.depth.energy import COST_SCALE, label_span
 
 CENSUS_RADIUS = 3  # 7 x 7 window: 48 bits, one uint64 code per pixel
 
@@ -60,11 +60,8 @@ def _census_volume(ca, cb, lo, hi, d0, n, t_d, half_bits):
     scale = np.float32(t_d * COST_SCALE / half_bits)
     for y in nb.prange(H):
         for x in range(W):
-            l0 = max(lo[y, x] - d0, x - d0 - (W - 1), 0)
-            l1 = min(hi[y, x] - d0, x - d0, n - 1)
             out = C[y, x]
-            for li in range(n):
-                out[li] = td
+            l0, l1 = label_span(out, lo[y, x], hi[y, x], x, d0, W, td)
             a = ca[y, x]
             for li in range(l0, l1 + 1):
                 h = _popcount(a ^ cb[y, x - d0 - li])

@@ -24,6 +24,16 @@ BRIGHT_TARGET = 128.0
 MAX_GAIN = 16.0  # a black pair is not amplified without bound (noise)
 
 
+@nb.njit(inline="always")
+def label_span(out, lo, hi, x, d0, W, td):
+    """Set every label's cost ``out`` to T_d; return the first and last label inside the
+    pixel's range [lo, hi] whose partner x - d lies in the image (those get a real cost)."""
+    n = out.shape[0]
+    for li in range(n):
+        out[li] = td
+    return max(lo - d0, x - d0 - (W - 1), 0), min(hi - d0, x - d0, n - 1)
+
+
 @nb.njit(parallel=True, fastmath=True, cache=True)
 def _cost_volume(a, b, amin, amax, bmin, bmax, lo, hi, d0, n, t_d, bt):
     """a, b, ... channel-planar (3, H, W) float32; returns (H, W, n) int16 scaled costs."""
@@ -33,12 +43,8 @@ def _cost_volume(a, b, amin, amax, bmin, bmax, lo, hi, d0, n, t_d, bt):
     for y in nb.prange(H):
         scale = np.float32(COST_SCALE / 3.0)
         for x in range(W):
-            # labels inside the pixel's range whose partner x - d lies in the image
-            l0 = max(lo[y, x] - d0, x - d0 - (W - 1), 0)
-            l1 = min(hi[y, x] - d0, x - d0, n - 1)
             out = C[y, x]
-            for li in range(n):
-                out[li] = td
+            l0, l1 = label_span(out, lo[y, x], hi[y, x], x, d0, W, td)
             for li in range(l0, l1 + 1):  # branch-free: vectorises over the labels
                 xr = x - d0 - li
                 s = np.float32(0.0)
