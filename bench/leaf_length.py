@@ -1,21 +1,33 @@
 """Leaf length from the RGB-D camera (seed 003) against the simulator's midrib lengths.
 
-    .venv/bin/python bench/leaf_length.py [--preset greenhouse] [--seed 1] [--rows 3] [--triggers 0:40:4]
+    .venv/bin/python bench/leaf_length.py [--preset greenhouse] [--seed 1] [--rows 8]
+                                          [--masks detected|truth] [--png DIR]
 
-Simulated rows ``seed .. seed + rows - 1``; the depth camera's RGB + levels at each trigger
-through ``processing.length.measure.measure_frame`` (the simulator's level -> mm mapping);
-leaves matched to complete truth leaves (processing/length/score.py), each truth leaf
-scored once (its first sighting). Methods: rgb (RGB-only, the paper's fixed scale), paper
-(L = sqrt(BC² + AC²)), midline (3-D length along the midline through the depth map).
-R² is of the measurement as a predictor of the true length (no regression refit; the
-paper's R² is of a fitted regression, which can only be higher). ``clean`` runs alongside.
-Last line (chosen preset): ``r2=<best> rmse_pct=<best> r2_paper_method=<x>``.
+Scored leaves, chosen from the truth alone (never from what the measurement found): every
+truth leaf of rows ``seed .. seed + rows - 1`` that some trigger shows complete (whole leaf
+in the image, >= 97 % unoccluded) and inside the depth camera's working range (truth depth
+between level 1 and level 255 on >= 95 % of its pixels: seed 003 placed its plant in the
+camera's range; a leaf beyond it has no depth, so no AC and no 3-D length). Each such leaf
+is scored once, in the trigger that shows it largest; the frame goes through
+``processing.length.measure.measure_frame`` (the simulator's level -> mm mapping) and the
+leaf counts as detected when a measured leaf matches it (IoU >= 0.5,
+processing/length/score.py). ``--masks truth`` feeds the simulator's leaf masks into the
+same length path instead of the segmentation: it separates segmentation error from
+length-measurement error.
+
+Methods: rgb (RGB-only, the paper's fixed scale), paper (L = sqrt(BC² + AC²)), midline (3-D
+length along the midline through the depth map). R² is of the measurement as a predictor of
+the true length (no regression refit; the paper's R² is of a fitted regression, which can
+only be higher). ``clean`` runs alongside. Last line (chosen preset):
+``r2=<best> rmse_pct=<best> r2_paper_method=<x>``.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,35 +35,92 @@ from processing.length.measure import measure_frame
 from processing.length.params import LengthParams
 from processing.length.score import METHODS, fit_stats, matches
 from rigd.sim.presets import CLEAN, GREENHOUSE, make_scene
-from rigd.sim.render import depth_rgb_camera, leaf_ids, render_depthcam
+from rigd.sim.render import depth_rgb_camera, leaf_ids, render_depthcam, surface
 from rigd.sim.truth import leaf_sightings
 
+MIN_IN_RANGE = 0.95  # share of a leaf's pixels inside the depth camera's range for it to be scored
 
-def run(preset: str, seeds: list[int], triggers: range, p: LengthParams) -> dict:
+
+def depth_range_mm(d) -> tuple[float, float]:
+    """Depths the camera reports (levels 1..255 after rounding), mm."""
+    return d.depth_offset_mm + 0.5 * d.depth_mm_per_level, d.depth_offset_mm + 255.5 * d.depth_mm_per_level
+
+
+def scored_leaves(scene, triggers: range) -> tuple[dict[int, list[int]], int]:
+    """({trigger: [truth leaf ids scored there]}, complete leaves left out as beyond the range), from truth only."""
+    lo, hi = depth_range_mm(scene.trolley.depthcam)
+    best: dict[int, tuple[int, int]] = {}  # leaf -> (visible px, trigger)
+    complete = set()
+    for t in triggers:
+        cam = depth_rgb_camera(scene, t)
+        sf = surface(scene, cam)
+        ids = leaf_ids(sf)
+        for k, s in leaf_sightings(scene, cam, ids).items():
+            if not s.complete:
+                continue
+            complete.add(k)
+            z = 10.0 * sf.Z[ids == k]
+            if ((z > lo) & (z < hi)).mean() >= MIN_IN_RANGE and s.visible_px > best.get(k, (0, 0))[0]:
+                best[k] = (s.visible_px, t)
+    out: dict[int, list[int]] = {}
+    for k, (_, t) in best.items():
+        out.setdefault(t, []).append(k)
+    return out, len(complete - set(best))
+
+
+def _overlay(path: Path, rgb, ids, wanted, fr) -> None:
+    import cv2
+
+    img = rgb[:, :, ::-1].copy()
+    for k in wanted:
+        cs, _ = cv2.findContours((ids == k).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, cs, -1, (0, 255, 255), 2)
+    for i in range(1, int(fr.labels.max()) + 1):
+        cs, _ = cv2.findContours((fr.labels == i).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, cs, -1, (255, 0, 255), 1)
+    for r in fr.rows:
+        pts = fr.midlines.get(r["leaf"])
+        if pts is not None:
+            cv2.polylines(img, [np.rint(pts).astype(np.int32)], False, (255, 255, 255), 2)
+        cv2.circle(img, (int(r["base_x"]), int(r["base_y"])), 7, (0, 0, 255), 2)
+        cv2.circle(img, (int(r["tip_x"]), int(r["tip_y"])), 5, (0, 0, 255), -1)
+    cv2.imwrite(str(path), img)
+
+
+def run(preset: str, seeds: list[int], triggers: range, p: LengthParams, truth_masks: bool = False,
+        png: Path | None = None) -> dict:
     got: dict[tuple[int, int], dict] = {}
     truth_mm: dict[tuple[int, int], float] = {}
-    secs, frames, found = [], 0, 0
+    secs, wanted_n, beyond, found = [], 0, 0, 0
     for seed in seeds:
         scene = make_scene(seed, preset)
         d = scene.trolley.depthcam
-        for t in triggers:
+        plan, out_of_range = scored_leaves(scene, triggers)
+        beyond += out_of_range
+        for t, wanted in sorted(plan.items()):
+            wanted_n += len(wanted)
             rgb, levels, sf_rgb, _ = render_depthcam(scene, t)
             ids = leaf_ids(sf_rgb)
-            complete = {k for k, s in leaf_sightings(scene, depth_rgb_camera(scene, t), ids).items() if s.complete}
             t0 = time.perf_counter()
-            fr = measure_frame(rgb, levels, d.depth_offset_mm, d.depth_mm_per_level, p)
+            fr = measure_frame(rgb, levels, d.depth_offset_mm, d.depth_mm_per_level, p,
+                               labels=ids if truth_masks else None)
             secs.append(time.perf_counter() - t0)
-            frames += 1
             found += len(fr.rows)
-            for tid, row in matches(fr.labels, ids, fr.rows, complete):
-                key = (seed, tid)
-                if key not in got and all(np.isfinite(row[m]) for m in METHODS):
-                    got[key] = row
-                    truth_mm[key] = 10.0 * scene.leaves[tid - 1].length_cm
+            for tid, row in matches(fr.labels, ids, fr.rows, set(wanted)):
+                got[(seed, tid)] = row
+                truth_mm[(seed, tid)] = 10.0 * scene.leaves[tid - 1].length_cm
+            if png is not None:
+                png.mkdir(parents=True, exist_ok=True)
+                _overlay(png / f"{preset}_s{seed}_t{t:04d}.png", rgb, ids, wanted, fr)
+            print(f"  {preset} row {seed} trigger {t}: {len(wanted)} scored leaf(s), "
+                  f"{sum(k[0] == seed and k[1] in wanted for k in got)} detected", file=sys.stderr, flush=True)
     keys = sorted(got)
     tr = np.array([truth_mm[k] for k in keys])
-    stats = {m: fit_stats(np.array([got[k][m] for k in keys]), tr) if len(keys) >= 3 else None for m in METHODS}
-    return dict(frames=frames, found=found, scored=len(keys), stats=stats,
+    stats = {}
+    for m in METHODS:
+        ok = [i for i, k in enumerate(keys) if np.isfinite(got[k][m])]
+        stats[m] = fit_stats(np.array([got[keys[i]][m] for i in ok]), tr[ok]) if len(ok) >= 3 else None
+    return dict(wanted=wanted_n, beyond=beyond, detected=len(keys), found=found, stats=stats,
                 s_per_frame=float(np.median(secs)) if secs else float("nan"))
 
 
@@ -59,25 +128,30 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default=GREENHOUSE)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--rows", type=int, default=3)
-    ap.add_argument("--triggers", default="0:40:4", help="START:END:STEP")
+    ap.add_argument("--rows", type=int, default=8)
+    ap.add_argument("--triggers", default="0:60:3", help="START:END:STEP searched for the scored leaves")
+    ap.add_argument("--masks", choices=("detected", "truth"), default="detected",
+                    help="truth = the simulator's leaf masks into the same length path")
+    ap.add_argument("--png", type=Path, default=None, help="write an overlay per scored frame here")
     a = ap.parse_args()
-    t = [int(x) for x in a.triggers.split(":")]
-    triggers = range(*t)
+    triggers = range(*[int(x) for x in a.triggers.split(":")])
     seeds = list(range(a.seed, a.seed + a.rows))
     p = LengthParams()
     res = {}
+    print(f"masks: {a.masks}; rows {seeds[0]}..{seeds[-1]}")
     print(f"{'preset':11s} {'method':8s} {'n':>4s} {'R2':>7s} {'RMSE mm':>8s} {'RMSE %':>7s} {'bias %':>7s}")
     for preset in [a.preset] + ([CLEAN] if a.preset != CLEAN else []):
-        r = res[preset] = run(preset, seeds, triggers, p)
+        r = res[preset] = run(preset, seeds, triggers, p, a.masks == "truth", a.png)
         for m in METHODS:
             s = r["stats"][m]
             if s is None:
-                print(f"{preset:11s} {m[:-3]:8s} {r['scored']:4d}   (fewer than 3 scored leaves)")
+                print(f"{preset:11s} {m[:-3]:8s}    -   (fewer than 3 scored leaves with this length)")
                 continue
             print(f"{preset:11s} {m[:-3]:8s} {s['n']:4d} {s['r2']:7.3f} {s['rmse_mm']:8.1f} {s['rmse_pct']:7.1f} "
                   f"{s['bias_pct']:7.1f}")
-        print(f"{preset:11s} frames={r['frames']} leaves_found={r['found']} scored={r['scored']} "
+        det = r["detected"] / r["wanted"] if r["wanted"] else float("nan")
+        print(f"{preset:11s} scored_leaves={r['wanted']} detected={r['detected']} ({det:.2f}) "
+              f"complete_beyond_depth_range={r['beyond']} leaves_found={r['found']} "
               f"s_per_frame={r['s_per_frame']:.2f}", flush=True)
     st = res[a.preset]["stats"]
     ok = {m: s for m, s in st.items() if s is not None}

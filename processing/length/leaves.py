@@ -23,14 +23,36 @@ def excess_green(rgb: np.ndarray, min_grey: float) -> np.ndarray:
     return np.where(s / 3.0 >= min_grey, exg, -1.0)
 
 
-def depth_in_rgb(depth_mm: np.ndarray, rgb_shape: tuple[int, int], p: LengthParams) -> np.ndarray:
-    """The depth map (mm, NaN = none) sampled at every RGB pixel (nearest depth pixel; shared centre)."""
+def plant_mask(rgb: np.ndarray, p: LengthParams) -> np.ndarray:
+    """Plant pixels (leaves, stems, petioles) of the RGB image: 2g - r - b above ``exg_t``."""
+    return excess_green(rgb, p.min_grey) > p.exg_t
+
+
+def _depth_index(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
+    """The depth pixel (column per RGB column, row per RGB row) nearest each RGB pixel (shared centre)."""
     h, w = rgb_shape
-    dh, dw = depth_mm.shape
+    dh, dw = depth_shape
     k = p.depth_f_px / p.rgb_f_px
     xd = np.clip(np.rint((np.arange(w) - (w - 1) / 2) * k + (dw - 1) / 2), 0, dw - 1).astype(int)
     yd = np.clip(np.rint((np.arange(h) - (h - 1) / 2) * k + (dh - 1) / 2), 0, dh - 1).astype(int)
+    return xd, yd
+
+
+def depth_in_rgb(depth_mm: np.ndarray, rgb_shape: tuple[int, int], p: LengthParams) -> np.ndarray:
+    """The depth map (mm, NaN = none) sampled at every RGB pixel (nearest depth pixel; shared centre)."""
+    xd, yd = _depth_index(rgb_shape, depth_mm.shape, p)
     return depth_mm[yd[:, None], xd[None, :]]
+
+
+def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
+    """(x per RGB column, y per RGB row): where, in RGB px, the depth sample :func:`depth_in_rgb`
+    gives each pixel was taken (the depth pixel's centre), for fits that must not smear the depth
+    over the ~5 RGB px one depth pixel covers."""
+    h, w = rgb_shape
+    dh, dw = depth_shape
+    xd, yd = _depth_index(rgb_shape, depth_shape, p)
+    k = p.depth_f_px / p.rgb_f_px
+    return (xd - (dw - 1) / 2) / k + (w - 1) / 2, (yd - (dh - 1) / 2) / k + (h - 1) / 2
 
 
 def depth_edges(depth_mm: np.ndarray, cut_mm: float) -> np.ndarray:
@@ -48,7 +70,7 @@ def depth_edges(depth_mm: np.ndarray, cut_mm: float) -> np.ndarray:
 
 def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
     """(labels int32 of the RGB image, 0 = none; the plant mask before the opening)."""
-    plant = excess_green(rgb, p.min_grey) > p.exg_t
+    plant = plant_mask(rgb, p)
     se = np.ones((p.open_px, p.open_px), np.uint8)
     opened = cv2.morphologyEx(plant.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
     if depth_mm is not None and np.isfinite(depth_mm).any():

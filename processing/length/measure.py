@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from processing.length.leaves import depth_in_rgb, leaf_masks
+from processing.length.leaves import depth_in_rgb, depth_sample_xy, leaf_masks, plant_mask
 from processing.length.params import LengthParams
 
 
@@ -48,6 +48,10 @@ def _ends(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     d = np.linalg.norm(hull[:, None] - hull[None], axis=-1)
     i, j = np.unravel_index(np.argmax(d), d.shape)
     return hull[i], hull[j]
+
+
+def _px(pt: np.ndarray, h: int, w: int) -> tuple[int, int]:
+    return min(max(int(round(pt[1])), 0), h - 1), min(max(int(round(pt[0])), 0), w - 1)
 
 
 def _midline(mask: np.ndarray, base: np.ndarray, tip: np.ndarray, n: int) -> np.ndarray:
@@ -80,45 +84,129 @@ def _midline(mask: np.ndarray, base: np.ndarray, tip: np.ndarray, n: int) -> np.
     return base + t[:, None] * u + (a * basis)[:, None] * perp
 
 
-def _depth_along(depth_rgb: np.ndarray, mask: np.ndarray, pts: np.ndarray, radius: int = 6) -> np.ndarray:
-    """Median leaf depth (mm) in a small window around each point (NaN where none); depths outside
-    the leaf's 5-95 % range (mixed pixels at its border, the leaf behind) are left out."""
-    h, w = mask.shape
-    out = np.full(len(pts), np.nan)
-    zl = depth_rgb[mask]
-    zl = zl[np.isfinite(zl)]
-    if len(zl) == 0:
-        return out
-    lo, hi = np.percentile(zl, [5, 95])
-    for k, (x, y) in enumerate(pts):
-        x0, x1 = max(int(x) - radius, 0), min(int(x) + radius + 1, w)
-        y0, y1 = max(int(y) - radius, 0), min(int(y) + radius + 1, h)
-        z = depth_rgb[y0:y1, x0:x1][mask[y0:y1, x0:x1]]
-        z = z[np.isfinite(z) & (z >= lo) & (z <= hi)]
-        if len(z):
-            out[k] = float(np.median(z))
-    return out
-
-
-def _length_3d(pts: np.ndarray, z_mm: np.ndarray, shape: tuple[int, int], f: float) -> float:
-    """Length of the midline lifted into 3-D with a smooth (cubic) depth profile."""
-    ok = np.isfinite(z_mm)
-    if ok.sum() < 5:
-        return float("nan")
-    seg = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
-    s = seg / max(seg[-1], 1e-9)
-    deg = 3 if ok.sum() >= 10 else 1
-    coef = np.polyfit(s[ok], z_mm[ok], deg)
-    z = np.polyval(coef, s)
+def _fit_inverse_depth(xy: np.ndarray, z_mm: np.ndarray, shape: tuple[int, int], f: float):
+    """A smooth surface through the leaf's depths: 1/Z quadratic in the normalised image coordinates
+    (exact for a plane, the quadratic terms take droop and cup), refitted twice without the samples
+    more than 3 robust sigmas off (mixed pixels at the border, the leaf behind). None = too few depths."""
     h, w = shape
-    X = (pts[:, 0] - (w - 1) / 2) * z / f
-    Y = (pts[:, 1] - (h - 1) / 2) * z / f
-    return float(np.sum(np.linalg.norm(np.diff(np.stack([X, Y, z], 1), axis=0), axis=1)))
+    u, v = (xy[:, 0] - (w - 1) / 2) / f, (xy[:, 1] - (h - 1) / 2) / f
+    A = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], 1)
+    if len(z_mm) < 12:
+        return None
+    A = A if len(z_mm) >= 60 else A[:, :3]
+    y = 1.0 / z_mm
+    keep = np.ones(len(y), bool)
+    for _ in range(3):
+        coef = np.linalg.lstsq(A[keep], y[keep], rcond=None)[0]
+        res = 1.0 / (A @ coef) - z_mm
+        sig = max(1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep])))), 1.0)
+        keep = np.abs(res) <= 3.0 * sig
+        if keep.sum() < A.shape[1] * 2:
+            return None
+
+    def lift(pts: np.ndarray) -> np.ndarray:
+        pu, pv = (pts[:, 0] - (w - 1) / 2) / f, (pts[:, 1] - (h - 1) / 2) / f
+        B = np.stack([np.ones_like(pu), pu, pv, pu * pu, pu * pv, pv * pv], 1)[:, :len(coef)]
+        z = 1.0 / (B @ coef)
+        return np.stack([pu * z, pv * z, z], 1)
+
+    return lift
+
+
+def _unproject(P: np.ndarray, shape: tuple[int, int], f: float) -> np.ndarray:
+    h, w = shape
+    return np.stack([P[:, 0] * f / P[:, 2] + (w - 1) / 2, P[:, 1] * f / P[:, 2] + (h - 1) / 2], 1)
+
+
+def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarray, np.ndarray], f: float,
+             n_mid: int, radius: int = 10, tol_mm: float = 25.0):
+    """(base xyz, tip xyz, 3-D midline (n_mid, 3)) of one leaf from its pixels lifted into 3-D, or None.
+
+    Depth per pixel: a plane through the leaf's own depth samples within ``radius`` px (at
+    the depth pixels' centres, ``sample_xy``) that lie within ``tol_mm`` of a smooth surface
+    fitted to the whole leaf, so the leaf behind and mixed border pixels are left out while a
+    tip that bends away from the smooth fit keeps its depth, and a window cut off by the
+    leaf's outline is not biased towards the leaf's middle; the surface where too few
+    samples are near. Ends: the longest 3-D chord between outline points,
+    so a leaf seen end-on (its outline's longest 2-D chord runs across it) still gets its
+    base and tip. Midline: the centres of the lifted pixels, as offsets from that chord,
+    fitted by s(1 - s)(a + b s) (pinned at both ends), then its arc length."""
+    import cv2
+
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    step = max(1, int(np.sqrt(len(xs) / 3000)))
+    sub = (ys % step == 0) & (xs % step == 0)
+    z = depth_rgb[ys[sub], xs[sub]]
+    ok = np.isfinite(z)
+    lift = _fit_inverse_depth(np.stack([xs[sub], ys[sub]], 1)[ok].astype(float), z[ok], (h, w), f)
+    if lift is None:
+        return None
+    y0, y1 = max(ys.min() - radius, 0), min(ys.max() + radius + 1, h)
+    x0, x1 = max(xs.min() - radius, 0), min(xs.max() + radius + 1, w)
+    m = mask[y0:y1, x0:x1]
+    gy, gx = np.mgrid[y0:y1, x0:x1]
+    fit = lift(np.stack([gx.ravel(), gy.ravel()], 1).astype(float))[:, 2].reshape(m.shape)
+    zb = depth_rgb[y0:y1, x0:x1]
+    with np.errstate(invalid="ignore"):
+        valid = m & np.isfinite(zb) & (np.abs(zb - fit) <= tol_mm)
+    sx = np.broadcast_to(sample_xy[0][x0:x1][None, :] - x0, m.shape)
+    sy = np.broadcast_to(sample_xy[1][y0:y1][:, None] - y0, m.shape)
+    zv = np.where(valid, zb, 0.0)
+    vf = valid.astype(np.float64)
+    k = (2 * radius + 1, 2 * radius + 1)
+
+    def box(a):
+        return cv2.boxFilter(np.ascontiguousarray(a, np.float64), -1, k, normalize=False,
+                             borderType=cv2.BORDER_CONSTANT)[m]
+
+    n, Sx, Sy, Sz = box(vf), box(vf * sx), box(vf * sy), box(zv)
+    Sxx, Sxy, Syy, Sxz, Syz = box(vf * sx * sx), box(vf * sx * sy), box(vf * sy * sy), box(zv * sx), box(zv * sy)
+    A = np.stack([np.stack([Sxx, Sxy, Sx], -1), np.stack([Sxy, Syy, Sy], -1), np.stack([Sx, Sy, n], -1)], -2)
+    nn = np.maximum(n, 1e-9)
+    spread = (Sxx / nn - (Sx / nn) ** 2) * (Syy / nn - (Sy / nn) ** 2) - (Sxy / nn - Sx * Sy / nn**2) ** 2
+    plane = spread > 4.0**2  # the samples span >= ~4 px both ways: a local plane is determined
+    zs = fit.copy()
+    zm = zs[m]
+    if plane.any():
+        coef = np.linalg.solve(A[plane] + 1e-9 * np.eye(3), np.stack([Sxz, Syz, Sz], -1)[plane][..., None])[..., 0]
+        gy_m, gx_m = (gy[m] - y0)[plane], (gx[m] - x0)[plane]
+        zm[plane] = coef[:, 0] * gx_m + coef[:, 1] * gy_m + coef[:, 2]
+    mean_only = ~plane & (n > 0.5)
+    zm[mean_only] = Sz[mean_only] / n[mean_only]
+    zs[m] = zm
+    if not np.all(np.isfinite(zm)) or np.any(zm <= 0):
+        return None
+
+    def xyz(px: np.ndarray) -> np.ndarray:
+        zz = zs[px[:, 1].astype(int) - y0, px[:, 0].astype(int) - x0]
+        return np.stack([(px[:, 0] - (w - 1) / 2) * zz / f, (px[:, 1] - (h - 1) / 2) * zz / f, zz], 1)
+
+    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    rim = np.vstack([c.reshape(-1, 2) for c in cs])
+    R = xyz(rim[:: max(1, len(rim) // 600)])
+    d = np.linalg.norm(R[:, None] - R[None], axis=-1)
+    i, j = np.unravel_index(np.argmax(d), d.shape)
+    base, tip = R[i], R[j]
+    Lc = float(d[i, j])
+    P = xyz(np.stack([xs[sub], ys[sub]], 1))
+    ax = (tip - base) / max(Lc, 1e-9)
+    s = (P - base) @ ax / max(Lc, 1e-9)
+    off = P - base - np.outer(s * Lc, ax)
+    inside = (s > 0) & (s < 1)
+    B = np.stack([s * (1 - s), s * s * (1 - s)], 1)[inside]
+    coef = np.linalg.lstsq(B, off[inside], rcond=None)[0] if inside.sum() >= 4 else np.zeros((2, 3))
+    t = np.linspace(0.0, 1.0, n_mid)
+    mid = base + np.outer(t * Lc, ax) + np.stack([t * (1 - t), t * t * (1 - t)], 1) @ coef
+    return base, tip, mid
 
 
 def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, mm_per_level: float,
-                  params: LengthParams | None = None) -> LengthFrame:
-    """Every leaf of one RGB-D frame; ``levels`` None = no depth frame (RGB-only lengths)."""
+                  params: LengthParams | None = None, labels: np.ndarray | None = None) -> LengthFrame:
+    """Every leaf of one RGB-D frame; ``levels`` None = no depth frame (RGB-only lengths).
+
+    ``labels`` (RGB-sized int, 0 = none) replaces the segmentation with given leaf masks
+    (bench/leaf_length.py --masks truth: the length path alone on the simulator's leaves)."""
     p = params or LengthParams()
     notes = []
     depth = None
@@ -129,10 +217,14 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
             depth = None
     else:
         notes.append("no depth frame: RGB-only lengths")
-    labels, plant = leaf_masks(rgb, depth, p)
+    if labels is None:
+        labels, plant = leaf_masks(rgb, depth, p)
+    else:
+        plant = plant_mask(rgb, p) | (labels > 0)
     h, w = labels.shape
     ref = p.ref_distance_mm or (offset_mm + 127.5 * mm_per_level)
     depth_rgb = depth_in_rgb(depth, (h, w), p) if depth is not None else None
+    sample_xy = depth_sample_xy((h, w), depth.shape, p) if depth is not None else None
     cut = plant & (labels == 0)  # what the opening removed: stems and petioles
     cut_dist = ndimage.distance_transform_edt(~cut) if cut.any() else None
     rows, mids = [], {}
@@ -140,28 +232,33 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
         if sl is None:
             continue
         mask = labels == i
-        a, b = _ends(mask)
-        if cut_dist is not None and cut_dist[int(b[1]), int(b[0])] < cut_dist[int(a[1]), int(a[0])]:
-            a, b = b, a
-        base, tip = a, b
-        chord_px = float(np.linalg.norm(tip - base))
-        row = dict(leaf=i, pixels=int(mask.sum()), base_x=float(base[0]), base_y=float(base[1]),
-                   tip_x=float(tip[0]), tip_y=float(tip[1]), chord_px=chord_px,
-                   rgb_mm=chord_px * ref / p.rgb_f_px, bc_mm=np.nan, ac_mm=np.nan, paper_mm=np.nan,
-                   midline_mm=np.nan, depth_mm=np.nan, depth_share=0.0)
-        pts = _midline(mask, base, tip, p.midline_samples)
-        mids[i] = pts
+        a, b = _ends(mask)  # RGB alone: the outline's longest chord
+        chord_px = float(np.linalg.norm(b - a))
+        row = dict(leaf=i, pixels=int(mask.sum()), chord_px=chord_px, rgb_mm=chord_px * ref / p.rgb_f_px,
+                   bc_mm=np.nan, ac_mm=np.nan, paper_mm=np.nan, midline_mm=np.nan, depth_mm=np.nan,
+                   depth_share=0.0)
+        pts = None
         if depth_rgb is not None:
             z = depth_rgb[mask]
             share = float(np.isfinite(z).mean())
             row["depth_share"] = share
-            if share >= p.min_depth_share:
-                z = z[np.isfinite(z)]
-                zmed = float(np.median(z))
-                lo, hi = np.percentile(z, p.ac_percentiles)
-                ac = float(hi - lo)  # levels are linear in mm: (high - low level) x mm/level
-                row.update(depth_mm=zmed, bc_mm=chord_px * zmed / p.rgb_f_px, ac_mm=ac,
-                           paper_mm=float(np.hypot(row["rgb_mm"], ac)),
-                           midline_mm=_length_3d(pts, _depth_along(depth_rgb, mask, pts), (h, w), p.rgb_f_px))
+            got = _leaf_3d(mask, depth_rgb, sample_xy, p.rgb_f_px, p.midline_samples) if share >= p.min_depth_share else None
+            if got is not None:
+                base3, tip3, mid3 = got
+                a, b = _unproject(np.stack([base3, tip3]), (h, w), p.rgb_f_px)
+                ac = float(abs(tip3[2] - base3[2]))  # the height difference AC of the right-angle model
+                ends_px = float(np.linalg.norm(b - a))
+                row.update(depth_mm=float(np.nanmedian(z)), bc_mm=float(np.linalg.norm((tip3 - base3)[:2])),
+                           ac_mm=ac, paper_mm=float(np.hypot(ends_px * ref / p.rgb_f_px, ac)),
+                           midline_mm=float(np.sum(np.linalg.norm(np.diff(mid3, axis=0), axis=1))))
+                pts = _unproject(mid3, (h, w), p.rgb_f_px)
+        if cut_dist is not None and cut_dist[_px(b, h, w)] < cut_dist[_px(a, h, w)]:
+            a, b = b, a  # the base is the end nearer to what the opening cut off (the petiole)
+            if pts is not None:
+                pts = pts[::-1]
+        if pts is None:
+            pts = _midline(mask, a, b, p.midline_samples)
+        row.update(base_x=float(a[0]), base_y=float(a[1]), tip_x=float(b[0]), tip_y=float(b[1]))
+        mids[i] = pts
         rows.append(row)
     return LengthFrame(labels, rows, mids, notes)
