@@ -56,28 +56,65 @@ def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p:
 
 
 def depth_edges(depth_mm: np.ndarray, cut_mm: float) -> np.ndarray:
-    """Depth pixels with a neighbour more than ``cut_mm`` nearer or farther (or with no depth)."""
-    P = np.pad(depth_mm, 1, constant_values=np.nan)
-    c = P[1:-1, 1:-1]
+    """Depth pixels on the far side of a step: the depth jumps by more than ``cut_mm`` between two
+    neighbours beyond what the slope on either side predicts (a steep leaf's own gradient, up to
+    ~10 mm per depth pixel seen edge-on, is not a step; one leaf in front of another is)."""
     e = np.zeros(depth_mm.shape, bool)
     with np.errstate(invalid="ignore"):
-        for sl in ((slice(None, -2), slice(1, -1)), (slice(2, None), slice(1, -1)),
-                   (slice(1, -1), slice(None, -2)), (slice(1, -1), slice(2, None))):
-            n = P[sl]
-            e |= (np.abs(n - c) > cut_mm) & (n < c)  # mark the far side: the nearer leaf keeps its edge
+        for z, flip in ((depth_mm, False), (depth_mm.T, True)):
+            P = np.pad(z, ((0, 0), (2, 2)), constant_values=np.nan)
+            a, b = P[:, 2:-1], P[:, 1:-2]  # a = z[i], b = z[i - 1] over i = 0..w (pairs (i - 1, i))
+            step = a - b
+            before = b - P[:, :-3]  # slope on b's other side
+            after = P[:, 3:] - a  # slope on a's other side
+            dev = np.fmin(np.abs(step - before), np.abs(step - after))
+            dev = np.where(np.isnan(dev), np.abs(step), dev)
+            big = dev > cut_mm  # NaN pairs compare False
+            far_a = big & (step > 0)  # a is farther: mark a (pixel i)
+            far_b = big & (step < 0)  # b is farther: mark b (pixel i - 1)
+            m = far_a[:, :-1] | far_b[:, 1:]
+            e |= m.T if flip else m
     return e
 
 
-def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
-    """(labels int32 of the RGB image, 0 = none; the plant mask before the opening)."""
-    plant = plant_mask(rgb, p)
+def _fill_small_holes(m: np.ndarray, max_px: int) -> np.ndarray:
+    """``m`` with its holes of at most ``max_px`` filled (dark shaded spots and highlights in a leaf)."""
+    holes = ndimage.binary_fill_holes(m) & ~m
+    lab, n = ndimage.label(holes)
+    if n == 0:
+        return m
+    small = np.bincount(lab.ravel(), minlength=n + 1) <= max_px
+    small[0] = False
+    return m | small[lab]
+
+
+def _pieces(m: np.ndarray, p: LengthParams) -> np.ndarray:
+    """Leaf pieces of one part of the plant mask: holes filled, the opening (stems and petioles
+    off), connected components."""
+    m = _fill_small_holes(m, p.max_hole_px)
     se = np.ones((p.open_px, p.open_px), np.uint8)
-    opened = cv2.morphologyEx(plant.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
+    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se)
+    return ndimage.label(opened.astype(bool))[0]
+
+
+def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
+    """(labels int32 of the RGB image, 0 = none; the plant mask before the opening).
+
+    With depth, the plant pixels the depth camera ranges and those it does not (beyond its
+    working range: the next row, the far side of the plant) are segmented apart, so a leaf
+    in range never merges with the green behind it, and leaves are cut where the depth steps
+    (one leaf in front of another)."""
+    plant = plant_mask(rgb, p)
     if depth_mm is not None and np.isfinite(depth_mm).any():
+        ranged = depth_in_rgb(np.isfinite(depth_mm).astype(np.float32), plant.shape, p) > 0
         cut = depth_in_rgb(depth_edges(depth_mm, p.depth_cut_mm).astype(np.float32), plant.shape, p) > 0
-        opened &= ~cut
-        opened = cv2.morphologyEx(opened.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
-    lab, n = ndimage.label(opened)
+        near = _pieces(plant & ranged & ~cut, p)
+        far = _pieces(plant & ~ranged, p)
+        lab = np.where(near > 0, near, np.where(far > 0, far + near.max(), 0))
+        n = int(lab.max())
+    else:
+        lab = _pieces(plant, p)
+        n = int(lab.max())
     if n == 0:
         return lab.astype(np.int32), plant
     sizes = np.bincount(lab.ravel(), minlength=n + 1)

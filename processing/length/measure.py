@@ -154,26 +154,28 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     sy = np.broadcast_to(sample_xy[1][y0:y1][:, None] - y0, m.shape)
     zv = np.where(valid, zb, 0.0)
     vf = valid.astype(np.float64)
-    k = (2 * radius + 1, 2 * radius + 1)
-
-    def box(a):
-        return cv2.boxFilter(np.ascontiguousarray(a, np.float64), -1, k, normalize=False,
-                             borderType=cv2.BORDER_CONSTANT)[m]
-
-    n, Sx, Sy, Sz = box(vf), box(vf * sx), box(vf * sy), box(zv)
-    Sxx, Sxy, Syy, Sxz, Syz = box(vf * sx * sx), box(vf * sx * sy), box(vf * sy * sy), box(zv * sx), box(zv * sy)
-    A = np.stack([np.stack([Sxx, Sxy, Sx], -1), np.stack([Sxy, Syy, Sy], -1), np.stack([Sx, Sy, n], -1)], -2)
-    nn = np.maximum(n, 1e-9)
-    spread = (Sxx / nn - (Sx / nn) ** 2) * (Syy / nn - (Sy / nn) ** 2) - (Sxy / nn - Sx * Sy / nn**2) ** 2
-    plane = spread > 4.0**2  # the samples span >= ~4 px both ways: a local plane is determined
     zs = fit.copy()
     zm = zs[m]
-    if plane.any():
-        coef = np.linalg.solve(A[plane] + 1e-9 * np.eye(3), np.stack([Sxz, Syz, Sz], -1)[plane][..., None])[..., 0]
-        gy_m, gx_m = (gy[m] - y0)[plane], (gx[m] - x0)[plane]
-        zm[plane] = coef[:, 0] * gx_m + coef[:, 1] * gy_m + coef[:, 2]
-    mean_only = ~plane & (n > 0.5)
-    zm[mean_only] = Sz[mean_only] / n[mean_only]
+    todo = np.ones(len(zm), bool)
+    gx_m, gy_m = gx[m] - x0, gy[m] - y0
+    for r in (radius, 3 * radius):  # a wider window where the near one holds too few samples (a tip
+        k = (2 * r + 1, 2 * r + 1)  # beyond the camera's range), the whole-leaf surface last
+
+        def box(a):
+            return cv2.boxFilter(np.ascontiguousarray(a, np.float64), -1, k, normalize=False,
+                                 borderType=cv2.BORDER_CONSTANT)[m]
+
+        n, Sx, Sy, Sz = box(vf), box(vf * sx), box(vf * sy), box(zv)
+        Sxx, Sxy, Syy, Sxz, Syz = box(vf * sx * sx), box(vf * sx * sy), box(vf * sy * sy), box(zv * sx), box(zv * sy)
+        nn = np.maximum(n, 1e-9)
+        spread = (Sxx / nn - (Sx / nn) ** 2) * (Syy / nn - (Sy / nn) ** 2) - (Sxy / nn - Sx * Sy / nn**2) ** 2
+        plane = todo & (spread > 4.0**2)  # the samples span >= ~4 px both ways: a local plane is determined
+        if plane.any():
+            A = np.stack([np.stack([Sxx, Sxy, Sx], -1), np.stack([Sxy, Syy, Sy], -1),
+                          np.stack([Sx, Sy, n], -1)], -2)[plane]
+            coef = np.linalg.solve(A + 1e-9 * np.eye(3), np.stack([Sxz, Syz, Sz], -1)[plane][..., None])[..., 0]
+            zm[plane] = coef[:, 0] * gx_m[plane] + coef[:, 1] * gy_m[plane] + coef[:, 2]
+            todo &= ~plane
     zs[m] = zm
     if not np.all(np.isfinite(zm)) or np.any(zm <= 0):
         return None

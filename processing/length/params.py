@@ -20,6 +20,8 @@ class LengthParams(BaseModel):
                                                "(seed 003: 5-15 px)")
     depth_cut_mm: float = Field(12.0, gt=0, description="a depth step this big between neighbouring depth "
                                                         "pixels separates two leaves")
+    max_hole_px: int = Field(4000, ge=0, description="holes in the plant mask up to this size (shade, "
+                                                     "highlights) are filled, RGB px")
     min_area_px: int = Field(800, ge=1, description="smallest leaf, RGB px")
     min_width_ratio: float = Field(0.18, ge=0, le=1, description="minor/major axis below this = a stem piece")
     # depth
