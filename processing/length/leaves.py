@@ -90,11 +90,60 @@ def _fill_small_holes(m: np.ndarray, max_px: int) -> np.ndarray:
 
 def _pieces(m: np.ndarray, p: LengthParams) -> np.ndarray:
     """Leaf pieces of one part of the plant mask: holes filled, the opening (stems and petioles
-    off), connected components."""
+    off), then leaves that touch through a neck split apart (split_necks)."""
     m = _fill_small_holes(m, p.max_hole_px)
     se = np.ones((p.open_px, p.open_px), np.uint8)
-    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se)
-    return ndimage.label(opened.astype(bool))[0]
+    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
+    return split_necks(opened, p.open_px, p.neck_ratio)
+
+
+def split_necks(mask: np.ndarray, min_distance: int, neck_ratio: float) -> np.ndarray:
+    """Labels of ``mask`` with touching blobs split: a watershed of the distance transform from its
+    local maxima, then neighbouring basins merged again unless the neck between them is narrower
+    than ``neck_ratio`` x the smaller basin's widest inscribed circle (one leaf's wavy outline
+    gives shallow saddles, two leaves touching give a narrow neck)."""
+    from skimage.feature import peak_local_max
+    from skimage.segmentation import watershed
+
+    lab0, n0 = ndimage.label(mask)
+    if n0 == 0:
+        return lab0
+    dt = ndimage.distance_transform_edt(mask)
+    peaks = peak_local_max(dt, min_distance=min_distance, labels=lab0, exclude_border=False)
+    markers = np.zeros(mask.shape, np.int32)
+    markers[tuple(peaks.T)] = np.arange(1, len(peaks) + 1)
+    seeded = np.zeros(n0 + 1, bool)
+    seeded[lab0[tuple(peaks.T)]] = True
+    extra = np.flatnonzero(~seeded[1:]) + 1  # blobs without a peak (plateaus): one marker each
+    for k, i in enumerate(extra, len(peaks) + 1):
+        ys, xs = np.nonzero(lab0 == i)
+        markers[ys[0], xs[0]] = k
+    ws = watershed(-dt, markers, mask=mask)
+    n = int(ws.max())
+    peak = ndimage.maximum(dt, ws, index=np.arange(n + 1))
+    parent = np.arange(n + 1)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    saddle: dict[tuple[int, int], float] = {}
+    for a, b, da, db in ((ws[:, :-1], ws[:, 1:], dt[:, :-1], dt[:, 1:]), (ws[:-1], ws[1:], dt[:-1], dt[1:])):
+        e = (a != b) & (a > 0) & (b > 0)
+        la, lb, d = a[e], b[e], np.minimum(da[e], db[e])
+        for x, y, v in zip(np.minimum(la, lb), np.maximum(la, lb), d):
+            if v > saddle.get((x, y), -1.0):
+                saddle[(x, y)] = v
+    for (x, y), v in sorted(saddle.items(), key=lambda kv: -kv[1]):
+        rx, ry = root(x), root(y)
+        if rx != ry and v >= neck_ratio * min(peak[rx], peak[ry]):
+            parent[ry] = rx
+            peak[rx] = max(peak[rx], peak[ry])
+    roots = np.array([root(i) for i in range(n + 1)])
+    _, new = np.unique(roots, return_inverse=True)
+    return new.reshape(-1)[ws].astype(np.int32) if new[0] == 0 else np.where(ws > 0, new[ws], 0).astype(np.int32)
 
 
 def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:

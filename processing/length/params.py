@@ -22,8 +22,10 @@ class LengthParams(BaseModel):
                                                         "pixels separates two leaves")
     max_hole_px: int = Field(4000, ge=0, description="holes in the plant mask up to this size (shade, "
                                                      "highlights) are filled, RGB px")
+    neck_ratio: float = Field(0.7, ge=0, le=1, description="touching leaves are split where the neck is "
+                                                          "narrower than this x the smaller one's width")
     min_area_px: int = Field(800, ge=1, description="smallest leaf, RGB px")
-    min_width_ratio: float = Field(0.18, ge=0, le=1, description="minor/major axis below this = a stem piece")
+    min_width_ratio: float = Field(0.1, ge=0, le=1, description="minor/major axis below this = a stem piece")
     # depth
     ac_percentiles: tuple[float, float] = Field((2.0, 98.0), description="AC from these percentiles of the "
                                                                          "leaf's levels (seed 003: min and max)")
