@@ -41,11 +41,12 @@ def test_tilted_leaf_lengths_match_the_geometry():
     r = fr.rows[0]
     assert r["chord_px"] == pytest.approx(400, abs=4)
     assert {round(r["base_x"]), round(r["tip_x"])} <= {440, 441, 839, 840}
-    assert 0.85 * 110.0 <= r["ac_mm"] <= 110.0  # 2-98 % of the leaf's levels: robust, a little short
-    assert r["midline_mm"] == pytest.approx(true_3d, rel=0.03)
+    assert r["ac_mm"] == pytest.approx(110.0, abs=2 * 0.78125)  # depth of the tip - depth of the base
+    assert r["midline_mm"] == pytest.approx(true_3d, rel=0.02)
     ref = 600.0 + 127.5 * 0.78125
     assert r["rgb_mm"] == pytest.approx(r["chord_px"] * ref / P.rgb_f_px, rel=1e-6)
-    assert r["paper_mm"] == pytest.approx(np.hypot(r["rgb_mm"], r["ac_mm"]), rel=1e-6)
+    ends_px = np.hypot(r["tip_x"] - r["base_x"], r["tip_y"] - r["base_y"])
+    assert r["paper_mm"] == pytest.approx(np.hypot(ends_px * ref / P.rgb_f_px, r["ac_mm"]), rel=1e-6)
 
 
 def test_a_stem_is_cut_off_by_the_opening():
@@ -62,3 +63,54 @@ def test_no_depth_and_all_zero_levels_give_rgb_only_lengths_and_a_note():
         assert len(fr.notes) == 1 and len(fr.rows) == 1
         r = fr.rows[0]
         assert np.isfinite(r["rgb_mm"]) and np.isnan(r["paper_mm"]) and np.isnan(r["midline_mm"])
+
+
+def _depth_frame(shapes, z_of, offset=600.0, per=0.78125):
+    """Green ellipses ((cx, cy), (a, b)) on black; depth levels z_of(x, y) (RGB px -> mm) on the
+    depth pixels that fall inside an ellipse, level 0 elsewhere (nothing in range)."""
+    rgb = np.zeros((H, W, 3), np.uint8)
+    for c, ax in shapes:
+        cv2.ellipse(rgb, c, ax, 0, 0, 360, (40, 160, 30), -1)
+    k = P.depth_f_px / P.rgb_f_px
+    xr = (np.arange(DW) - (DW - 1) / 2) / k + (W - 1) / 2
+    yr = (np.arange(DH) - (DH - 1) / 2) / k + (H - 1) / 2
+    X, Y = np.meshgrid(xr, yr)
+    inside = rgb[np.clip(np.rint(Y).astype(int), 0, H - 1), np.clip(np.rint(X).astype(int), 0, W - 1), 1] > 0
+    lv = np.where(inside, np.rint((z_of(X, Y) - offset) / per), 0)
+    return rgb, np.clip(lv, 0, 255).astype(np.uint8)
+
+
+def test_a_leaf_seen_end_on_gets_base_and_tip_from_the_depth():
+    # in the image 120 px along x, 180 px across; in depth it runs 640 -> 780 mm along x, so in
+    # 3-D it is longer along x than across: the ends are at the x extremes, not the outline's longest chord
+    cx, cy, a, b = 640, 480, 60, 90
+    z_of = lambda x, y: 640.0 + (x - (cx - a)) / (2 * a) * 140.0  # noqa: E731
+    rgb, levels = _depth_frame([((cx, cy), (a, b))], z_of)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    assert len(r) == 1
+    r = r[0]
+    assert r["chord_px"] == pytest.approx(2 * b, abs=4)  # RGB alone: across the leaf
+    assert sorted([r["base_x"], r["tip_x"]]) == pytest.approx([cx - a, cx + a], abs=4)
+    zb, zt = 640.0, 780.0
+    xb, xt = (cx - a - (W - 1) / 2) * zb / P.rgb_f_px, (cx + a - (W - 1) / 2) * zt / P.rgb_f_px
+    assert r["midline_mm"] == pytest.approx(np.hypot(xt - xb, zt - zb), rel=0.03)
+    assert r["ac_mm"] == pytest.approx(zt - zb, abs=3)
+
+
+def test_leaves_touching_at_one_depth_split_at_the_neck():
+    rgb, levels = _depth_frame([((400, 480), (230, 80)), ((830, 480), (230, 80))], lambda x, y: 0 * x + 700.0)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    assert len(r) == 2
+    for row in r:  # each whole leaf: 460 px long, 3-D length at 700 mm (the neck region goes to one or the other)
+        assert row["midline_mm"] == pytest.approx(460 * 700.0 / P.rgb_f_px, rel=0.06)
+
+
+def test_a_leaf_in_range_does_not_merge_with_the_green_beyond_the_range():
+    # one leaf in range, a second green ellipse overlapping it with no depth (beyond the camera's range)
+    rgb, levels = _depth_frame([((500, 480), (200, 80))], lambda x, y: 0 * x + 700.0)
+    cv2.ellipse(rgb, (850, 430), (200, 120), 0, 0, 360, (40, 160, 30), -1)
+    cv2.ellipse(rgb, (500, 480), (200, 80), 0, 0, 360, (40, 160, 30), -1)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    ranged = [x for x in r if np.isfinite(x["midline_mm"])]
+    assert len(r) == 2 and len(ranged) == 1
+    assert ranged[0]["midline_mm"] == pytest.approx(400 * 700.0 / P.rgb_f_px, rel=0.04)

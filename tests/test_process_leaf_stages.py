@@ -59,3 +59,25 @@ def test_a_session_without_depth_camera_still_gets_tof_leaves_and_a_note(without
         res = run_leaf_stages(r, session_calibration(r, None), ["rig1"], range(0, 2))
     assert res["tables"]["leaf_lengths"] == [] and res["tables"]["tof_leaves"]
     assert any("no depth-camera frames" in n for n in res["notes"])
+
+
+class _LevelsAllZero:
+    """The recorded session as the stage reads it, with every depth frame's levels 0 (nothing in range)."""
+
+    def __init__(self, reader):
+        self._r, self.info = reader, reader.info
+        dc = reader.depthcam
+        self.depthcam = type("DepthFrames", (), {"status": dc.status, "rgb": staticmethod(dc.rgb),
+                                                 "levels": staticmethod(lambda i: np.zeros_like(dc.levels(i)))})()
+
+    def rig(self, name):
+        return self._r.rig(name)
+
+
+def test_depth_levels_all_zero_give_rgb_only_lengths_and_a_note(with_depthcam):
+    with open_reader(with_depthcam) as r:
+        res = run_leaf_stages(_LevelsAllZero(r), session_calibration(r, None), ["rig1"], range(0, 2))
+    rows = res["tables"]["leaf_lengths"]
+    assert rows and res["tables"]["tof_leaves"]
+    assert all(np.isfinite(x["rgb_mm"]) and np.isnan(x["midline_mm"]) and np.isnan(x["ac_mm"]) for x in rows)
+    assert any("levels all 0" in n and "2 depth-camera frame(s)" in n for n in res["notes"])
