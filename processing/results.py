@@ -31,7 +31,7 @@ Layout (format ``rigd-process-results`` version 2)::
                  coefficients, processing/tof/surface.py), x0, y0, x1, y1 (bbox, ToF px)
     /leaf_lengths (L,) compound per depth-camera leaf (seed 003, processing.length): trigger,
                  leaf, pixels, base_x/y, tip_x/y (RGB px), chord_px, rgb_mm (RGB-only, fixed
-                 scale), bc_mm (at the leaf's depth), ac_mm (height difference from the levels),
+                 scale), bc_mm (base -> tip across the view), ac_mm (depth of tip - base),
                  paper_mm (sqrt(BC² + AC²)), midline_mm (3-D along the midline), depth_mm,
                  depth_share (NaN lengths = no depth there)
     attrs notes  (JSON list of text) what a stage could not do (no depth camera, no valid

@@ -1,9 +1,12 @@
-"""Leaf masks in the RGB-D camera's RGB image (seed 003 section 2.3, plus depth cuts).
+"""Leaf masks in the RGB-D camera's RGB image (seed 003 section 2.3, plus depth).
 
-2g - r - b on the chromaticities (r = R / (R + G + B), ...), a square opening that cuts
-the stem and petioles off (the paper chose 5-15 px per image by hand; here one
-parameter), leaves that touch in the image but not in depth cut apart where the depth
-map jumps, and thin pieces (stems the opening left) dropped by their axis ratio.
+2g - r - b on the chromaticities (r = R / (R + G + B), ...) for the plant pixels; with depth,
+the pixels the depth camera ranges and those beyond its range (the next row, the far side
+of the plant) segmented apart, and cuts where the depth steps beyond the local slope (one
+leaf in front of another); small holes (shade, highlights) filled; a square opening that
+cuts the stem and petioles off (the paper chose 5-15 px per image by hand; here one
+parameter); leaves still touching through a narrow neck split by a distance-transform
+watershed; thin pieces (stems the opening left) dropped by their axis ratio.
 """
 
 from __future__ import annotations

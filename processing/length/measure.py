@@ -1,15 +1,19 @@
 """Leaf length from one RGB-D frame (seed 003): tip and base, BC, AC, L = sqrt(BC² + AC²), 3-D midline.
 
-Tip and base are the two ends of the leaf's longest chord (the paper marked them by hand
-in ImageJ); the base is the end nearer to what the opening cut off (the petiole).
-  rgb_mm    BC with the paper's fixed RGB scale (one distance for the whole image,
-            ``ref_distance_mm``), the RGB-only length L3
-  bc_mm     BC at the leaf's own distance (median depth)
-  ac_mm     height difference AC = (high - low level) x mm per level over the leaf
-  paper_mm  L = sqrt(rgb_mm² + AC²), the paper's corrected L4
-  midline_mm  3-D length along the midline: cross-section centres between base and tip,
-            each lifted into 3-D with the depth map (a smooth depth profile fitted along
-            it), summed; it needs no straight-slope assumption
+The paper marked tip and base by hand in ImageJ. Here, with depth, each leaf's pixels are
+lifted into 3-D (local planes through its own depth samples) and base and tip are the ends
+of the longest 3-D chord between outline points, so a leaf seen end-on (whose outline's
+longest 2-D chord runs across it) still gets its real ends; without depth they are the ends
+of the outline's longest 2-D chord. The base is the end nearer to what the opening cut off
+(the petiole).
+  rgb_mm    the outline's longest 2-D chord with the paper's fixed RGB scale (one distance
+            for the whole image, ``ref_distance_mm``): the RGB-only length L3
+  bc_mm     BC: base -> tip across the line of sight, each end at its own depth
+  ac_mm     AC: the depth difference of tip and base (the right angle's other side)
+  paper_mm  L = sqrt(BC_fixed² + AC²) with BC_fixed the base -> tip distance in the fixed RGB
+            scale: the paper's corrected L4
+  midline_mm  3-D length along the midline: the centres of the lifted pixels as a smooth
+            curve from base to tip (no straight-slope assumption)
 Pure: arrays + the level -> mm mapping in, rows out.
 """
 
@@ -176,6 +180,12 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
             coef = np.linalg.solve(A + 1e-9 * np.eye(3), np.stack([Sxz, Syz, Sz], -1)[plane][..., None])[..., 0]
             zm[plane] = coef[:, 0] * gx_m[plane] + coef[:, 1] * gy_m[plane] + coef[:, 2]
             todo &= ~plane
+    zv_ok = zb[valid]
+    if len(zv_ok) == 0:
+        return None
+    # no extrapolation beyond the depths the leaf shows (+- tol): a fit over a leaf with few
+    # samples on one side must not fling its far end away
+    zm = np.clip(zm, float(zv_ok.min()) - tol_mm, float(zv_ok.max()) + tol_mm)
     zs[m] = zm
     if not np.all(np.isfinite(zm)) or np.any(zm <= 0):
         return None

@@ -18,7 +18,7 @@ class LengthParams(BaseModel):
     min_grey: float = Field(6.0, ge=0, description="darker pixels (R+G+B)/3 are not plant")
     open_px: int = Field(15, ge=1, description="side of the square opening element that cuts the stem off "
                                                "(seed 003: 5-15 px)")
-    depth_cut_mm: float = Field(12.0, gt=0, description="a depth step this big between neighbouring depth "
+    depth_cut_mm: float = Field(12.0, gt=0, description="a depth step this much beyond the local slope between "
                                                         "pixels separates two leaves")
     max_hole_px: int = Field(4000, ge=0, description="holes in the plant mask up to this size (shade, "
                                                      "highlights) are filled, RGB px")
@@ -27,8 +27,6 @@ class LengthParams(BaseModel):
     min_area_px: int = Field(800, ge=1, description="smallest leaf, RGB px")
     min_width_ratio: float = Field(0.1, ge=0, le=1, description="minor/major axis below this = a stem piece")
     # depth
-    ac_percentiles: tuple[float, float] = Field((2.0, 98.0), description="AC from these percentiles of the "
-                                                                         "leaf's levels (seed 003: min and max)")
     midline_samples: int = Field(40, ge=5, description="points along the midline")
     min_depth_share: float = Field(0.5, ge=0, le=1, description="a leaf needs depth on this share of its "
                                                                 "pixels for AC and the 3-D length")
