@@ -1,9 +1,12 @@
-"""Leaf masks in the RGB-D camera's RGB image (seed 003 section 2.3, plus depth cuts).
+"""Leaf masks in the RGB-D camera's RGB image (seed 003 section 2.3, plus depth).
 
-2g - r - b on the chromaticities (r = R / (R + G + B), ...), a square opening that cuts
-the stem and petioles off (the paper chose 5-15 px per image by hand; here one
-parameter), leaves that touch in the image but not in depth cut apart where the depth
-map jumps, and thin pieces (stems the opening left) dropped by their axis ratio.
+2g - r - b on the chromaticities (r = R / (R + G + B), ...) for the plant pixels; with depth,
+the pixels the depth camera ranges and those beyond its range (the next row, the far side
+of the plant) segmented apart, and cuts where the depth steps beyond the local slope (one
+leaf in front of another); small holes (shade, highlights) filled; a square opening that
+cuts the stem and petioles off (the paper chose 5-15 px per image by hand; here one
+parameter); leaves still touching through a narrow neck split by a distance-transform
+watershed; thin pieces (stems the opening left) dropped by their axis ratio.
 """
 
 from __future__ import annotations
@@ -23,39 +26,147 @@ def excess_green(rgb: np.ndarray, min_grey: float) -> np.ndarray:
     return np.where(s / 3.0 >= min_grey, exg, -1.0)
 
 
-def depth_in_rgb(depth_mm: np.ndarray, rgb_shape: tuple[int, int], p: LengthParams) -> np.ndarray:
-    """The depth map (mm, NaN = none) sampled at every RGB pixel (nearest depth pixel; shared centre)."""
+def plant_mask(rgb: np.ndarray, p: LengthParams) -> np.ndarray:
+    """Plant pixels (leaves, stems, petioles) of the RGB image: 2g - r - b above ``exg_t``."""
+    return excess_green(rgb, p.min_grey) > p.exg_t
+
+
+def _depth_index(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
+    """The depth pixel (column per RGB column, row per RGB row) nearest each RGB pixel (shared centre)."""
     h, w = rgb_shape
-    dh, dw = depth_mm.shape
+    dh, dw = depth_shape
     k = p.depth_f_px / p.rgb_f_px
     xd = np.clip(np.rint((np.arange(w) - (w - 1) / 2) * k + (dw - 1) / 2), 0, dw - 1).astype(int)
     yd = np.clip(np.rint((np.arange(h) - (h - 1) / 2) * k + (dh - 1) / 2), 0, dh - 1).astype(int)
+    return xd, yd
+
+
+def depth_in_rgb(depth_mm: np.ndarray, rgb_shape: tuple[int, int], p: LengthParams) -> np.ndarray:
+    """The depth map (mm, NaN = none) sampled at every RGB pixel (nearest depth pixel; shared centre)."""
+    xd, yd = _depth_index(rgb_shape, depth_mm.shape, p)
     return depth_mm[yd[:, None], xd[None, :]]
 
 
+def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
+    """(x per RGB column, y per RGB row): where, in RGB px, the depth sample :func:`depth_in_rgb`
+    gives each pixel was taken (the depth pixel's centre), for fits that must not smear the depth
+    over the ~5 RGB px one depth pixel covers."""
+    h, w = rgb_shape
+    dh, dw = depth_shape
+    xd, yd = _depth_index(rgb_shape, depth_shape, p)
+    k = p.depth_f_px / p.rgb_f_px
+    return (xd - (dw - 1) / 2) / k + (w - 1) / 2, (yd - (dh - 1) / 2) / k + (h - 1) / 2
+
+
 def depth_edges(depth_mm: np.ndarray, cut_mm: float) -> np.ndarray:
-    """Depth pixels with a neighbour more than ``cut_mm`` nearer or farther (or with no depth)."""
-    P = np.pad(depth_mm, 1, constant_values=np.nan)
-    c = P[1:-1, 1:-1]
+    """Depth pixels on the far side of a step: the depth jumps by more than ``cut_mm`` between two
+    neighbours beyond what the slope on either side predicts (a steep leaf's own gradient, up to
+    ~10 mm per depth pixel seen edge-on, is not a step; one leaf in front of another is)."""
     e = np.zeros(depth_mm.shape, bool)
     with np.errstate(invalid="ignore"):
-        for sl in ((slice(None, -2), slice(1, -1)), (slice(2, None), slice(1, -1)),
-                   (slice(1, -1), slice(None, -2)), (slice(1, -1), slice(2, None))):
-            n = P[sl]
-            e |= (np.abs(n - c) > cut_mm) & (n < c)  # mark the far side: the nearer leaf keeps its edge
+        for z, flip in ((depth_mm, False), (depth_mm.T, True)):
+            P = np.pad(z, ((0, 0), (2, 2)), constant_values=np.nan)
+            a, b = P[:, 2:-1], P[:, 1:-2]  # a = z[i], b = z[i - 1] over i = 0..w (pairs (i - 1, i))
+            step = a - b
+            before = b - P[:, :-3]  # slope on b's other side
+            after = P[:, 3:] - a  # slope on a's other side
+            dev = np.fmin(np.abs(step - before), np.abs(step - after))
+            dev = np.where(np.isnan(dev), np.abs(step), dev)
+            big = dev > cut_mm  # NaN pairs compare False
+            far_a = big & (step > 0)  # a is farther: mark a (pixel i)
+            far_b = big & (step < 0)  # b is farther: mark b (pixel i - 1)
+            m = far_a[:, :-1] | far_b[:, 1:]
+            e |= m.T if flip else m
     return e
 
 
-def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
-    """(labels int32 of the RGB image, 0 = none; the plant mask before the opening)."""
-    plant = excess_green(rgb, p.min_grey) > p.exg_t
+def _fill_small_holes(m: np.ndarray, max_px: int) -> np.ndarray:
+    """``m`` with its holes of at most ``max_px`` filled (dark shaded spots and highlights in a leaf)."""
+    holes = ndimage.binary_fill_holes(m) & ~m
+    lab, n = ndimage.label(holes)
+    if n == 0:
+        return m
+    small = np.bincount(lab.ravel(), minlength=n + 1) <= max_px
+    small[0] = False
+    return m | small[lab]
+
+
+def _pieces(m: np.ndarray, p: LengthParams) -> np.ndarray:
+    """Leaf pieces of one part of the plant mask: holes filled, the opening (stems and petioles
+    off), then leaves that touch through a neck split apart (split_necks)."""
+    m = _fill_small_holes(m, p.max_hole_px)
     se = np.ones((p.open_px, p.open_px), np.uint8)
-    opened = cv2.morphologyEx(plant.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
+    opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
+    return split_necks(opened, p.open_px, p.neck_ratio)
+
+
+def split_necks(mask: np.ndarray, min_distance: int, neck_ratio: float) -> np.ndarray:
+    """Labels of ``mask`` with touching blobs split: a watershed of the distance transform from its
+    local maxima, then neighbouring basins merged again unless the neck between them is narrower
+    than ``neck_ratio`` x the smaller basin's widest inscribed circle (one leaf's wavy outline
+    gives shallow saddles, two leaves touching give a narrow neck)."""
+    from skimage.feature import peak_local_max
+    from skimage.segmentation import watershed
+
+    lab0, n0 = ndimage.label(mask)
+    if n0 == 0:
+        return lab0
+    dt = ndimage.distance_transform_edt(mask)
+    peaks = peak_local_max(dt, min_distance=min_distance, labels=lab0, exclude_border=False)
+    markers = np.zeros(mask.shape, np.int32)
+    markers[tuple(peaks.T)] = np.arange(1, len(peaks) + 1)
+    seeded = np.zeros(n0 + 1, bool)
+    seeded[lab0[tuple(peaks.T)]] = True
+    extra = np.flatnonzero(~seeded[1:]) + 1  # blobs without a peak (plateaus): one marker each
+    for k, i in enumerate(extra, len(peaks) + 1):
+        ys, xs = np.nonzero(lab0 == i)
+        markers[ys[0], xs[0]] = k
+    ws = watershed(-dt, markers, mask=mask)
+    n = int(ws.max())
+    peak = ndimage.maximum(dt, ws, index=np.arange(n + 1))
+    parent = np.arange(n + 1)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    saddle: dict[tuple[int, int], float] = {}
+    for a, b, da, db in ((ws[:, :-1], ws[:, 1:], dt[:, :-1], dt[:, 1:]), (ws[:-1], ws[1:], dt[:-1], dt[1:])):
+        e = (a != b) & (a > 0) & (b > 0)
+        la, lb, d = a[e], b[e], np.minimum(da[e], db[e])
+        for x, y, v in zip(np.minimum(la, lb), np.maximum(la, lb), d):
+            if v > saddle.get((x, y), -1.0):
+                saddle[(x, y)] = v
+    for (x, y), v in sorted(saddle.items(), key=lambda kv: -kv[1]):
+        rx, ry = root(x), root(y)
+        if rx != ry and v >= neck_ratio * min(peak[rx], peak[ry]):
+            parent[ry] = rx
+            peak[rx] = max(peak[rx], peak[ry])
+    roots = np.array([root(i) for i in range(n + 1)])
+    _, new = np.unique(roots, return_inverse=True)
+    return new.reshape(-1)[ws].astype(np.int32) if new[0] == 0 else np.where(ws > 0, new[ws], 0).astype(np.int32)
+
+
+def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
+    """(labels int32 of the RGB image, 0 = none; the plant mask before the opening).
+
+    With depth, the plant pixels the depth camera ranges and those it does not (beyond its
+    working range: the next row, the far side of the plant) are segmented apart, so a leaf
+    in range never merges with the green behind it, and leaves are cut where the depth steps
+    (one leaf in front of another)."""
+    plant = plant_mask(rgb, p)
     if depth_mm is not None and np.isfinite(depth_mm).any():
+        ranged = depth_in_rgb(np.isfinite(depth_mm).astype(np.float32), plant.shape, p) > 0
         cut = depth_in_rgb(depth_edges(depth_mm, p.depth_cut_mm).astype(np.float32), plant.shape, p) > 0
-        opened &= ~cut
-        opened = cv2.morphologyEx(opened.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
-    lab, n = ndimage.label(opened)
+        near = _pieces(plant & ranged & ~cut, p)
+        far = _pieces(plant & ~ranged, p)
+        lab = np.where(near > 0, near, np.where(far > 0, far + near.max(), 0))
+        n = int(lab.max())
+    else:
+        lab = _pieces(plant, p)
+        n = int(lab.max())
     if n == 0:
         return lab.astype(np.int32), plant
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
