@@ -29,6 +29,7 @@ import time
 from collections import Counter
 
 import numpy as np
+from pydantic import ValidationError
 
 from calibration.models import ColourModel
 from processing.errors import ProcessingError
@@ -256,8 +257,18 @@ def main() -> None:
                          "area, fusion and plant errors)")
     ap.add_argument("--disparity", choices=("stereo", "truth"), default="stereo",
                     help="truth: the simulator's exact depth instead of stereo (isolates depth errors)")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="override one processing parameter (repeatable), e.g. --set data_term=census")
     a = ap.parse_args()
-    p = Params(**{k: v for k, v in (("surface", a.surface), ("method", a.method)) if v})
+    over = {k: v for k, v in (("surface", a.surface), ("method", a.method)) if v}
+    for item in a.set:
+        name, _, value = item.partition("=")
+        over[name] = value
+    try:
+        p = Params(**over)
+    except ValidationError as exc:  # pydantic names the field
+        e = exc.errors()[0]
+        sys.exit(f"leaf_area: --set {'.'.join(map(str, e['loc']))}: {e['msg']}")
     res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p,
               masks=a.masks, disparity=a.disparity)
     print(f"detected={res['detected']:.3f} r={res['r']:.3f} rmse_pct={res['rmse_pct']:.1f} "

@@ -33,10 +33,10 @@ class Params(BaseModel):
     r: int = _p(10, "r", "colour px", "13", "half-size of the patch the ToF depth range is taken over",
                 ge=0, le=50)
     k: float = _p(1.0, "k", "px", "14-15", "widening of the ToF disparity range on each side", ge=0, le=20)
-    tof_reads_far: float = _p(0.0, "", "fraction of Z", "14-15", "the ToF may read up to this much too far "
+    tof_reads_far: float = _p(0.05, "", "fraction of Z", "14-15", "the ToF may read up to this much too far "
                               "(multipath, a second ToF on its channel): d_max = (1 + this) s f / Z_min + k",
                               ge=0, le=0.5)
-    tof_reads_near: float = _p(0.0, "", "fraction of Z", "14-15", "the ToF may read up to this much too near: "
+    tof_reads_near: float = _p(0.05, "", "fraction of Z", "14-15", "the ToF may read up to this much too near: "
                                "d_min = (1 - this) s f / Z_max - k", ge=0, le=0.5)
     open_missing: bool = _p(True, "", "", "13", "a ToF patch holding pixels without a ToF depth may see "
                             "as far as z_far_cm (False: the paper's min/max over measured pixels only)")
@@ -57,7 +57,7 @@ class Params(BaseModel):
     bt: bool = _p(True, "", "", "10", "sampling-insensitive |I - I'| (Birchfield-Tomasi half-pixel interval) "
                   "in the data term; False = the plain pixel difference of eq. 10")
     data_term: Literal["abs", "census"] = _p(
-        "abs", "", "", "10", "data term: abs = eq. 10's mean |RGB difference|; census = Hamming distance of 7x7 "
+        "census", "", "", "10", "data term: abs = eq. 10's mean |RGB difference| (the paper); census = Hamming distance of 7x7 "
         "census codes, half the bits differing = T_d (robust to a brightness change between the views)")
     T_e: float = _p(25.0, "T_e", "grey levels", "12", "intensity-edge threshold (sum |RGB difference|)", ge=0)
     T_k: int = _p(6, "T_k", "px", "11", "smoothness truncation", ge=1, le=64)

@@ -52,7 +52,7 @@ import h5py
 import numpy as np
 
 FORMAT = "rigd-process-results"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns
 
 LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("area_cm2", "<f4"),
                        ("pixels", "<i4"), ("mean_z_cm", "<f4"), ("median_disparity", "<f4"),

@@ -141,12 +141,38 @@ def test_every_method_with_and_without_tof(pair, results):
         assert np.isnan(dep.disparity[dep.match.occluded]).all()
 
 
-def test_tof_range_beats_gc_on_the_quality_score(pair, results):
-    # Seed 000 Table 3: GC+ToF's sum of S over the labelled leaves beats GC's (by >= 23 %).
+PAPER_ENERGY = dict(data_term="abs", tof_reads_far=0.0, tof_reads_near=0.0)  # eq. 10, eqs. 14-15 as printed
+
+
+@pytest.fixture(scope="module")
+def paper_results(pair):
+    """sgm on the paper's own energy (eq. 10 data term, no ToF error margins), with and without ToF."""
+    return {tof: depth_image(pair["ref"], pair["partner"], pair["dist"], pair["cm"], pair["tm"],
+                             pair["tp"].baseline_cm, Params(method="sgm", use_tof=tof, **PAPER_ENERGY))
+            for tof in (True, False)}
+
+
+def test_tof_range_beats_gc_on_the_quality_score(pair, paper_results):
+    # Seed 000 Table 3: on the paper's energy, GC+ToF's sum of S over the labelled leaves beats
+    # GC's (by >= 23 %). (The census default makes GC itself much better; see the next test.)
     lab = pair["t"].colour_leaf_id
-    s_tof = total_score(results[("sgm", True)].disparity, lab)
-    s_gc = total_score(results[("sgm", False)].disparity, lab)
+    s_tof = total_score(paper_results[True].disparity, lab)
+    s_gc = total_score(paper_results[False].disparity, lab)
     assert s_tof >= 1.23 * s_gc > 0, (s_tof, s_gc)
+
+
+def test_default_data_term_is_more_accurate_on_leaves_than_eq10(pair, results, paper_results):
+    # Why census + margins is the default: with the ToF range, the leaves' disparity error is
+    # lower than with the paper's eq. 10 on the same pair (and GC is improved as well).
+    leaf = pair["t"].colour_leaf_id > 0
+    d_true = pair["d_true"]
+
+    def err(dep):
+        return float(np.nanmedian(np.abs(dep.disparity[leaf] - d_true[leaf])))
+
+    assert err(results[("sgm", True)]) < err(paper_results[True]), (err(results[("sgm", True)]),
+                                                                    err(paper_results[True]))
+    assert err(results[("sgm", False)]) < err(paper_results[False])
 
 
 def test_stereo_backward_pair_matches_forward(pair):
