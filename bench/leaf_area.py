@@ -37,7 +37,7 @@ from processing.fuse import row_results
 from processing.params import Params
 from processing.report import area_stats
 from processing.depth.pipeline import depth_image
-from processing.measure.leaves import leaves_from_labels, measure_leaves
+from processing.measure.leaves import labelled_leaves, measure_leaves
 from processing.runner import process_image
 from processing.segment.leaves import segment
 from rigd.sim.params import TrolleyParams
@@ -72,7 +72,7 @@ def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str
     ds = time.perf_counter() - t0
     t1 = time.perf_counter()
     if masks == "truth":
-        labels, leaves = leaves_from_labels(truth.colour_leaf_id, params.min_px)
+        labels, leaves = labelled_leaves(truth.colour_leaf_id, params.min_px)
     else:
         disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
         labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)

@@ -6,7 +6,7 @@ import pytest
 
 from calibration.models import ColourModel
 from processing.fuse import row_results
-from processing.measure.leaves import leaves_from_labels, measure_leaves
+from processing.measure.leaves import labelled_leaves, measure_leaves
 from processing.params import Params
 from rigd.sim.params import TrolleyParams
 from rigd.sim.presets import make_scene
@@ -22,7 +22,7 @@ def row():
     dets, complete = [], set()
     for t in range(12):
         tr = render_trigger(scene, t, depthcam=False, noise=False, rigs=[rig]).truth.rigs[name]
-        labels, leaves = leaves_from_labels(tr.colour_leaf_id, p.min_px)
+        labels, leaves = labelled_leaves(tr.colour_leaf_id, p.min_px)
         dets += [dict(r, rig=name, trigger=t) for r in measure_leaves(tr.colour_depth, labels, leaves, cm, p)]
         complete |= {i for i, s in tr.leaves.items() if s.complete}
     pos = np.array([scene.shift_cm(t) for t in range(13)])

@@ -6,19 +6,18 @@ and bench/leaf_area.py's truth-mask mode, so both measure a leaf the same way wh
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import numpy as np
 
 from calibration.models import ColourModel
 from processing.measure.area import leaf_surface
 from processing.measure.pose import leaf_pose
 from processing.params import Params
+from processing.segment.leaves import Leaf
 
 
-def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, params: Params) -> list[dict]:
-    """One row per measurable leaf of ``leaves`` (objects with ``label``, ``mask``, ``pixels``,
-    ``median_disparity``, ``bbox``); ``labels`` is the image's label map (0 = no leaf)."""
+def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves: list[Leaf], cm: ColourModel,
+                   params: Params) -> list[dict]:
+    """One row per measurable leaf of ``leaves``; ``labels`` is the image's label map (0 = no leaf)."""
     p = params
     h, w = labels.shape
     # Each leaf in a window around its box (whole-image masks made every step scan 600k pixels):
@@ -46,9 +45,10 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves, cm: ColourModel, p
     return rows
 
 
-def leaves_from_labels(label_map: np.ndarray, min_px: int) -> tuple[np.ndarray, list]:
+def labelled_leaves(label_map: np.ndarray, min_px: int) -> tuple[np.ndarray, list[Leaf]]:
     """Leaves of a given label map (a simulator's truth ids, hand-drawn masks; 0 = none) as the
-    detector would hand them on: label = the map's id, regions under ``min_px`` dropped."""
+    detector's :class:`Leaf` list, but keeping the map's ids (the detector's
+    ``segment.leaves.leaves_from_labels`` renumbers nearest first); regions under ``min_px`` dropped."""
     out = []
     ids, n = np.unique(label_map[label_map > 0], return_counts=True)
     for lid, c in zip(ids, n):
@@ -56,7 +56,7 @@ def leaves_from_labels(label_map: np.ndarray, min_px: int) -> tuple[np.ndarray, 
             continue
         m = label_map == lid
         ys, xs = np.nonzero(m)
-        out.append(SimpleNamespace(label=int(lid), mask=m, pixels=int(c), median_disparity=float("nan"),
-                                   bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
+        out.append(Leaf(label=int(lid), mask=m, pixels=int(c), median_disparity=float("nan"),
+                        bbox=(int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)))
     labels = np.where(np.isin(label_map, [lf.label for lf in out]), label_map, 0).astype(np.int32)
     return labels, out
