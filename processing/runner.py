@@ -16,13 +16,11 @@ import numpy as np
 from processing.errors import ProcessingError
 from processing.params import Params
 
-ProcessError = ProcessingError  # the name the first version used
-
 
 def parse_triggers(spec: str | None, n: int) -> range:
     """``"3"``, ``"0:10"`` (end exclusive), ``"5:"`` -> a range of session rows; errors name the value."""
     if n == 0:
-        raise ProcessError("the session has no triggers")
+        raise ProcessingError("the session has no triggers")
     if not spec:
         return range(n)
     try:
@@ -33,9 +31,9 @@ def parse_triggers(spec: str | None, n: int) -> range:
             lo = int(spec)
             hi = lo + 1
     except ValueError:
-        raise ProcessError(f"--triggers {spec!r}: expected N or START:END") from None
+        raise ProcessingError(f"--triggers {spec!r}: expected N or START:END") from None
     if not (0 <= lo < hi <= n):
-        raise ProcessError(f"--triggers {spec!r} out of range: the session has triggers 0..{n - 1}")
+        raise ProcessingError(f"--triggers {spec!r} out of range: the session has triggers 0..{n - 1}")
     return range(lo, hi)
 
 
@@ -49,11 +47,11 @@ def session_calibration(reader, override: Path | None):
             return load_calibration(override)
         cal = reader.calibration
         if not cal or "_unparsed" in cal and not cal.get("format"):
-            raise ProcessError(f"{reader.path}: the session has no calibration; set `calibration` in the "
+            raise ProcessingError(f"{reader.path}: the session has no calibration; set `calibration` in the "
                                "config before scanning or pass --calibration FILE")
         return parse_calibration(json.dumps(cal), f"{reader.path}:/calibration")
     except CalibrationError as exc:
-        raise ProcessError(str(exc)) from None
+        raise ProcessingError(str(exc)) from None
 
 
 def open_reader(session: Path):
@@ -63,13 +61,13 @@ def open_reader(session: Path):
 
     session = Path(session)
     if not session.exists():
-        raise ProcessError(f"{session}: no such file")
+        raise ProcessingError(f"{session}: no such file")
     try:
         return open_session(session)
     except SessionError as exc:
-        raise ProcessError(f"{session}: not a readable rigd session ({str(exc).splitlines()[0]})") from None
+        raise ProcessingError(f"{session}: not a readable rigd session ({str(exc).splitlines()[0]})") from None
     except OSError as exc:
-        raise ProcessError(f"{session}: not a rigd session ({str(exc).splitlines()[0]})") from None
+        raise ProcessingError(f"{session}: not a rigd session ({str(exc).splitlines()[0]})") from None
 
 
 def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Params | None = None):
@@ -141,7 +139,7 @@ def process_session(session: Path, out: Path, *, rigs: list[str] | None = None, 
                          progress=progress, plots_dir=plots_dir, csv_dir=csv_dir)
     if run["failed"]:
         f = run["failed"][0]
-        raise ProcessError(f"{f['session']} rig {f['rig']} triggers {f['triggers'][0]}..{f['triggers'][1]}: "
+        raise ProcessingError(f"{f['session']} rig {f['rig']} triggers {f['triggers'][0]}..{f['triggers'][1]}: "
                            f"{f['error']}")
     return dict(run["sessions"][0], tasks=run["tasks"], executor=run["executor"])
 
