@@ -29,12 +29,11 @@ import time
 from collections import Counter
 
 import numpy as np
-from pydantic import ValidationError
 
 from calibration.models import ColourModel
 from processing.errors import ProcessingError
 from processing.fuse import row_results
-from processing.params import Params
+from processing.params import Params, make_params
 from processing.report import area_stats
 from processing.depth.pipeline import depth_image
 from processing.measure.leaves import labelled_leaves, measure_leaves
@@ -265,10 +264,9 @@ def main() -> None:
         name, _, value = item.partition("=")
         over[name] = value
     try:
-        p = Params(**over)
-    except ValidationError as exc:  # pydantic names the field
-        e = exc.errors()[0]
-        sys.exit(f"leaf_area: --set {'.'.join(map(str, e['loc']))}: {e['msg']}")
+        p = make_params(over, where="leaf_area --set")  # the CLI's one message for a bad parameter
+    except ProcessingError as exc:
+        sys.exit(str(exc))
     res = run(a.preset, a.seed, a.plants, a.sunlight, a.triggers, [int(x) for x in a.rigs.split(",")], p,
               masks=a.masks, disparity=a.disparity)
     print(f"detected={res['detected']:.3f} r={res['r']:.3f} rmse_pct={res['rmse_pct']:.1f} "
