@@ -83,15 +83,12 @@ class _LevelsAllZero:
     """The recorded session as the stage reads it, with every depth frame's levels 0 (nothing in range)."""
 
     def __init__(self, reader):
-        self._r, self.info = reader, reader.info
+        self._r = reader
         dc = reader.depthcam
         self.depthcam = type("DepthFrames", (), {"status": dc.status, "rgb": staticmethod(dc.rgb),
                                                  "levels": staticmethod(lambda i: np.zeros_like(dc.levels(i)))})()
 
-    def rig(self, name):
-        return self._r.rig(name)
-
-    def __getattr__(self, name):  # everything else (triggers, plants, ...) as recorded
+    def __getattr__(self, name):  # everything else (info, rig, triggers, ...) as recorded
         return getattr(self._r, name)
 
 
