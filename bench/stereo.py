@@ -40,7 +40,7 @@ from calibration.models import ColourModel  # noqa: E402
 from processing.depth.energy import energy, terms  # noqa: E402
 from processing.depth.pipeline import depth_image  # noqa: E402
 from processing.depth.quality import total_score  # noqa: E402
-from processing.depth.tof_range import disparity_range  # noqa: E402
+from processing.depth.tof_range import range_for  # noqa: E402
 from processing.errors import ProcessingError  # noqa: E402
 from processing.params import Params, make_params  # noqa: E402
 from processing.stereo import _labels, match_detail, resolve_range  # noqa: E402
@@ -209,9 +209,8 @@ def tof_coverage(pairs_, baseline_cm: float) -> None:
     for label, far, near in (("default", p.tof_reads_far, p.tof_reads_near), ("margins", 0.05, 0.05)):
         inside, width = [], []
         for f0, _f1, t, cm, tm, f in pairs_:
-            rng = disparity_range(f0.tof_distance, cm, tm, baseline_cm, r=p.r, k=p.k,
-                                  z_far_cm=p.z_far_cm if p.open_missing else None, z_near_cm=p.z_near_cm,
-                                  reads_far=far, reads_near=near)
+            rng = range_for(f0.tof_distance, cm, tm, baseline_cm,
+                            p.model_copy(update=dict(tof_reads_far=far, tof_reads_near=near)))
             sel = (t.colour_leaf_id > 0) & rng.valid
             d = baseline_cm * f / t.colour_depth[sel]
             lo, hi = np.ceil(rng.d_min[sel]), np.floor(rng.d_max[sel])

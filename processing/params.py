@@ -39,7 +39,10 @@ class Params(BaseModel):
     tof_reads_near: float = _p(0.05, "", "fraction of Z", "14-15", "the ToF may read up to this much too near: "
                                "d_min = (1 - this) s f / Z_max - k", ge=0, le=0.5)
     open_missing: bool = _p(True, "", "", "13", "a ToF patch holding pixels without a ToF depth may see "
-                            "as far as z_far_cm (False: the paper's min/max over measured pixels only)")
+                            "as far as open_far_cm (False: the paper's min/max over measured pixels only)")
+    open_far_cm: float | None = _p(None, "", "cm", "13", "how far an opened ToF patch may see: a missing return "
+                                   "(too little light: beyond the ToF's reach, or dark) bounds nothing, so None = "
+                                   "any depth (d_min = 0); a number caps it (the first version: z_far_cm)", gt=0)
     d_full_min: float | None = _p(None, "", "px", "4.2", "full-range fallback, low end "
                                   "(None: the lowest ToF range of the image, else 0)")
     d_full_max: float | None = _p(None, "", "px", "4.2", "full-range fallback, high end "

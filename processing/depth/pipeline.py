@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.models import ColourModel, ToFModel
-from processing.depth.tof_range import disparity_range
+from processing.depth.tof_range import range_for
 from processing.params import Params
 from processing.stereo import MatchResult, match_detail
 
@@ -45,8 +45,7 @@ def depth_image(ref: np.ndarray, partner: np.ndarray, dist_m: np.ndarray | None,
     overrides = {}
     dropped = 0
     if p.use_tof and dist_m is not None:
-        rng = disparity_range(dist_m, cm, tm, s, r=p.r, k=p.k, z_far_cm=p.z_far_cm if p.open_missing else None,
-                              z_near_cm=p.z_near_cm, reads_far=p.tof_reads_far, reads_near=p.tof_reads_near)
+        rng = range_for(dist_m, cm, tm, s, p)
         d_min, d_max, dropped = rng.d_min, rng.d_max, rng.n_dropped
     if d_min is None or not np.isfinite(d_min).any():
         # No ToF range anywhere: the row's whole depth span (the paper's GC baseline).

@@ -15,6 +15,7 @@ the label set of the whole image (greenhouse preset: Z down to 7 cm, 500-800 lab
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -85,7 +86,8 @@ def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_
     ``z_far_cm``: a patch that also holds colour pixels without a ToF depth (an invalid,
     too-dark ToF pixel: in practice the far background) may see that far: its max Z is
     taken as ``z_far_cm``, so background pixels next to a leaf are not forced to the
-    leaf's depth. ``None``: the paper's min/max over the measured pixels only.
+    leaf's depth; ``math.inf``: any depth (``d_min`` = 0, see :func:`range_for`).
+    ``None``: the paper's min/max over the measured pixels only.
     ``z_near_cm``: readings nearer than this are dropped (module docstring); ``None`` keeps all.
     ``reads_far`` / ``reads_near``: the ToF's known error modes as a fraction of Z. A reading
     may be up to ``reads_far`` too far (multipath: indirect light arrives late; a phase
@@ -104,6 +106,20 @@ def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_
     have = zmax > 0
     s = abs(float(baseline_cm))
     with np.errstate(divide="ignore", invalid="ignore"):
-        d_min = np.where(have, (1.0 - reads_near) * s * cm.f / zmax - k, np.nan).astype(np.float32)
+        # (a patch opened to any depth gives -k: no disparity is below 0)
+        d_min = np.where(have, np.maximum((1.0 - reads_near) * s * cm.f / zmax - k, 0), np.nan).astype(np.float32)
         d_max = np.where(have, (1.0 + reads_far) * s * cm.f / zmin + k, np.nan).astype(np.float32)
     return DisparityRange(z_tof=z, d_min=d_min, d_max=d_max, n_dropped=dropped)
+
+
+def range_for(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_cm: float, p: Params) -> DisparityRange:
+    """:func:`disparity_range` with the parameters' r, k, margins and opening (the one place that maps them).
+
+    An opened patch (``open_missing``) sees as far as ``open_far_cm``; None = any depth. A
+    missing return means too little light came back — the surface is beyond the ToF's reach
+    or dark — which bounds its depth from neither side, so the honest far end is d = 0. Capped
+    at ``z_far_cm`` (the first version), the background beyond the row (the greenhouse's wall
+    at ~7 m, d ~ 8 px) lay outside every range next to a leaf (bench/stereo.py, docs/processing.md)."""
+    z_open = (p.open_far_cm if p.open_far_cm is not None else math.inf) if p.open_missing else None
+    return disparity_range(dist_m, cm, tm, abs(float(baseline_cm)), r=p.r, k=p.k, z_far_cm=z_open,
+                           z_near_cm=p.z_near_cm, reads_far=p.tof_reads_far, reads_near=p.tof_reads_near)
