@@ -7,7 +7,7 @@ from scipy.ndimage import maximum_filter, minimum_filter
 from calibration.models import ColourModel
 from processing.depth.pipeline import depth_from_disparity, depth_image
 from processing.depth.quality import total_score
-from processing.depth.tof_range import disparity_range
+from processing.depth.tof_range import disparity_range, range_for
 from processing.params import Params
 from rigd.sim.params import TrolleyParams
 from rigd.sim.render import render_trigger
@@ -159,6 +159,56 @@ def test_tof_range_beats_gc_on_the_quality_score(pair, paper_results):
     s_tof = total_score(paper_results[True].disparity, lab)
     s_gc = total_score(paper_results[False].disparity, lab)
     assert s_tof >= 1.23 * s_gc > 0, (s_tof, s_gc)
+
+
+def test_default_tof_range_ranks_above_gc_on_the_quality_score_clean(pair, results):
+    # The default method keeps the ranking on the clean test pair (+22 % on this one pair; the
+    # bench's four clean pairs: +122 %, docs/processing.md).
+    lab = pair["t"].colour_leaf_id
+    s_tof = total_score(results[("sgm", True)].disparity, lab)
+    s_gc = total_score(results[("sgm", False)].disparity, lab)
+    assert s_tof > s_gc > 0, (s_tof, s_gc)
+
+
+BENCH_PAIRS = ((1, 3), (2, 3), (2, 5), (3, 4))  # (rig, trigger), bench/stereo.py's simulated rows
+
+
+@pytest.mark.slow  # ~12 s quiet (27 s at load 7): 4 renders, 8 matches; one pair's score is too noisy to rank on
+def test_default_tof_range_beats_gc_on_the_quality_score_greenhouse():
+    # Seed 000's claim (Table 3: GC+ToF's sum of S >= 1.23 x GC's) for the default method on the
+    # greenhouse preset, summed over the bench's four pairs. It holds because a missing ToF return
+    # (too little light: the far wall at ~7 m) opens the patch to any depth (open_far_cm = None):
+    # capped at z_far_cm = 260 cm it was +13 % here, the background beside the leaves stuck at
+    # d >= 21 px instead of its ~8 px.
+    tp = TrolleyParams()
+    scene = Scene.generate(1, tp, n_plants=4, preset="greenhouse")
+    shots = {i: render_trigger(scene, i, depthcam=False, rigs=[1, 2, 3]) for i in (3, 4, 5, 6)}
+    total = {True: 0.0, False: 0.0}
+    for rig, i in BENCH_PAIRS:
+        name, cp = tp.rigs[rig].name, tp.rigs[rig].camera
+        a, b = shots[i].rigs[name], shots[i + 1].rigs[name]
+        for tof in total:
+            dep = depth_image(a.colour, b.colour, a.tof_distance, ColourModel(cp.f), cp.tof_model(), tp.baseline_cm,
+                              Params(use_tof=tof))
+            total[tof] += total_score(dep.disparity, shots[i].truth.rigs[name].colour_leaf_id)
+    assert total[True] >= 1.23 * total[False] > 0, total
+
+
+def test_open_patch_sees_any_depth_or_its_cap(pair):
+    # A patch holding a colour pixel without a ToF depth: d_min = 0 (any depth, the default), or the
+    # disparity of open_far_cm when that caps it; patches of measured pixels only are unchanged.
+    tp, cm, tm, dist = pair["tp"], pair["cm"], pair["tm"], pair["dist"]
+    p = Params()
+    far, capped, closed = (range_for(dist, cm, tm, tp.baseline_cm, p.model_copy(update=u))
+                           for u in ({}, {"open_far_cm": 260.0}, {"open_missing": False}))
+    opened = far.valid & (far.d_min < closed.d_min)
+    assert 0.05 < opened.mean() < 0.5
+    assert np.all(far.d_min[opened] == 0)
+    d_cap = (1 - p.tof_reads_near) * tp.baseline_cm * cm.f / 260.0 - p.k
+    np.testing.assert_allclose(capped.d_min[opened], np.minimum(d_cap, closed.d_min[opened]), rtol=1e-5)
+    rest = far.valid & ~opened
+    np.testing.assert_array_equal(far.d_min[rest], closed.d_min[rest])
+    np.testing.assert_array_equal(far.d_max[far.valid], closed.d_max[far.valid])
 
 
 def test_default_data_term_is_more_accurate_on_leaves_than_eq10(pair, results, paper_results):
