@@ -7,6 +7,7 @@ from scipy.ndimage import maximum_filter, minimum_filter
 from calibration.models import ColourModel
 from processing.depth.pipeline import depth_from_disparity, depth_image
 from processing.depth.quality import total_score
+from processing.depth import tof_range
 from processing.depth.tof_range import disparity_range, range_for
 from processing.params import Params
 from rigd.sim.params import TrolleyParams
@@ -96,6 +97,25 @@ def test_near_tof_artefacts_are_dropped(pair):
     assert d0 + n - 1 <= tp.baseline_cm * cm.f / p.z_near_cm + p.k
     leaf = pair["t"].colour_leaf_id > 0
     assert np.nanmedian(np.abs(dep.disparity[leaf] - pair["d_true"][leaf])) < 1.0
+
+
+def test_splat_closes_the_gaps_between_tof_squares(pair, monkeypatch):
+    # Neighbouring ToF squares at different depths are rounded apart by a pixel or two; such a
+    # line is not a missing return (it would open every patch it crosses), so the splat closes
+    # it, and leaves the footprint of a real missing return (no square near) without a depth.
+    tp, cm, tm, dist = pair["tp"], pair["cm"], pair["tm"], pair["dist"]
+    z = pair["rng"].z_tof
+    monkeypatch.setattr(tof_range, "_close_gaps", lambda z: z)
+    raw = disparity_range(dist, cm, tm, tp.baseline_cm).z_tof
+    ok = np.isfinite(raw)
+    gap = np.zeros(ok.shape, bool)
+    gap[:, 1:-1] |= ~ok[:, 1:-1] & ok[:, :-2] & ok[:, 2:]
+    gap[1:-1] |= ~ok[1:-1] & ok[:-2] & ok[2:]
+    assert gap.sum() > 500  # 1 px lines (this pair: 920 px)
+    assert np.isfinite(z[gap]).all()
+    far = maximum_filter(ok, 5) == 0  # no square within 2 px
+    assert far.sum() > 10000 and np.isnan(z[far]).all()
+    np.testing.assert_array_equal(z[ok], raw[ok])
 
 
 def test_tof_splat_matches_true_depth(pair):

@@ -4,7 +4,9 @@ Each valid ToF pixel is a patch (its pixel square) carried to the colour image t
 eqs. 7-8 backwards and eqs. 1-2 forwards at its measured depth; where several land on one
 colour pixel the nearest (smallest Z) wins. The range of a colour pixel comes from the
 min/max Z over the (2r+1)^2 patch around it (eq. 13), converted with eqs. 14-15 and widened
-by k px. Pixels with no ToF depth in their patch get NaN (no range).
+by k px. Pixels with no ToF depth in their patch get NaN (no range). The 1-2 px gaps the
+rounded squares leave between each other are closed first (``_close_gaps``): they are not
+missing returns.
 
 A ToF reading nearer than the row's nearest depth (``z_near_cm``) is not a surface of the row
 but an artefact — a flying pixel at a leaf/background edge scatters along its ray, down to a
@@ -74,8 +76,25 @@ def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tu
         for i in np.argsort(-Z):
             if c1[i] > c0[i] and r1[i] > r0[i]:
                 z[r0[i]:r1[i], c0[i]:c1[i]] = Z[i]
+        z = _close_gaps(z)
     z[~np.isfinite(z)] = np.nan
     return z, dropped
+
+
+SPLAT_GAP_PX = 1  # colour px: neighbouring ToF squares at different depths leave gaps this wide (each side)
+
+
+def _close_gaps(z: np.ndarray) -> np.ndarray:
+    """Colour pixels no square covers but one within SPLAT_GAP_PX does take the nearest such Z.
+
+    Two neighbouring ToF squares at different depths project (eqs. 7-8, 1-2, parallax of the
+    ToF's offset) with their edges rounded apart, leaving 1-2 px lines across a leaf. Such a
+    line is not a missing return: left as one, every patch it crosses was opened (eq. 13 with
+    ``z_far_cm``), so leaf interiors got the background's range (seed 1, four pairs: opened
+    leaf pixels 83 -> 56 % of those with a range on greenhouse, 89 -> 62 % on clean)."""
+    g = 2 * SPLAT_GAP_PX + 1
+    near = cv2.erode(z, np.ones((g, g), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+    return np.where(np.isfinite(z), z, near).astype(np.float32)
 
 
 def disparity_range(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, baseline_cm: float,
