@@ -182,8 +182,8 @@ def test_tof_range_beats_gc_on_the_quality_score(pair, paper_results):
 
 
 def test_default_tof_range_ranks_above_gc_on_the_quality_score_clean(pair, results):
-    # The default method keeps the ranking on the clean test pair (+22 % on this one pair; the
-    # bench's four clean pairs: +122 %, docs/processing.md).
+    # The default method keeps the ranking on the clean test pair (+18 % on this one pair; the
+    # bench's four clean pairs: +117 %, docs/processing.md).
     lab = pair["t"].colour_leaf_id
     s_tof = total_score(results[("sgm", True)].disparity, lab)
     s_gc = total_score(results[("sgm", False)].disparity, lab)
@@ -196,10 +196,10 @@ BENCH_PAIRS = ((1, 3), (2, 3), (2, 5), (3, 4))  # (rig, trigger), bench/stereo.p
 @pytest.mark.slow  # ~12 s quiet (27 s at load 7): 4 renders, 8 matches; one pair's score is too noisy to rank on
 def test_default_tof_range_beats_gc_on_the_quality_score_greenhouse():
     # Seed 000's claim (Table 3: GC+ToF's sum of S >= 1.23 x GC's) for the default method on the
-    # greenhouse preset, summed over the bench's four pairs. It holds because a missing ToF return
-    # (too little light: the far wall at ~7 m) opens the patch to any depth (open_far_cm = None):
-    # capped at z_far_cm = 260 cm it was +13 % here, the background beside the leaves stuck at
-    # d >= 21 px instead of its ~8 px.
+    # greenhouse preset, summed over the bench's four pairs (+51 %). It holds because a missing ToF
+    # return (too little light: the far wall at ~7 m) opens the patch to any depth (open_far_cm =
+    # None) and the splat's 1-2 px gaps do not open patches: capped at z_far_cm = 260 cm with the
+    # gaps it was +13 % here, the background beside the leaves stuck at d >= 21 px (truth ~8 px).
     tp = TrolleyParams()
     scene = Scene.generate(1, tp, n_plants=4, preset="greenhouse")
     shots = {i: render_trigger(scene, i, depthcam=False, rigs=[1, 2, 3]) for i in (3, 4, 5, 6)}
