@@ -81,7 +81,7 @@ def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tu
     return z, dropped
 
 
-SPLAT_GAP_PX = 1  # colour px: neighbouring ToF squares at different depths leave gaps this wide (each side)
+SPLAT_GAP_PX = 1  # colour px: an uncovered pixel this close to a square is a gap (closes gaps up to 2 px wide)
 
 
 def _close_gaps(z: np.ndarray) -> np.ndarray:
