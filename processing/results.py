@@ -37,7 +37,9 @@ Layout (format ``rigd-process-results`` version 2)::
                  leaf, pixels, base_x/y, tip_x/y (RGB px), chord_px, rgb_mm (RGB-only, fixed
                  scale), bc_mm (base -> tip across the view), ac_mm (depth of tip - base),
                  paper_mm (sqrt(BC² + AC²)), midline_mm (3-D along the midline), depth_mm,
-                 depth_share (NaN lengths = no depth there)
+                 depth_share (NaN lengths = no depth there), complete ("ok", or why the
+                 leaf may be more than the image shows: border / range / occluded,
+                 processing/length/visible.py)
     attrs notes  (JSON list of text) what a stage could not do (no depth camera, no valid
                  ToF pixels, depth levels all 0, ...); tof_params, length_params (JSON)
 """
@@ -84,7 +86,8 @@ TOF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("pix
 LENGTH_DTYPE = np.dtype([("trigger", "<i4"), ("leaf", "<i4"), ("pixels", "<i4"), ("base_x", "<f4"),
                          ("base_y", "<f4"), ("tip_x", "<f4"), ("tip_y", "<f4"), ("chord_px", "<f4"),
                          ("rgb_mm", "<f4"), ("bc_mm", "<f4"), ("ac_mm", "<f4"), ("paper_mm", "<f4"),
-                         ("midline_mm", "<f4"), ("depth_mm", "<f4"), ("depth_share", "<f4")])
+                         ("midline_mm", "<f4"), ("depth_mm", "<f4"), ("depth_share", "<f4"),
+                         ("complete", "S10")])
 EXTRA_TABLES = {"tof_leaves": TOF_DTYPE, "leaf_lengths": LENGTH_DTYPE}  # name -> dtype (also the CSV names)
 
 

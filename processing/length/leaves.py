@@ -93,11 +93,54 @@ def _fill_small_holes(m: np.ndarray, max_px: int) -> np.ndarray:
 
 def _pieces(m: np.ndarray, p: LengthParams) -> np.ndarray:
     """Leaf pieces of one part of the plant mask: holes filled, the opening (stems and petioles
-    off), then leaves that touch through a neck split apart (split_necks)."""
+    off), leaves that touch through a neck split apart (split_necks), then the tips the
+    opening took given back (recover_tips)."""
     m = _fill_small_holes(m, p.max_hole_px)
     se = np.ones((p.open_px, p.open_px), np.uint8)
     opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
-    return split_necks(opened, p.open_px, p.neck_ratio)
+    lab = split_necks(opened, p.open_px, p.neck_ratio)
+    return recover_tips(lab, m & ~opened, p.tip_hull_ratio) if p.tip_hull_ratio > 0 else lab
+
+
+def _hull_area(pts: np.ndarray) -> float:
+    return float(cv2.contourArea(cv2.convexHull(pts.astype(np.int32)))) if len(pts) >= 3 else 0.0
+
+
+def recover_tips(labels: np.ndarray, removed: np.ndarray, max_hull_ratio: float) -> np.ndarray:
+    """``labels`` with the pieces the opening removed given back to the leaf they hang from when
+    they are a tip, not a stem.
+
+    A removed piece (8-connected) that touches exactly one leaf and completes that leaf's
+    convex outline is a tip (or a shaved rim): the leaf's convex hull grows by about the
+    piece's own area. A petiole or stem sticks out of the outline: the hull grows by a wide
+    triangle, many times the thin piece's area (> ``max_hull_ratio``); a piece that touches
+    two leaves leads from one to the other (a stem, or two tips crossing) and stays out."""
+    n = int(labels.max())
+    if n == 0 or not removed.any():
+        return labels
+    comp, nc = ndimage.label(removed, structure=np.ones((3, 3), bool))
+    grown = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)  # max label around
+    shrunk = -cv2.dilate(-np.where(labels > 0, labels, n + 1).astype(np.float32), np.ones((3, 3), np.uint8))
+    shrunk = shrunk.astype(np.int32)  # min label around (n + 1 = none)
+    touch_max = ndimage.maximum(grown, comp, index=np.arange(1, nc + 1)).astype(int)
+    touch_min = ndimage.minimum(np.where(grown > 0, shrunk, n + 1), comp, index=np.arange(1, nc + 1)).astype(int)
+    out = labels.copy()
+    hulls: dict[int, tuple[np.ndarray, float]] = {}
+    for c, sl in enumerate(ndimage.find_objects(comp), 1):
+        leaf = touch_max[c - 1]
+        if leaf == 0 or touch_min[c - 1] != leaf:  # touches no leaf, or two
+            continue
+        if leaf not in hulls:
+            ys, xs = np.nonzero(labels == leaf)
+            pts = cv2.convexHull(np.stack([xs, ys], 1).astype(np.int32)).reshape(-1, 2)
+            hulls[leaf] = (pts, _hull_area(pts))
+        pts, area = hulls[leaf]
+        ys, xs = np.nonzero(comp[sl] == c)
+        piece = np.stack([xs + sl[1].start, ys + sl[0].start], 1)
+        grow = _hull_area(np.vstack([pts, piece])) - area
+        if grow <= max_hull_ratio * len(piece):
+            out[sl][comp[sl] == c] = leaf
+    return out
 
 
 def split_necks(mask: np.ndarray, min_distance: int, neck_ratio: float) -> np.ndarray:

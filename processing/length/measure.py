@@ -26,6 +26,8 @@ from scipy import ndimage
 
 from processing.length.leaves import depth_in_rgb, depth_sample_xy, leaf_masks, plant_mask
 from processing.length.params import LengthParams
+from processing.length.surface import fit_inverse_depth, surface_depth
+from processing.length.visible import why_incomplete
 
 
 def levels_to_mm(levels: np.ndarray, offset_mm: float, mm_per_level: float) -> np.ndarray:
@@ -88,35 +90,6 @@ def _midline(mask: np.ndarray, base: np.ndarray, tip: np.ndarray, n: int) -> np.
     return base + t[:, None] * u + (a * basis)[:, None] * perp
 
 
-def _fit_inverse_depth(xy: np.ndarray, z_mm: np.ndarray, shape: tuple[int, int], f: float):
-    """A smooth surface through the leaf's depths: 1/Z quadratic in the normalised image coordinates
-    (exact for a plane, the quadratic terms take droop and cup), refitted twice without the samples
-    more than 3 robust sigmas off (mixed pixels at the border, the leaf behind). None = too few depths."""
-    h, w = shape
-    u, v = (xy[:, 0] - (w - 1) / 2) / f, (xy[:, 1] - (h - 1) / 2) / f
-    A = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], 1)
-    if len(z_mm) < 12:
-        return None
-    A = A if len(z_mm) >= 60 else A[:, :3]
-    y = 1.0 / z_mm
-    keep = np.ones(len(y), bool)
-    for _ in range(3):
-        coef = np.linalg.lstsq(A[keep], y[keep], rcond=None)[0]
-        res = 1.0 / (A @ coef) - z_mm
-        sig = max(1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep])))), 1.0)
-        keep = np.abs(res) <= 3.0 * sig
-        if keep.sum() < A.shape[1] * 2:
-            return None
-
-    def lift(pts: np.ndarray) -> np.ndarray:
-        pu, pv = (pts[:, 0] - (w - 1) / 2) / f, (pts[:, 1] - (h - 1) / 2) / f
-        B = np.stack([np.ones_like(pu), pu, pv, pu * pu, pu * pv, pv * pv], 1)[:, :len(coef)]
-        z = 1.0 / (B @ coef)
-        return np.stack([pu * z, pv * z, z], 1)
-
-    return lift
-
-
 def _unproject(P: np.ndarray, shape: tuple[int, int], f: float) -> np.ndarray:
     h, w = shape
     return np.stack([P[:, 0] * f / P[:, 2] + (w - 1) / 2, P[:, 1] * f / P[:, 2] + (h - 1) / 2], 1)
@@ -143,14 +116,14 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     sub = (ys % step == 0) & (xs % step == 0)
     z = depth_rgb[ys[sub], xs[sub]]
     ok = np.isfinite(z)
-    lift = _fit_inverse_depth(np.stack([xs[sub], ys[sub]], 1)[ok].astype(float), z[ok], (h, w), f)
-    if lift is None:
+    coef = fit_inverse_depth(np.stack([xs[sub], ys[sub]], 1)[ok].astype(float), z[ok], (h, w), f)
+    if coef is None:
         return None
     y0, y1 = max(ys.min() - radius, 0), min(ys.max() + radius + 1, h)
     x0, x1 = max(xs.min() - radius, 0), min(xs.max() + radius + 1, w)
     m = mask[y0:y1, x0:x1]
     gy, gx = np.mgrid[y0:y1, x0:x1]
-    fit = lift(np.stack([gx.ravel(), gy.ravel()], 1).astype(float))[:, 2].reshape(m.shape)
+    fit = surface_depth(coef, np.stack([gx.ravel(), gy.ravel()], 1), (h, w), f).reshape(m.shape)
     zb = depth_rgb[y0:y1, x0:x1]
     with np.errstate(invalid="ignore"):
         valid = m & np.isfinite(zb) & (np.abs(zb - fit) <= tol_mm)
@@ -237,6 +210,7 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
     ref = p.ref_distance_mm or (offset_mm + 127.5 * mm_per_level)
     depth_rgb = depth_in_rgb(depth, (h, w), p) if depth is not None else None
     sample_xy = depth_sample_xy((h, w), depth.shape, p) if depth is not None else None
+    range_mm = (offset_mm + mm_per_level, offset_mm + 255 * mm_per_level)  # levels 1..255
     cut = plant & (labels == 0)  # what the opening removed: stems and petioles
     cut_dist = ndimage.distance_transform_edt(~cut) if cut.any() else None
     rows, mids = [], {}
@@ -270,7 +244,8 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
                 pts = pts[::-1]
         if pts is None:
             pts = _midline(mask, a, b, p.midline_samples)
-        row.update(base_x=float(a[0]), base_y=float(a[1]), tip_x=float(b[0]), tip_y=float(b[1]))
+        row.update(base_x=float(a[0]), base_y=float(a[1]), tip_x=float(b[0]), tip_y=float(b[1]),
+                   complete=why_incomplete(mask, (a, b), depth_rgb, plant, range_mm, p))
         mids[i] = pts
         rows.append(row)
     return LengthFrame(labels, rows, mids, notes)

@@ -24,8 +24,20 @@ class LengthParams(BaseModel):
                                                      "highlights) are filled, RGB px")
     neck_ratio: float = Field(0.7, ge=0, le=1, description="touching leaves are split where the neck is "
                                                           "narrower than this x the smaller one's width")
+    tip_hull_ratio: float = Field(2.0, ge=0, description="a piece the opening removed goes back to the one leaf "
+                                                         "it touches when the leaf's convex hull grows by at most "
+                                                         "this x the piece's area (a tip; a stem sticks out); 0 = off")
     min_area_px: int = Field(800, ge=1, description="smallest leaf, RGB px")
     min_width_ratio: float = Field(0.1, ge=0, le=1, description="minor/major axis below this = a stem piece")
+    # is the leaf wholly seen (processing/length/visible.py)
+    border_px: int = Field(2, ge=1, description="a leaf this close to the image border is cut by it, RGB px")
+    end_radius_px: int = Field(20, ge=1, description="the end of a leaf: this radius around base and tip, RGB px")
+    range_margin_mm: float = Field(2.0, ge=0, description="depth this close to the camera's range limits at an end: "
+                                                          "the leaf may go on beyond the range")
+    end_gap_px: int = Field(6, ge=1, description="what lies this close to a leaf's end is beside it (~ one depth "
+                                                 "pixel), RGB px")
+    occluder_px: int = Field(25, ge=1, description="this many RGB px nearer than an end (by depth_cut_mm) beside it: "
+                                                   "the end may be hidden (~ one depth pixel)")
     # depth
     midline_samples: int = Field(40, ge=5, description="points along the midline")
     min_depth_share: float = Field(0.5, ge=0, le=1, description="a leaf needs depth on this share of its "

@@ -1,0 +1,55 @@
+"""Is a measured leaf wholly seen? A leaf the image border cuts, whose end runs out of the depth
+camera's range or lies next to something nearer (which may hide the rest) gets a length, but
+not one to trust as the leaf's: it is marked, not dropped (``complete`` in ``/leaf_lengths``).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from processing.length.params import LengthParams
+
+COMPLETE = "ok"
+
+
+def _disc(shape: tuple[int, int], centre: np.ndarray, r: int) -> tuple[tuple[slice, slice], np.ndarray]:
+    h, w = shape
+    cx, cy = int(round(float(centre[0]))), int(round(float(centre[1])))
+    y0, y1, x0, x1 = max(cy - r, 0), min(cy + r + 1, h), max(cx - r, 0), min(cx + r + 1, w)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    return (slice(y0, y1), slice(x0, x1)), (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
+
+
+def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_rgb: np.ndarray | None,
+                   plant: np.ndarray, range_mm: tuple[float, float], p: LengthParams) -> str:
+    """"ok", or why the leaf may be more than the image shows: "border" (the leaf touches the
+    image border), "range" (at an end the leaf's depth reaches the camera's range limit right
+    where plant pixels without depth go on beside it: the leaf may continue beyond the range),
+    "occluded" (beside an end, within ``end_gap_px`` of the leaf, lies something nearer than
+    the end by more than ``depth_cut_mm``: it may hide the rest of the leaf)."""
+    m = p.border_px
+    if mask[:m].any() or mask[-m:].any() or mask[:, :m].any() or mask[:, -m:].any():
+        return "border"
+    if depth_rgb is None:
+        return COMPLETE
+    lo, hi = range_mm
+    k = np.ones((2 * p.end_gap_px + 1, 2 * p.end_gap_px + 1), np.uint8)
+    for end in ends:
+        sl, disc = _disc(mask.shape, end, p.end_radius_px)
+        z, on_leaf = depth_rgb[sl], mask[sl]
+        on = disc & on_leaf & np.isfinite(z)
+        if not on.any():
+            continue
+        beside = disc & ~on_leaf & cv2.dilate(on_leaf.astype(np.uint8), k).astype(bool)
+        zl = z[on]
+        with np.errstate(invalid="ignore"):
+            at_limit = on & ((z <= lo + p.range_margin_mm) | (z >= hi - p.range_margin_mm))
+        no_depth = (beside & plant[sl] & ~np.isfinite(z)).astype(np.uint8)
+        if (at_limit & cv2.dilate(no_depth, k).astype(bool)).sum() >= p.occluder_px:
+            return "range"
+        with np.errstate(invalid="ignore"):
+            nearer = beside & (z < float(np.median(zl)) - p.depth_cut_mm)
+        if nearer.sum() >= p.occluder_px:
+            return "occluded"
+    return COMPLETE
