@@ -16,6 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from processing.length.params import LengthParams
+from processing.length.surface import fit_inverse_depth, surface_depth
 
 
 def excess_green(rgb: np.ndarray, min_grey: float) -> np.ndarray:
@@ -91,7 +92,7 @@ def _fill_small_holes(m: np.ndarray, max_px: int) -> np.ndarray:
     return m | small[lab]
 
 
-def _pieces(m: np.ndarray, p: LengthParams) -> np.ndarray:
+def _pieces(m: np.ndarray, p: LengthParams, depth_rgb: np.ndarray | None = None) -> np.ndarray:
     """Leaf pieces of one part of the plant mask: holes filled, the opening (stems and petioles
     off), leaves that touch through a neck split apart (split_necks), then the tips the
     opening took given back (recover_tips)."""
@@ -99,22 +100,44 @@ def _pieces(m: np.ndarray, p: LengthParams) -> np.ndarray:
     se = np.ones((p.open_px, p.open_px), np.uint8)
     opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
     lab = split_necks(opened, p.open_px, p.neck_ratio)
-    return recover_tips(lab, m & ~opened, p.tip_hull_ratio) if p.tip_hull_ratio > 0 else lab
+    return recover_tips(lab, m & ~opened, p, depth_rgb) if p.tip_hull_ratio > 0 else lab
 
 
 def _hull_area(pts: np.ndarray) -> float:
     return float(cv2.contourArea(cv2.convexHull(pts.astype(np.int32)))) if len(pts) >= 3 else 0.0
 
 
-def recover_tips(labels: np.ndarray, removed: np.ndarray, max_hull_ratio: float) -> np.ndarray:
+def _off_leaf_surface(labels: np.ndarray, leaf: int, piece: np.ndarray, depth_rgb: np.ndarray,
+                      p: LengthParams, fits: dict) -> bool:
+    """Do the piece's depths lie off the leaf's smooth surface (by more than 2 x depth_cut_mm)?
+    A tip carries the leaf's surface on; a petiole leaves it towards the stem."""
+    if leaf not in fits:
+        ys, xs = np.nonzero(labels == leaf)
+        z = depth_rgb[ys, xs]
+        ok = np.isfinite(z)
+        step = max(1, int(ok.sum()) // 3000)
+        xy = np.stack([xs, ys], 1)[ok][::step].astype(float)
+        fits[leaf] = fit_inverse_depth(xy, z[ok][::step], labels.shape, p.rgb_f_px)
+    coef = fits[leaf]
+    zp = depth_rgb[piece[:, 1], piece[:, 0]]
+    ok = np.isfinite(zp)
+    if coef is None or not ok.any():
+        return False
+    dz = np.abs(surface_depth(coef, piece[ok], labels.shape, p.rgb_f_px) - zp[ok])
+    return float(np.median(dz)) > 2 * p.depth_cut_mm
+
+
+def recover_tips(labels: np.ndarray, removed: np.ndarray, p: LengthParams,
+                 depth_rgb: np.ndarray | None = None) -> np.ndarray:
     """``labels`` with the pieces the opening removed given back to the leaf they hang from when
     they are a tip, not a stem.
 
     A removed piece (8-connected) that touches exactly one leaf and completes that leaf's
     convex outline is a tip (or a shaved rim): the leaf's convex hull grows by about the
     piece's own area. A petiole or stem sticks out of the outline: the hull grows by a wide
-    triangle, many times the thin piece's area (> ``max_hull_ratio``); a piece that touches
-    two leaves leads from one to the other (a stem, or two tips crossing) and stays out."""
+    triangle, many times the thin piece's area (> ``tip_hull_ratio``), and, with depth, leaves
+    the leaf's surface towards the stem; a piece that touches two leaves leads from one to
+    the other (a stem, or two tips crossing) and stays out."""
     n = int(labels.max())
     if n == 0 or not removed.any():
         return labels
@@ -126,6 +149,7 @@ def recover_tips(labels: np.ndarray, removed: np.ndarray, max_hull_ratio: float)
     touch_min = ndimage.minimum(np.where(grown > 0, shrunk, n + 1), comp, index=np.arange(1, nc + 1)).astype(int)
     out = labels.copy()
     hulls: dict[int, tuple[np.ndarray, float]] = {}
+    fits: dict[int, np.ndarray | None] = {}
     for c, sl in enumerate(ndimage.find_objects(comp), 1):
         leaf = touch_max[c - 1]
         if leaf == 0 or touch_min[c - 1] != leaf:  # touches no leaf, or two
@@ -138,8 +162,11 @@ def recover_tips(labels: np.ndarray, removed: np.ndarray, max_hull_ratio: float)
         ys, xs = np.nonzero(comp[sl] == c)
         piece = np.stack([xs + sl[1].start, ys + sl[0].start], 1)
         grow = _hull_area(np.vstack([pts, piece])) - area
-        if grow <= max_hull_ratio * len(piece):
-            out[sl][comp[sl] == c] = leaf
+        if grow > p.tip_hull_ratio * len(piece):
+            continue
+        if depth_rgb is not None and _off_leaf_surface(labels, leaf, piece, depth_rgb, p, fits):
+            continue
+        out[sl][comp[sl] == c] = leaf
     return out
 
 
@@ -203,7 +230,7 @@ def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) ->
     if depth_mm is not None and np.isfinite(depth_mm).any():
         ranged = depth_in_rgb(np.isfinite(depth_mm).astype(np.float32), plant.shape, p) > 0
         cut = depth_in_rgb(depth_edges(depth_mm, p.depth_cut_mm).astype(np.float32), plant.shape, p) > 0
-        near = _pieces(plant & ranged & ~cut, p)
+        near = _pieces(plant & ranged & ~cut, p, depth_in_rgb(depth_mm, plant.shape, p))
         far = _pieces(plant & ~ranged, p)
         lab = np.where(near > 0, near, np.where(far > 0, far + near.max(), 0))
         n = int(lab.max())
