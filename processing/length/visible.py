@@ -25,7 +25,8 @@ def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_
                    plant: np.ndarray, range_mm: tuple[float, float], p: LengthParams) -> str:
     """"ok", or why the leaf may be more than the image shows: "border" (the leaf touches the
     image border), "range" (at an end the leaf's depth reaches the camera's range limit right
-    where plant pixels without depth go on beside it: the leaf may continue beyond the range),
+    where pixels without depth, of the leaf or of plant beside it, go on: the leaf may
+    continue beyond the range),
     "occluded" (beside an end, within ``end_gap_px`` of the leaf, lies something nearer than
     the end by more than ``depth_cut_mm``: it may hide the rest of the leaf)."""
     m = p.border_px
@@ -45,7 +46,7 @@ def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_
         zl = z[on]
         with np.errstate(invalid="ignore"):
             at_limit = on & ((z <= lo + p.range_margin_mm) | (z >= hi - p.range_margin_mm))
-        no_depth = (beside & plant[sl] & ~np.isfinite(z)).astype(np.uint8)
+        no_depth = (disc & ((beside & plant[sl]) | on_leaf) & ~np.isfinite(z)).astype(np.uint8)
         if (at_limit & cv2.dilate(no_depth, k).astype(bool)).sum() >= p.occluder_px:
             return "range"
         with np.errstate(invalid="ignore"):
