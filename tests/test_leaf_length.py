@@ -114,3 +114,65 @@ def test_a_leaf_in_range_does_not_merge_with_the_green_beyond_the_range():
     ranged = [x for x in r if np.isfinite(x["midline_mm"])]
     assert len(r) == 2 and len(ranged) == 1
     assert ranged[0]["midline_mm"] == pytest.approx(400 * 700.0 / P.rgb_f_px, rel=0.04)
+
+
+def _pointed_leaf(x0=440, length=400, half_w=20, cy=480):
+    """The simulator's leaf outline (rigd/sim/mesh.py): half-width half_w x sqrt(1 - (2u - 1)²) at
+    u = 0, 1/8, ..., 1, a polygon pointed at both ends, on black."""
+    u = np.linspace(0, 1, 9)
+    hw = half_w * np.sqrt(np.clip(1 - (2 * u - 1) ** 2, 0, None))
+    x = x0 + u * length
+    pts = np.concatenate([np.stack([x, cy - hw], 1), np.stack([x, cy + hw], 1)[::-1]])
+    rgb = np.zeros((H, W, 3), np.uint8)
+    cv2.fillPoly(rgb, [np.rint(pts).astype(np.int32)], (40, 160, 30))
+    return rgb
+
+
+def test_slender_tips_the_opening_takes_come_back_but_a_petiole_does_not():
+    # 400 px long, 40 px wide at most: narrower than the 15 px opening over ~30 px at each end
+    rgb = _pointed_leaf()
+    cv2.line(rgb, (440, 480), (300, 760), (40, 160, 30), 6)  # a petiole from the base, off the leaf's axis
+    r = measure_frame(rgb, None, 600.0, 0.78125, P).rows
+    assert len(r) == 1
+    base, tip = sorted([r[0]["base_x"], r[0]["tip_x"]])
+    assert tip == pytest.approx(840, abs=5)  # the free tip whole
+    assert 440 <= base <= 440 + 16  # the base's point up to what the finer opening (8 px) takes with the petiole
+    assert r[0]["chord_px"] == pytest.approx(400 - (base - 440), abs=3)
+    # the opening alone loses both tips
+    assert measure_frame(rgb, None, 600.0, 0.78125, LengthParams(tip_hull_ratio=0)).rows[0]["chord_px"] < 370
+
+
+def test_leaves_not_wholly_seen_are_marked_not_dropped():
+    # cut by the image border
+    rgb = np.zeros((H, W, 3), np.uint8)
+    cv2.ellipse(rgb, (100, 480), (200, 80), 0, 0, 360, (40, 160, 30), -1)
+    r = measure_frame(rgb, None, 600.0, 0.78125, P).rows
+    assert len(r) == 1 and r[0]["complete"] == "border"
+    # its far end runs beyond the depth range (levels above 255 -> 0): the depth stops at the limit
+    z_of = lambda x, y: 700.0 + (x - 440) / 400 * 160.0  # noqa: E731  (x 840 -> 860 mm > 799.2)
+    rgb, levels = _depth_frame([((640, 480), (200, 80))], z_of)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    assert [x["complete"] for x in r] == ["range"]
+    # the same leaf wholly in range
+    rgb, levels = _depth_frame([((640, 480), (200, 80))], lambda x, y: 700.0 + (x - 440) / 400 * 60.0)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    assert [x["complete"] for x in r] == ["ok"]
+
+
+def test_simulated_greenhouse_frame_lengths_against_the_midribs():
+    # row 8, trigger 9 of the greenhouse preset: two leaves the truth shows whole and in the
+    # depth range (bench/leaf_length.py scores them); found, marked complete, 3-D midline
+    # within 5 % of the simulator's midrib arc length
+    from processing.length.score import matches
+    from rigd.sim.presets import GREENHOUSE, make_scene
+    from rigd.sim.render import leaf_ids, render_depthcam
+
+    scene = make_scene(8, GREENHOUSE)
+    rgb, levels, sf, _ = render_depthcam(scene, 9)
+    d = scene.trolley.depthcam
+    fr = measure_frame(rgb, levels, d.depth_offset_mm, d.depth_mm_per_level, P)
+    got = dict(matches(fr.labels, leaf_ids(sf), fr.rows, {88, 218}))
+    assert set(got) == {88, 218}
+    for tid, row in got.items():
+        assert row["complete"] == "ok"
+        assert row["midline_mm"] == pytest.approx(10.0 * scene.leaves[tid - 1].length_cm, rel=0.05)

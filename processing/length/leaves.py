@@ -100,7 +100,17 @@ def _pieces(m: np.ndarray, p: LengthParams, depth_rgb: np.ndarray | None = None)
     se = np.ones((p.open_px, p.open_px), np.uint8)
     opened = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, se).astype(bool)
     lab = split_necks(opened, p.open_px, p.neck_ratio)
-    return recover_tips(lab, m & ~opened, p, depth_rgb) if p.tip_hull_ratio > 0 else lab
+    if p.tip_hull_ratio <= 0:
+        return lab
+    lab = recover_tips(lab, m & ~opened, p, depth_rgb)
+    # a pointed base and its petiole are one removed piece, which sticks out as a whole; what a
+    # finer opening (wider than a petiole) keeps of it is the blade's part and gets its own chance
+    fine = p.open_px // 2 + 1
+    if fine >= 3:
+        rest = (m & (lab == 0)).astype(np.uint8)
+        lab = recover_tips(lab, cv2.morphologyEx(rest, cv2.MORPH_OPEN, np.ones((fine, fine), np.uint8)).astype(bool),
+                           p, depth_rgb)
+    return lab
 
 
 def _hull_area(pts: np.ndarray) -> float:
