@@ -1,7 +1,7 @@
 """Leaf length from the RGB-D camera (seed 003) against the simulator's midrib lengths.
 
     .venv/bin/python bench/leaf_length.py [--preset greenhouse] [--seed 1] [--rows 8]
-                                          [--masks detected|truth] [--png DIR]
+                                          [--masks detected|truth] [--png DIR] [--per-leaf]
 
 Scored leaves, chosen from the truth alone (never from what the measurement found): every
 truth leaf of rows ``seed .. seed + rows - 1`` that some trigger shows complete (whole leaf
@@ -15,11 +15,19 @@ processing/length/score.py). ``--masks truth`` feeds the simulator's leaf masks 
 same length path instead of the segmentation: it separates segmentation error from
 length-measurement error.
 
+The method marks each leaf it measures as wholly seen or not (``complete``:
+processing/length/visible.py: cut by the image border, an end at the depth range's limit
+where the leaf may go on, something nearer beside an end). The method table and the last
+line are over the detected leaves it marks complete (how many of the visible ones: printed,
+and ``leaves=<complete>/<visible>`` on the last line); the 3-D midline over every detected
+leaf, complete or not, is printed beside them. ``--per-leaf`` prints for every scored leaf
+what went wrong (tip or base off, merged, petiole stub, split; bench.leaf_length.verdict).
+
 Methods: rgb (RGB-only, the paper's fixed scale), paper (L = sqrt(BC² + AC²)), midline (3-D
 length along the midline through the depth map). R² is of the measurement as a predictor of
 the true length (no regression refit; the paper's R² is of a fitted regression, which can
 only be higher). ``clean`` runs alongside. Last line (chosen preset):
-``r2=<best> rmse_pct=<best> r2_paper_method=<x>``.
+``r2=<best> rmse_pct=<best> r2_paper_method=<x> leaves=<complete>/<visible>``.
 """
 
 from __future__ import annotations
@@ -241,12 +249,13 @@ def main() -> None:
     st = res[a.preset]["stats"]
     ok = {m: s for m, s in st.items() if s is not None}
     if not ok:
-        print("r2=nan rmse_pct=nan r2_paper_method=nan")
+        print(f"r2=nan rmse_pct=nan r2_paper_method=nan leaves={res[a.preset]['complete']}/{res[a.preset]['wanted']}")
         return
     best = max(ok.values(), key=lambda s: s["r2"])
     paper = ok.get("paper_mm")
+    r = res[a.preset]
     print(f"r2={best['r2']:.3f} rmse_pct={best['rmse_pct']:.1f} "
-          f"r2_paper_method={paper['r2'] if paper else float('nan'):.3f}")
+          f"r2_paper_method={paper['r2'] if paper else float('nan'):.3f} leaves={r['complete']}/{r['wanted']}")
 
 
 if __name__ == "__main__":
