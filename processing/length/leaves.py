@@ -155,15 +155,17 @@ def recover_tips(labels: np.ndarray, removed: np.ndarray, p: LengthParams,
     grown = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)  # max label around
     shrunk = -cv2.dilate(-np.where(labels > 0, labels, n + 1).astype(np.float32), np.ones((3, 3), np.uint8))
     shrunk = shrunk.astype(np.int32)  # min label around (n + 1 = none)
-    touch_max = ndimage.maximum(grown, comp, index=np.arange(1, nc + 1)).astype(int)
-    touch_min = ndimage.minimum(np.where(grown > 0, shrunk, n + 1), comp, index=np.arange(1, nc + 1)).astype(int)
+    near = (comp > 0) & (grown > 0)  # removed pixels beside a leaf
+    touch_max, touch_min = np.zeros(nc + 1, np.int32), np.full(nc + 1, n + 1, np.int32)
+    np.maximum.at(touch_max, comp[near], grown[near])
+    np.minimum.at(touch_min, comp[near], shrunk[near])
+    touch_max, touch_min = touch_max[1:], touch_min[1:]
     out = labels.copy()
     hulls: dict[int, tuple[np.ndarray, float]] = {}
     fits: dict[int, np.ndarray | None] = {}
-    for c, sl in enumerate(ndimage.find_objects(comp), 1):
-        leaf = touch_max[c - 1]
-        if leaf == 0 or touch_min[c - 1] != leaf:  # touches no leaf, or two
-            continue
+    slices = ndimage.find_objects(comp)
+    for c in np.flatnonzero((touch_max > 0) & (touch_min == touch_max)) + 1:  # touch one leaf (not none, not two)
+        sl, leaf = slices[c - 1], touch_max[c - 1]
         if leaf not in hulls:
             ys, xs = np.nonzero(labels == leaf)
             pts = cv2.convexHull(np.stack([xs, ys], 1).astype(np.int32)).reshape(-1, 2)
