@@ -18,8 +18,8 @@ length-measurement error.
 The method marks each leaf it measures as wholly seen or not (``complete``:
 processing/length/visible.py: cut by the image border, an end at the depth range's limit
 where the leaf may go on, something nearer beside an end). The method table and the last
-line are over the detected leaves it marks complete (how many of the visible ones: printed,
-and ``leaves=<complete>/<visible>`` on the last line); the 3-D midline over every detected
+line are over the detected leaves it marks complete (how many of the visible ones: printed
+as ``leaves=<complete>/<visible>`` on the line before the last); the 3-D midline over every detected
 leaf, complete or not, is printed beside them. ``--per-leaf`` prints for every scored leaf
 what went wrong (tip or base off, merged, petiole stub, split; bench.leaf_length.verdict).
 
@@ -27,7 +27,8 @@ Methods: rgb (RGB-only, the paper's fixed scale), paper (L = sqrt(BC² + AC²)),
 length along the midline through the depth map). R² is of the measurement as a predictor of
 the true length (no regression refit; the paper's R² is of a fitted regression, which can
 only be higher). ``clean`` runs alongside. Last line (chosen preset):
-``r2=<best> rmse_pct=<best> r2_paper_method=<x> leaves=<complete>/<visible>``.
+``r2=<best> rmse_pct=<best> r2_paper_method=<x>`` (the issue's format; the scored set's size
+``leaves=<complete>/<visible>`` is the line before it).
 """
 
 from __future__ import annotations
@@ -248,14 +249,14 @@ def main() -> None:
               f"s_per_frame={r['s_per_frame']:.2f}", flush=True)
     st = res[a.preset]["stats"]
     ok = {m: s for m, s in st.items() if s is not None}
+    print(f"leaves={res[a.preset]['complete']}/{res[a.preset]['wanted']} (scored: detected and marked complete / visible)")
     if not ok:
-        print(f"r2=nan rmse_pct=nan r2_paper_method=nan leaves={res[a.preset]['complete']}/{res[a.preset]['wanted']}")
+        print("r2=nan rmse_pct=nan r2_paper_method=nan")
         return
     best = max(ok.values(), key=lambda s: s["r2"])
     paper = ok.get("paper_mm")
-    r = res[a.preset]
     print(f"r2={best['r2']:.3f} rmse_pct={best['rmse_pct']:.1f} "
-          f"r2_paper_method={paper['r2'] if paper else float('nan'):.3f} leaves={r['complete']}/{r['wanted']}")
+          f"r2_paper_method={paper['r2'] if paper else float('nan'):.3f}")
 
 
 if __name__ == "__main__":
