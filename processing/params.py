@@ -100,7 +100,15 @@ class Params(BaseModel):
                           "through both holds half of each one's inliers within this share (at least 1 px)", gt=0)
     merge_chroma: float = _p(0.015, "", "", "5", "watershed: ... and their mean chromaticities (r, g) = "
                              "(R, G) / (R + G + B) differ by less than this (L1)", gt=0)
-    max_texture: float = _p(0.13, "", "1 / px", "5", "watershed: a segment whose interior's mean "
+    merge_hue: float = _p(0.02, "", "", "5", "watershed: ... or, when the brighter segment is the less saturated one "
+                          "(a specular highlight: white added), their specular-free chromaticities (R - m, B - m) / "
+                          "sum(C - m), m = min(R, G, B), differ by less than this (L1)", gt=0)
+    merge_gloss: float = _p(1.15, "", "", "5", "watershed: ... and it is at least this much brighter", ge=1)
+    neck_ratio: float = _p(0.85, "", "", "5", "watershed: two interior peaks stay apart only across a neck whose "
+                           "depth (distance to the interior's edge) is below this share of the lower peak's", gt=0, le=1)
+    narrow_r: int = _p(4, "", "px", "5", "watershed: interiors the opening by open_r removed whole are opened by this "
+                       "smaller radius instead (narrow leaves)", ge=0)
+    max_texture: float = _p(0.11, "", "1 / px", "5", "watershed: a segment whose interior's mean "
                             "|grad log grey| is above this is the blotchy background, not a leaf", gt=0)
     min_px: int = _p(300, "", "px", "5", "smallest leaf interior", ge=1)
     open_r: int = _p(8, "", "px", "5", "opening radius that cuts stems off the interiors", ge=0)

@@ -52,14 +52,56 @@ def plant_pixels(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | No
     return plant
 
 
-def split_at_necks(interior: np.ndarray, open_r: int) -> np.ndarray:
-    """Label the interiors, one label per distance-transform peak deeper than ``open_r``."""
+def split_at_necks(interior: np.ndarray, open_r: int, neck_ratio: float = 1.0):
+    """Label the interiors, one label per distance-transform peak deeper than ``open_r``, and the
+    pairs of touching labels joined by a neck at least ``neck_ratio`` as deep as the lower peak
+    (a big leaf's ragged interior has several peaks; two leaves touching through a bridge have a
+    narrow neck; two overlapping leaves of different colours may have a wide one)."""
     dist = cv2.distanceTransform(interior, cv2.DIST_L2, 5)
     ds = cv2.GaussianBlur(dist, (0, 0), 2.0)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (4 * open_r + 1, 4 * open_r + 1))
     peaks = (ds >= cv2.dilate(ds, k) - 1e-3) & (dist > open_r)
     _, markers = cv2.connectedComponents(peaks.astype(np.uint8), connectivity=8)
-    return watershed(-ds, markers, mask=interior.astype(bool)).astype(np.int32)
+    labels = watershed(-ds, markers, mask=interior.astype(bool)).astype(np.int32)
+    if neck_ratio >= 1.0 or labels.max() < 2:
+        return labels, []
+    n = int(labels.max()) + 1
+    peak = np.zeros(n, np.float32)
+    np.maximum.at(peak, labels.ravel(), ds.ravel())
+    pairs = []
+    for dy, dx in ((0, 1), (1, 0)):
+        h, w = labels.shape[0] - dy, labels.shape[1] - dx
+        a, b = labels[:h, :w], labels[dy:, dx:]
+        m = (a > 0) & (b > 0) & (a != b)
+        if not m.any():
+            continue
+        aa, bb = a[m].astype(np.int64), b[m].astype(np.int64)
+        key = np.minimum(aa, bb) * n + np.maximum(aa, bb)
+        neck = np.minimum(ds[:h, :w][m], ds[dy:, dx:][m])
+        u, inv = np.unique(key, return_inverse=True)
+        top = np.zeros(u.size, np.float32)
+        np.maximum.at(top, inv, neck)
+        pairs += [(int(q // n), int(q % n)) for q, t in zip(u, top)
+                  if t >= neck_ratio * min(peak[q // n], peak[q % n])]
+    return labels, pairs
+
+
+def union_labels(labels: np.ndarray, pairs) -> np.ndarray:
+    """``labels`` with each pair (a, b) of labels joined (union-find; the first label of a set wins)."""
+    parent = np.arange(int(labels.max()) + 1)
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[rb] = ra
+    root = np.array([find(i) for i in range(parent.size)], np.int32)
+    return root[labels]
 
 
 def _boundaries(labels: np.ndarray, edges: np.ndarray) -> dict[tuple[int, int], float]:
@@ -117,17 +159,42 @@ def _one_surface(sa, sb, tol: float) -> bool:
     return bool(res[:na].mean() >= 0.5 and res[na:].mean() >= 0.5)
 
 
+def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
+    """``same(a, b)``: segments ``a`` and ``b`` of ``labels`` have one leaf's colour."""
+    n = int(labels.max()) + 1
+    flat = labels.ravel()
+    # Chromaticities r = R / (R + G + B), g = G / (R + G + B) of each segment's summed colour:
+    # shading and the flash's fall-off scale R, G and B alike and leave them, unlike CIELAB's a, b.
+    sums = [np.bincount(flat, rgb[..., k].ravel().astype(np.float64), n) for k in range(3)]
+    tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
+    ma, mb = sums[0] / tot, sums[1] / tot
+    # A specular highlight adds white: it moves (r, g) towards grey but leaves the chromaticity of
+    # C - min(R, G, B) (the dichromatic model's body colour); a brighter, less saturated segment
+    # with the same body colour is a highlight on the same leaf, not another leaf.
+    c = rgb.astype(np.float32)
+    q = c - c.min(axis=2, keepdims=True)
+    qs = [np.bincount(flat, q[..., k].ravel().astype(np.float64), n) for k in range(3)]
+    qt = np.maximum(qs[0] + qs[1] + qs[2], 1e-6)
+    ha, hb = qs[0] / qt, qs[2] / qt
+    grey = tot / np.maximum(np.bincount(flat, minlength=n), 1)
+    sat = qt / tot
+
+    def same_colour(a: int, b: int) -> bool:
+        if abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) <= p.merge_chroma:
+            return True
+        hi, lo = (a, b) if grey[a] >= grey[b] else (b, a)
+        return bool(grey[hi] >= p.merge_gloss * grey[lo] and sat[hi] < sat[lo]
+                    and abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) <= p.merge_hue)
+
+    return same_colour
+
+
 def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
     """Union of touching segments that are one surface (see the module docstring, step 5)."""
     n = int(labels.max()) + 1
     if n <= 2:
         return labels
-    # Chromaticities r = R / (R + G + B), g = G / (R + G + B) of each segment's summed colour:
-    # shading and the flash's fall-off scale R, G and B alike and leave them, unlike CIELAB's a, b.
-    flat = labels.ravel()
-    sums = [np.bincount(flat, rgb[..., k].ravel().astype(np.float64), n) for k in range(3)]
-    tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
-    ma, mb = sums[0] / tot, sums[1] / tot
+    same_colour = colour_test(labels, rgb, p)
     groups = _pixels_by_label(labels, disp)
     rng = np.random.default_rng(0)
     surf: dict[int, object] = {}
@@ -139,27 +206,14 @@ def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges:
 
     cand = []
     for (a, b), be in sorted(_boundaries(labels, edges).items()):
-        if be > p.merge_edge or abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) > p.merge_chroma:
+        if be > p.merge_edge or not same_colour(a, b):
             continue
         sa, sb = surface(a), surface(b)
         if sa is None or sb is None:
             continue
         if _one_surface(sa, sb, p.merge_tol):
             cand.append((be, a, b))
-    parent = np.arange(n)
-
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for _, a, b in sorted(cand):  # weakest boundary first
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[rb] = ra
-    root = np.array([find(i) for i in range(n)], np.int32)
-    return root[labels]
+    return union_labels(labels, [(a, b) for _, a, b in sorted(cand)])  # weakest boundary first
 
 
 def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
@@ -168,17 +222,53 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     lab = lab_image(rgb)
     edges = colour_edges(rgb, p.edge_i, lab)
     interior = (plant & (edges < p.t_int)).astype(np.uint8)
-    if p.open_r > 0:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.open_r + 1, 2 * p.open_r + 1))
-        interior = cv2.morphologyEx(interior, cv2.MORPH_OPEN, k)
-    seeds = split_at_necks(interior, p.open_r)
+    seeds, necks = split_at_necks(opened(interior, p.open_r), p.open_r, p.neck_ratio)
+    if necks:
+        same = colour_test(seeds, rgb, p)
+        seeds = union_labels(seeds, [(a, b) for a, b in necks if same(a, b)])
+    if 0 < p.narrow_r < p.open_r:
+        seeds = add_narrow(seeds, interior, p)
+    core = seeds > 0  # the interiors the texture test looks at
     counts = np.bincount(seeds.ravel())
     small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
     small[0] = True
     seeds[small[seeds]] = 0
     labels = merge_segments(grow_into(seeds, plant, p.grow_px), disp, rgb, edges, p)
-    labels = drop_textured(labels, interior.astype(bool), rgb, p.max_texture)
+    labels = drop_textured(labels, core, rgb, p.max_texture)
     return drop_far(labels, disp, d_far) if d_far is not None else labels
+
+
+def opened(mask: np.ndarray, r: int) -> np.ndarray:
+    """Morphological opening with a disk of radius ``r`` (uint8 in and out)."""
+    if r <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
+
+
+def add_narrow(seeds: np.ndarray, interior: np.ndarray, p: Params) -> np.ndarray:
+    """Seeds plus the narrow leaves the opening by ``open_r`` removed: interior opened by
+    ``narrow_r`` farther than ``grow_px`` from every seed, components of at least ``min_px`` that
+    taper (a blade is widest in its middle: under a quarter of its pixels are within 70 % of its
+    largest half-width, against about 0.3 for a stem's even strip)."""
+    near_seed = cv2.dilate((seeds > 0).astype(np.uint8), None, iterations=max(p.grow_px, 1)) > 0
+    rest = (opened(interior, p.narrow_r).astype(bool) & ~near_seed).astype(np.uint8)
+    n, lab = cv2.connectedComponents(rest, connectivity=4)
+    if n <= 1:
+        return seeds
+    dist = cv2.distanceTransform(rest, cv2.DIST_L2, 5)
+    flat = lab.ravel()
+    counts = np.bincount(flat, minlength=n)
+    top = np.zeros(n, np.float32)
+    np.maximum.at(top, flat, dist.ravel())
+    core = np.bincount(flat, (dist >= 0.7 * top[lab]).ravel().astype(np.float64), n) / np.maximum(counts, 1)
+    keep = (counts >= p.min_px) & (core < 0.25)
+    keep[0] = False
+    if not keep.any():
+        return seeds
+    lut = np.zeros(n, np.int32)
+    lut[keep] = int(seeds.max()) + 1 + np.arange(int(keep.sum()), dtype=np.int32)
+    return np.where(seeds > 0, seeds, lut[lab]).astype(np.int32)
 
 
 def log_gradient(rgb: np.ndarray) -> np.ndarray:
@@ -190,11 +280,20 @@ def log_gradient(rgb: np.ndarray) -> np.ndarray:
 
 def drop_textured(labels: np.ndarray, interior: np.ndarray, rgb: np.ndarray, max_texture: float) -> np.ndarray:
     """Segments whose interior is blotchy (mean relative gradient above ``max_texture``) are the
-    out-of-focus rows behind, not a (smooth, waxy) leaf."""
+    out-of-focus rows behind, not a (smooth, waxy) leaf. The interior is eroded by 2 px first:
+    the blurred gradient of the outline reaches ~2 px in, which on a narrow leaf is most of it."""
     n = int(labels.max()) + 1
     lg = log_gradient(rgb)
-    li = labels[interior]
-    tex = np.bincount(li, lg[interior], n) / np.maximum(np.bincount(li, minlength=n), 1)
+    inner = cv2.erode(interior.astype(np.uint8), None, iterations=2) > 0
+
+    def mean_texture(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        li = labels[mask]
+        cnt = np.bincount(li, minlength=n)
+        return np.bincount(li, lg[mask], n) / np.maximum(cnt, 1), cnt
+
+    tex, cnt = mean_texture(inner)
+    tex_all, _ = mean_texture(interior)
+    tex = np.where(cnt > 0, tex, tex_all)  # a segment too thin to erode: its whole interior
     bad = tex > max_texture
     bad[0] = False
     return np.where(bad[labels], 0, labels).astype(np.int32)
