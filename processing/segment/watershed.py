@@ -213,7 +213,55 @@ def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges:
             continue
         if _one_surface(sa, sb, p.merge_tol):
             cand.append((be, a, b))
-    return union_labels(labels, [(a, b) for _, a, b in sorted(cand)])  # weakest boundary first
+    return merge_convex(labels, [(a, b) for _, a, b in sorted(cand)], p.merge_concave)  # weakest boundary first
+
+
+def _hull(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """(hull vertices, hull area in pixels) of (x, y) pixel centres (+ half the perimeter: the
+    pixels' own extent beyond their centres)."""
+    h = cv2.convexHull(pts.astype(np.int32))
+    return h.reshape(-1, 2), cv2.contourArea(h) + 0.5 * cv2.arcLength(h, True) + 1.0
+
+
+def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
+    """Join the pairs in order, each only while the union stays about as convex as its parts:
+    solidity (pixels / convex hull) no more than ``slack`` below the less solid part's. Pieces of
+    one leaf (split by a highlight, a vein, a stem across it) fill their joint hull; two leaves
+    overlapping at an angle, or a leaf and a patch of background, leave notches in it."""
+    from scipy.ndimage import find_objects
+
+    n = int(labels.max()) + 1
+    parent = np.arange(n)
+    boxes = find_objects(labels)
+    area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
+    hull: dict[int, tuple[np.ndarray, float]] = {}
+
+    def hull_of(i: int):
+        if i not in hull:
+            sl = boxes[i - 1]
+            ys, xs = np.nonzero(labels[sl] == i)
+            hull[i] = _hull(np.stack([xs + sl[1].start, ys + sl[0].start], 1))
+        return hull[i]
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra == rb:
+            continue
+        (ha, aa), (hb, ab) = hull_of(ra), hull_of(rb)
+        hu, au = _hull(np.concatenate([ha, hb]))
+        solid = (area[ra] + area[rb]) / au
+        if solid >= min(area[ra] / aa, area[rb] / ab) - slack:
+            parent[rb] = ra
+            area[ra] += area[rb]
+            hull[ra] = (hu, au)
+    root = np.array([find(i) for i in range(n)], np.int32)
+    return root[labels]
 
 
 def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
