@@ -111,3 +111,41 @@ def test_params_choose_the_method_and_reject_unknown():
     assert Params().segment_method == "watershed"
     with pytest.raises(ProcessingError, match="segment_method"):
         make_params({"segment_method": "grabcut"})
+
+
+def highlight_and_narrow_scene(seed: int = 0):
+    """A broad leaf with a specular highlight (white added over a third of it: the chromaticity
+    moves towards grey, the body colour stays), and a narrow tapering leaf (18 px at its widest:
+    its interior, inside the outline's edge pixels, is narrower than the opening's 17 px disk) beside it; dark background, noisy holed disparity."""
+    rng = np.random.default_rng(seed)
+    rgb = np.full((H, W, 3), 3.0, np.float32)
+    disp = np.full((H, W), 8.0, np.float32)
+    truth = np.zeros((H, W), np.int32)
+    m1 = np.zeros((H, W), np.uint8)
+    cv2.ellipse(m1, (220, 180), (150, 80), 10, 0, 360, 1, -1)
+    m2 = np.zeros((H, W), np.uint8)
+    cv2.ellipse(m2, (500, 180), (80, 9), 70, 0, 360, 1, -1)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    for i, (m, c, d) in enumerate(((m1, (30, 90, 20), 66.0), (m2, (25, 80, 18), 62.0)), 1):
+        m = m.astype(bool)
+        rgb[m] = c
+        disp[m] = d + 0.01 * (yy[m] - yy[m].mean())
+        truth[m] = i
+    # Highlight: a patch on the upper part of leaf 1 (edge blurred by 1.5 px), white added: +100 grey levels.
+    spot = cv2.GaussianBlur(((((xx - 190) / 70) ** 2 + ((yy - 140) / 35) ** 2) < 1).astype(np.float32), (0, 0), 1.5)
+    rgb[truth == 1] += 100 * spot[truth == 1, None]
+    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
+    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
+    disp[rng.random((H, W)) < 0.4] = np.nan
+    return rgb, disp, truth
+
+
+def test_highlight_stays_on_its_leaf_and_narrow_leaf_is_found():
+    rgb, disp, truth = highlight_and_narrow_scene()
+    ious = detected(segment(rgb, disp, params=Params(), d_far=D_FAR)[0], truth)
+    assert ious[0] >= 0.95 and ious[1] >= 0.6, ious
+    # Each mechanism is what finds its leaf: without the specular-free colour test the highlight
+    # is a leaf of its own, without the narrow pass the narrow leaf is opened away.
+    no_gloss = detected(segment(rgb, disp, params=Params(merge_gloss=100), d_far=D_FAR)[0], truth)
+    no_narrow = detected(segment(rgb, disp, params=Params(narrow_r=0), d_far=D_FAR)[0], truth)
+    assert no_gloss[0] < 0.85 and no_narrow[1] < 0.5, (no_gloss, no_narrow)

@@ -2,9 +2,11 @@
 (stereo depth, then the default ``watershed`` detection), scored against the simulator's truth.
 
 Rule as in bench/leaf_area.py: a leaf complete (whole, unoccluded) in at least one of the views is
-detected when a detection in such a view has IoU >= 0.5 with it. Four images (seed 2, rigs 1 and 2,
-triggers 2 and 4): the first version of the watershed found 5 of the 8 complete leaves here, this
-one 6 (the full-row figures over several seeds are in docs/processing.md)."""
+detected when a detection in such a view has IoU >= 0.5 with it. Two images (seed 2, rigs 1 and 2,
+trigger 2; kept small for CI, each image's stereo takes seconds): the first version of the watershed
+found 3 of the 7 complete leaves here, this one 4. A single view is the hard case (a leaf hidden or
+cut in one view is usually whole in the next); the row figures over several seeds, where a leaf
+counts as found in any of its complete views, are in docs/processing.md."""
 
 import numpy as np
 import pytest
@@ -23,7 +25,7 @@ def greenhouse_views():
     scene = make_scene(2, "greenhouse", tp, n_plants=2)
     rigs = [1, 2]
     out = []
-    for t in (2, 4):
+    for t in (2,):
         f0, f1 = (render_trigger(scene, k, depthcam=False, rigs=rigs) for k in (t, t + 1))
         for ri in rigs:
             name, cp = tp.rigs[ri].name, tp.rigs[ri].camera
@@ -47,7 +49,7 @@ def test_detects_the_complete_greenhouse_leaves(greenhouse_views):
                 if lid and truth.leaves[int(lid)].complete and c / (lm | (tid == lid)).sum() >= 0.5:
                     found.add(int(lid))
         complete |= {lid for lid, s in truth.leaves.items() if s.complete}
-    assert len(complete) == 8
-    assert len(found & complete) >= 6, (sorted(found), sorted(complete))
+    assert len(complete) == 7
+    assert len(found & complete) >= 4, (sorted(found), sorted(complete))
     # Most detections lie on a leaf, not on the green wall / next row behind (which passes the colour test).
     assert np.mean(on_leaf) >= 0.7, np.mean(on_leaf)
