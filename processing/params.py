@@ -94,6 +94,9 @@ class Params(BaseModel):
                       "which a plant pixel is leaf interior", gt=0, le=1)
     near_win: int = _p(31, "", "px", "5", "watershed: window of the near/far vote that keeps green background "
                        "(next row, wall) out of the plant mask where the disparity is missing or noisy", ge=1)
+    near_local_win: int = _p(7, "", "px", "5", "watershed: ... a pixel whose own small window's disparities are "
+                             "mostly (80 %) near stays a plant pixel (a small leaf before a far background whose "
+                             "disparity is valid would be outvoted in near_win)", ge=1)
     merge_edge: float = _p(0.35, "", "", "5", "watershed: two touching segments merge only across a boundary "
                            "whose mean colour edge is below this", ge=0)
     merge_tol: float = _p(0.05, "", "share of d", "5", "watershed: ... and when one quadric disparity surface "

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from skimage.segmentation import watershed
 
 from processing.measure.quadric import eval_quadric, fit_quadric
@@ -43,12 +44,16 @@ from processing.segment.leaves import _sobel_mag, colour_edges, green_lit, grow_
 
 _FIT_PX = 400  # pixels per segment the quadric is fitted on (a random subset: the fit is for a test)
 _MIN_VALID = 30  # a segment needs this many pixels with a disparity to have a surface
+_LOCAL_NEAR = 0.8  # share of near disparities in the small window that keeps a pixel (most, not half)
 
 
 def plant_pixels(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
     plant = green_lit(rgb, p.exg_t, p.min_grey)
     if d_far is not None:
-        plant &= near_share(disp, d_far, p.near_win) >= 0.5
+        # The wide window outvotes missing or wrong disparities; it also outvotes a small leaf
+        # whose own disparities are near but whose window is mostly (validly) far background,
+        # so a small window of near disparities keeps a pixel too.
+        plant &= (near_share(disp, d_far, p.near_win) >= 0.5) | (near_share(disp, d_far, p.near_local_win) >= _LOCAL_NEAR)
     return plant
 
 
@@ -67,7 +72,7 @@ def split_at_necks(interior: np.ndarray, open_r: int, neck_ratio: float = 1.0):
         return labels, []
     n = int(labels.max()) + 1
     peak = np.zeros(n, np.float32)
-    np.maximum.at(peak, labels.ravel(), ds.ravel())
+    peak[1:] = ndimage.maximum(ds, labels, np.arange(1, n))
     pairs = []
     for dy, dx in ((0, 1), (1, 0)):
         h, w = labels.shape[0] - dy, labels.shape[1] - dx
@@ -78,9 +83,10 @@ def split_at_necks(interior: np.ndarray, open_r: int, neck_ratio: float = 1.0):
         aa, bb = a[m].astype(np.int64), b[m].astype(np.int64)
         key = np.minimum(aa, bb) * n + np.maximum(aa, bb)
         neck = np.minimum(ds[:h, :w][m], ds[dy:, dx:][m])
-        u, inv = np.unique(key, return_inverse=True)
-        top = np.zeros(u.size, np.float32)
-        np.maximum.at(top, inv, neck)
+        o = np.argsort(key, kind="stable")
+        key, neck = key[o], neck[o]
+        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        u, top = key[first], np.maximum.reduceat(neck, first)
         pairs += [(int(q // n), int(q % n)) for q, t in zip(u, top)
                   if t >= neck_ratio * min(peak[q // n], peak[q % n])]
     return labels, pairs
@@ -162,18 +168,19 @@ def _one_surface(sa, sb, tol: float) -> bool:
 def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
     """``same(a, b)``: segments ``a`` and ``b`` of ``labels`` have one leaf's colour."""
     n = int(labels.max()) + 1
-    flat = labels.ravel()
+    on = labels > 0  # only the labelled pixels: a third of the image or less
+    flat = labels[on]
+    rgb = rgb[on]
     # Chromaticities r = R / (R + G + B), g = G / (R + G + B) of each segment's summed colour:
     # shading and the flash's fall-off scale R, G and B alike and leave them, unlike CIELAB's a, b.
-    sums = [np.bincount(flat, rgb[..., k].ravel().astype(np.float64), n) for k in range(3)]
+    sums = [np.bincount(flat, rgb[:, k], n) for k in range(3)]
     tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
     ma, mb = sums[0] / tot, sums[1] / tot
     # A specular highlight adds white: it moves (r, g) towards grey but leaves the chromaticity of
     # C - min(R, G, B) (the dichromatic model's body colour); a brighter, less saturated segment
     # with the same body colour is a highlight on the same leaf, not another leaf.
-    c = rgb.astype(np.float32)
-    q = c - c.min(axis=2, keepdims=True)
-    qs = [np.bincount(flat, q[..., k].ravel().astype(np.float64), n) for k in range(3)]
+    q = rgb - rgb.min(axis=1, keepdims=True)
+    qs = [np.bincount(flat, q[:, k], n) for k in range(3)]
     qt = np.maximum(qs[0] + qs[1] + qs[2], 1e-6)
     ha, hb = qs[0] / qt, qs[2] / qt
     grey = tot / np.maximum(np.bincount(flat, minlength=n), 1)
@@ -299,7 +306,8 @@ def add_narrow(seeds: np.ndarray, interior: np.ndarray, p: Params) -> np.ndarray
     ``narrow_r`` farther than ``grow_px`` from every seed, components of at least ``min_px`` that
     taper (a blade is widest in its middle: under a quarter of its pixels are within 70 % of its
     largest half-width, against about 0.3 for a stem's even strip)."""
-    near_seed = cv2.dilate((seeds > 0).astype(np.uint8), None, iterations=max(p.grow_px, 1)) > 0
+    k = 2 * max(p.grow_px, 1) + 1
+    near_seed = cv2.dilate((seeds > 0).astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     rest = (opened(interior, p.narrow_r).astype(bool) & ~near_seed).astype(np.uint8)
     n, lab = cv2.connectedComponents(rest, connectivity=4)
     if n <= 1:
