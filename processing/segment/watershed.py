@@ -9,26 +9,39 @@ region's many pixels can outvote the noise:
 
 1. Plant mask: excess green and brightness (``leaves.plant_mask``), minus the pixels whose
    ``near_win`` window votes farther than the plants (``leaves.near_share`` < 0.5): the green
-   wall and the next row, also where their own disparity is missing.
+   wall and the next row, also where their own disparity is missing. A pixel whose own small
+   window (``near_local_win``) is mostly near stays (a small leaf before a far background whose
+   disparity is valid would be outvoted).
 2. Interiors: plant pixels with colour edge ``M(I) < t_int``, opened with a disk of ``open_r``
    (cuts stems and petioles off).
 3. Split at necks: the interiors' distance transform, smoothed; each regional maximum deeper
    than ``open_r`` is a marker, and a watershed of the distance from the markers splits two
-   leaves that touch through a narrow bridge (overlapping leaves at similar depth).
-4. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
-5. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
-   merge when the mean colour edge on their boundary is below ``merge_edge``, their mean
-   chromaticities (r, g) differ by less than ``merge_chroma`` (L1; shading and the flash's
-   fall-off leave them, unlike CIELAB's a, b) and one robust quadric (``measure.quadric``, seeds
-   001/002) through both segments' disparities holds at least half of each one's own quadric
-   inliers within ``merge_tol`` of it. A segment with too few disparities never merges.
-6. Drop the blotchy segments: mean ``|grad log grey|`` over the interior above ``max_texture``
-   (the out-of-focus rows behind, whose stereo disparity is often the leaves' beside them).
-7. Drop the segments whose disparities mostly say farther than the plants (``d_far``).
+   leaves that touch through a narrow bridge (overlapping leaves at similar depth). Two markers
+   joined by a neck at least ``neck_ratio`` as deep as the lower peak are one region again when
+   their colours agree (a big leaf's ragged interior has several peaks).
+4. Narrow leaves: the interior opened by the smaller ``narrow_r``, away from every marker,
+   components of ``min_px`` that taper (a blade is widest in its middle, a stem is an even strip).
+5. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
+6. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
+   merge when the mean colour edge on their boundary is below ``merge_edge``, their colours
+   agree — mean chromaticities (r, g) within ``merge_chroma`` (L1; shading and the flash's
+   fall-off leave them, unlike CIELAB's a, b), or the brighter one is a specular highlight of the
+   other (less saturated, ``merge_gloss`` brighter, the same body colour C - min(R, G, B) within
+   ``merge_hue``) — and one robust quadric (``measure.quadric``, seeds 001/002) through both
+   segments' disparities holds at least half of each one's own quadric inliers within
+   ``merge_tol`` of it. A segment with too few disparities never merges. Merges run weakest
+   boundary first and each keeps the union about as convex as its parts (``merge_concave``):
+   two leaves crossing, or a leaf and a patch of background, leave notches in the joint hull.
+7. Drop the blotchy segments: mean ``|grad log grey|`` 2 px inside the interior above
+   ``max_texture`` (the out-of-focus rows behind, whose stereo disparity is often the leaves'
+   beside them).
+8. Drop the segments whose disparities mostly say farther than the plants (``d_far``).
 
-Measured (docs/processing.md): with the real depth pipeline 26 of 34 complete greenhouse leaves
-(7 of 11 on sets not tuned on) against 0 for Table 1 and 9 for eq. 19 interiors; with exact
-disparity eq. 19 interiors do slightly better (33 of 37 against 31).
+Why (docs/processing.md, issue 11): on simulated rows (2 plants, rigs 1-2, every other trigger,
+the real depth pipeline) the first watershed missed greenhouse leaves split by specular
+highlights (the (r, g) test kept the highlight apart) or merged with a crossing neighbour, and
+clean leaves narrower than the opening's disk or dropped by a texture figure their own outline
+inflated.
 """
 
 from __future__ import annotations
@@ -92,8 +105,9 @@ def split_at_necks(interior: np.ndarray, open_r: int, neck_ratio: float = 1.0):
     return labels, pairs
 
 
-def union_labels(labels: np.ndarray, pairs) -> np.ndarray:
-    """``labels`` with each pair (a, b) of labels joined (union-find; the first label of a set wins)."""
+def union_labels(labels: np.ndarray, pairs, accept=None) -> np.ndarray:
+    """``labels`` with each pair (a, b) of labels joined in order (union-find; the first label of a
+    set wins), when ``accept(root_a, root_b)`` (if given) agrees."""
     parent = np.arange(int(labels.max()) + 1)
 
     def find(x: int) -> int:
@@ -104,7 +118,7 @@ def union_labels(labels: np.ndarray, pairs) -> np.ndarray:
 
     for a, b in pairs:
         ra, rb = find(a), find(b)
-        if ra != rb:
+        if ra != rb and (accept is None or accept(ra, rb)):
             parent[rb] = ra
     root = np.array([find(i) for i in range(parent.size)], np.int32)
     return root[labels]
@@ -238,7 +252,6 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
     from scipy.ndimage import find_objects
 
     n = int(labels.max()) + 1
-    parent = np.arange(n)
     boxes = find_objects(labels)
     area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
     hull: dict[int, tuple[np.ndarray, float]] = {}
@@ -250,25 +263,16 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
             hull[i] = _hull(np.stack([xs + sl[1].start, ys + sl[0].start], 1))
         return hull[i]
 
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for a, b in pairs:
-        ra, rb = find(a), find(b)
-        if ra == rb:
-            continue
+    def convex(ra: int, rb: int) -> bool:
         (ha, aa), (hb, ab) = hull_of(ra), hull_of(rb)
         hu, au = _hull(np.concatenate([ha, hb]))
-        solid = (area[ra] + area[rb]) / au
-        if solid >= min(area[ra] / aa, area[rb] / ab) - slack:
-            parent[rb] = ra
-            area[ra] += area[rb]
-            hull[ra] = (hu, au)
-    root = np.array([find(i) for i in range(n)], np.int32)
-    return root[labels]
+        if (area[ra] + area[rb]) / au < min(area[ra] / aa, area[rb] / ab) - slack:
+            return False
+        area[ra] += area[rb]  # ra is the joined set's root from here on
+        hull[ra] = (hu, au)
+        return True
+
+    return union_labels(labels, pairs, convex)
 
 
 def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
