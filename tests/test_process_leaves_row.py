@@ -55,7 +55,7 @@ def test_detects_most_complete_leaves_and_smoothing_beats_raw(row):
 
 
 def test_views_of_one_leaf_are_one_physical_leaf_on_its_plant(row):
-    scene, tp, cm, dets, truth_of, _ = row
+    scene, tp, cm, dets, truth_of, views = row
     pos = np.array([scene.shift_cm(t) for t in range(8)])
     plants = [dict(plant_id=scene.plants[0].id, first_trigger=0)]
     placed, phys, plant_rows = row_results(dets, pos, plants, cm.xm * Params().label_z_cm / cm.f)
@@ -66,9 +66,10 @@ def test_views_of_one_leaf_are_one_physical_leaf_on_its_plant(row):
     seen_twice = [i for i in by_truth if sum(1 for j in truth_of if j == i) == 2]
     assert seen_twice and all(len(by_truth[i]) == 1 for i in seen_twice)
     # Its position along the row is the truth leaf's (world X), within a few cm, when a view is
-    # whole (a leaf cut by the frame has the centroid of its visible part).
+    # whole and the leaf complete in a view (a leaf cut by the frame, or partly hidden behind
+    # another, has the centroid of its visible part: leaf 76 here, 20 % hidden, 4.3 cm off).
     cx = {lf.id: lf.centroid[0] for lf in scene.leaves}
-    whole = [i for i in seen_twice if phys[next(iter(by_truth[i]))]["whole"]]
+    whole = [i for i in seen_twice if phys[next(iter(by_truth[i]))]["whole"] and i in views[0] | views[1]]
     assert len(whole) >= 3
     for i in whole:
         (k,) = by_truth[i]

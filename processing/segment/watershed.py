@@ -31,7 +31,8 @@ region's many pixels can outvote the noise:
    segments' disparities holds at least half of each one's own quadric inliers within
    ``merge_tol`` of it. A segment with too few disparities never merges. Merges run weakest
    boundary first and each keeps the union about as convex as its parts (``merge_concave``):
-   two leaves crossing, or a leaf and a patch of background, leave notches in the joint hull.
+   two leaves crossing, or a leaf and a patch of background, leave notches in the joint hull
+   (a refused pair is asked again once the others have joined).
 7. Drop the blotchy segments: mean ``|grad log grey|`` 2 px inside the interior above
    ``max_texture`` (the out-of-focus rows behind, whose stereo disparity is often the leaves'
    beside them).
@@ -105,10 +106,10 @@ def split_at_necks(interior: np.ndarray, open_r: int, neck_ratio: float = 1.0):
     return labels, pairs
 
 
-def union_labels(labels: np.ndarray, pairs, accept=None) -> np.ndarray:
-    """``labels`` with each pair (a, b) of labels joined in order (union-find; the first label of a
-    set wins), when ``accept(root_a, root_b)`` (if given) agrees."""
-    parent = np.arange(int(labels.max()) + 1)
+def union_roots(n: int, pairs, accept=None) -> np.ndarray:
+    """Root of each of the labels 0..n-1 once each pair (a, b) is joined in order (union-find; the
+    first label of a set wins), when ``accept(root_a, root_b)`` (if given) agrees."""
+    parent = np.arange(n)
 
     def find(x: int) -> int:
         while parent[x] != x:
@@ -120,8 +121,12 @@ def union_labels(labels: np.ndarray, pairs, accept=None) -> np.ndarray:
         ra, rb = find(a), find(b)
         if ra != rb and (accept is None or accept(ra, rb)):
             parent[rb] = ra
-    root = np.array([find(i) for i in range(parent.size)], np.int32)
-    return root[labels]
+    return np.array([find(i) for i in range(n)], np.int32)
+
+
+def union_labels(labels: np.ndarray, pairs) -> np.ndarray:
+    """``labels`` with each pair (a, b) of labels joined."""
+    return union_roots(int(labels.max()) + 1, pairs)[labels]
 
 
 def _boundaries(labels: np.ndarray, edges: np.ndarray) -> dict[tuple[int, int], float]:
@@ -272,7 +277,25 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
         hull[ra] = (hu, au)
         return True
 
-    return union_labels(labels, pairs, convex)
+    # Pieces of one leaf can make a notched union until the rest of the leaf joins (two quadrants
+    # of a square): a refused pair is asked again after the others, until nothing more joins.
+    root = np.arange(n, dtype=np.int32)
+    pending = list(pairs)
+    while pending:
+        refused = []
+
+        def accept(ra: int, rb: int) -> bool:
+            ok = convex(ra, rb)
+            if not ok:
+                refused.append((ra, rb))
+            return ok
+
+        step = union_roots(n, [(root[a], root[b]) for a, b in pending], accept)
+        root = step[root]
+        if not (step != np.arange(n)).any():
+            break
+        pending = refused
+    return root[labels]
 
 
 def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
