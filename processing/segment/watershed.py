@@ -9,32 +9,47 @@ region's many pixels can outvote the noise:
 
 1. Plant mask: excess green and brightness (``leaves.plant_mask``), minus the pixels whose
    ``near_win`` window votes farther than the plants (``leaves.near_share`` < 0.5): the green
-   wall and the next row, also where their own disparity is missing.
+   wall and the next row, also where their own disparity is missing. A pixel whose own small
+   window (``near_local_win``) is mostly near stays (a small leaf before a far background whose
+   disparity is valid would be outvoted).
 2. Interiors: plant pixels with colour edge ``M(I) < t_int``, opened with a disk of ``open_r``
    (cuts stems and petioles off).
 3. Split at necks: the interiors' distance transform, smoothed; each regional maximum deeper
    than ``open_r`` is a marker, and a watershed of the distance from the markers splits two
-   leaves that touch through a narrow bridge (overlapping leaves at similar depth).
-4. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
-5. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
-   merge when the mean colour edge on their boundary is below ``merge_edge``, their mean
-   chromaticities (r, g) differ by less than ``merge_chroma`` (L1; shading and the flash's
-   fall-off leave them, unlike CIELAB's a, b) and one robust quadric (``measure.quadric``, seeds
-   001/002) through both segments' disparities holds at least half of each one's own quadric
-   inliers within ``merge_tol`` of it. A segment with too few disparities never merges.
-6. Drop the blotchy segments: mean ``|grad log grey|`` over the interior above ``max_texture``
-   (the out-of-focus rows behind, whose stereo disparity is often the leaves' beside them).
-7. Drop the segments whose disparities mostly say farther than the plants (``d_far``).
+   leaves that touch through a narrow bridge (overlapping leaves at similar depth). Two markers
+   joined by a neck at least ``neck_ratio`` as deep as the lower peak are one region again when
+   their colours agree (a big leaf's ragged interior has several peaks).
+4. Narrow leaves: the interior opened by the smaller ``narrow_r``, away from every marker,
+   components of ``min_px`` that taper (a blade is widest in its middle, a stem is an even strip).
+5. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
+6. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
+   merge when the mean colour edge on their boundary is below ``merge_edge``, their colours
+   agree — mean chromaticities (r, g) within ``merge_chroma`` (L1; shading and the flash's
+   fall-off leave them, unlike CIELAB's a, b), or the brighter one is a specular highlight of the
+   other (less saturated, ``merge_gloss`` brighter, the same body colour C - min(R, G, B) within
+   ``merge_hue``) — and one robust quadric (``measure.quadric``, seeds 001/002) through both
+   segments' disparities holds at least half of each one's own quadric inliers within
+   ``merge_tol`` of it. A segment with too few disparities never merges. Merges run weakest
+   boundary first and each keeps the union about as convex as its parts (``merge_concave``):
+   two leaves crossing, or a leaf and a patch of background, leave notches in the joint hull
+   (a refused pair is asked again once the others have joined).
+7. Drop the blotchy segments: mean ``|grad log grey|`` 2 px inside the interior above
+   ``max_texture`` (the out-of-focus rows behind, whose stereo disparity is often the leaves'
+   beside them).
+8. Drop the segments whose disparities mostly say farther than the plants (``d_far``).
 
-Measured (docs/processing.md): with the real depth pipeline 26 of 34 complete greenhouse leaves
-(7 of 11 on sets not tuned on) against 0 for Table 1 and 9 for eq. 19 interiors; with exact
-disparity eq. 19 interiors do slightly better (33 of 37 against 31).
+Why (docs/processing.md, issue 11): on simulated rows (2 plants, rigs 1-2, every other trigger,
+the real depth pipeline) the first watershed missed greenhouse leaves split by specular
+highlights (the (r, g) test kept the highlight apart) or merged with a crossing neighbour, and
+clean leaves narrower than the opening's disk or dropped by a texture figure their own outline
+inflated.
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from skimage.segmentation import watershed
 
 from processing.measure.quadric import eval_quadric, fit_quadric
@@ -43,23 +58,75 @@ from processing.segment.leaves import _sobel_mag, colour_edges, green_lit, grow_
 
 _FIT_PX = 400  # pixels per segment the quadric is fitted on (a random subset: the fit is for a test)
 _MIN_VALID = 30  # a segment needs this many pixels with a disparity to have a surface
+_LOCAL_NEAR = 0.8  # share of near disparities in the small window that keeps a pixel (most, not half)
 
 
 def plant_pixels(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
     plant = green_lit(rgb, p.exg_t, p.min_grey)
     if d_far is not None:
-        plant &= near_share(disp, d_far, p.near_win) >= 0.5
+        # The wide window outvotes missing or wrong disparities; it also outvotes a small leaf
+        # whose own disparities are near but whose window is mostly (validly) far background,
+        # so a small window of near disparities keeps a pixel too.
+        plant &= (near_share(disp, d_far, p.near_win) >= 0.5) | (near_share(disp, d_far, p.near_local_win) >= _LOCAL_NEAR)
     return plant
 
 
-def split_at_necks(interior: np.ndarray, open_r: int) -> np.ndarray:
-    """Label the interiors, one label per distance-transform peak deeper than ``open_r``."""
+def split_at_necks(interior: np.ndarray, open_r: int, neck_ratio: float = 1.0):
+    """Label the interiors, one label per distance-transform peak deeper than ``open_r``, and the
+    pairs of touching labels joined by a neck at least ``neck_ratio`` as deep as the lower peak
+    (a big leaf's ragged interior has several peaks; two leaves touching through a bridge have a
+    narrow neck; two overlapping leaves of different colours may have a wide one)."""
     dist = cv2.distanceTransform(interior, cv2.DIST_L2, 5)
     ds = cv2.GaussianBlur(dist, (0, 0), 2.0)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (4 * open_r + 1, 4 * open_r + 1))
     peaks = (ds >= cv2.dilate(ds, k) - 1e-3) & (dist > open_r)
     _, markers = cv2.connectedComponents(peaks.astype(np.uint8), connectivity=8)
-    return watershed(-ds, markers, mask=interior.astype(bool)).astype(np.int32)
+    labels = watershed(-ds, markers, mask=interior.astype(bool)).astype(np.int32)
+    if neck_ratio >= 1.0 or labels.max() < 2:
+        return labels, []
+    n = int(labels.max()) + 1
+    peak = np.zeros(n, np.float32)
+    peak[1:] = ndimage.maximum(ds, labels, np.arange(1, n))
+    pairs = []
+    for dy, dx in ((0, 1), (1, 0)):
+        h, w = labels.shape[0] - dy, labels.shape[1] - dx
+        a, b = labels[:h, :w], labels[dy:, dx:]
+        m = (a > 0) & (b > 0) & (a != b)
+        if not m.any():
+            continue
+        aa, bb = a[m].astype(np.int64), b[m].astype(np.int64)
+        key = np.minimum(aa, bb) * n + np.maximum(aa, bb)
+        neck = np.minimum(ds[:h, :w][m], ds[dy:, dx:][m])
+        o = np.argsort(key, kind="stable")
+        key, neck = key[o], neck[o]
+        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        u, top = key[first], np.maximum.reduceat(neck, first)
+        pairs += [(int(q // n), int(q % n)) for q, t in zip(u, top)
+                  if t >= neck_ratio * min(peak[q // n], peak[q % n])]
+    return labels, pairs
+
+
+def union_roots(n: int, pairs, accept=None) -> np.ndarray:
+    """Root of each of the labels 0..n-1 once each pair (a, b) is joined in order (union-find; the
+    first label of a set wins), when ``accept(root_a, root_b)`` (if given) agrees."""
+    parent = np.arange(n)
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb and (accept is None or accept(ra, rb)):
+            parent[rb] = ra
+    return np.array([find(i) for i in range(n)], np.int32)
+
+
+def union_labels(labels: np.ndarray, pairs) -> np.ndarray:
+    """``labels`` with each pair (a, b) of labels joined."""
+    return union_roots(int(labels.max()) + 1, pairs)[labels]
 
 
 def _boundaries(labels: np.ndarray, edges: np.ndarray) -> dict[tuple[int, int], float]:
@@ -117,17 +184,43 @@ def _one_surface(sa, sb, tol: float) -> bool:
     return bool(res[:na].mean() >= 0.5 and res[na:].mean() >= 0.5)
 
 
+def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
+    """``same(a, b)``: segments ``a`` and ``b`` of ``labels`` have one leaf's colour."""
+    n = int(labels.max()) + 1
+    on = labels > 0  # only the labelled pixels: a third of the image or less
+    flat = labels[on]
+    rgb = rgb[on]
+    # Chromaticities r = R / (R + G + B), g = G / (R + G + B) of each segment's summed colour:
+    # shading and the flash's fall-off scale R, G and B alike and leave them, unlike CIELAB's a, b.
+    sums = [np.bincount(flat, rgb[:, k], n) for k in range(3)]
+    tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
+    ma, mb = sums[0] / tot, sums[1] / tot
+    # A specular highlight adds white: it moves (r, g) towards grey but leaves the chromaticity of
+    # C - min(R, G, B) (the dichromatic model's body colour); a brighter, less saturated segment
+    # with the same body colour is a highlight on the same leaf, not another leaf.
+    q = rgb - rgb.min(axis=1, keepdims=True)
+    qs = [np.bincount(flat, q[:, k], n) for k in range(3)]
+    qt = np.maximum(qs[0] + qs[1] + qs[2], 1e-6)
+    ha, hb = qs[0] / qt, qs[2] / qt
+    grey = tot / np.maximum(np.bincount(flat, minlength=n), 1)
+    sat = qt / tot
+
+    def same_colour(a: int, b: int) -> bool:
+        if abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) <= p.merge_chroma:
+            return True
+        hi, lo = (a, b) if grey[a] >= grey[b] else (b, a)
+        return bool(grey[hi] >= p.merge_gloss * grey[lo] and sat[hi] < sat[lo]
+                    and abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) <= p.merge_hue)
+
+    return same_colour
+
+
 def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
     """Union of touching segments that are one surface (see the module docstring, step 5)."""
     n = int(labels.max()) + 1
     if n <= 2:
         return labels
-    # Chromaticities r = R / (R + G + B), g = G / (R + G + B) of each segment's summed colour:
-    # shading and the flash's fall-off scale R, G and B alike and leave them, unlike CIELAB's a, b.
-    flat = labels.ravel()
-    sums = [np.bincount(flat, rgb[..., k].ravel().astype(np.float64), n) for k in range(3)]
-    tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
-    ma, mb = sums[0] / tot, sums[1] / tot
+    same_colour = colour_test(labels, rgb, p)
     groups = _pixels_by_label(labels, disp)
     rng = np.random.default_rng(0)
     surf: dict[int, object] = {}
@@ -139,26 +232,69 @@ def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges:
 
     cand = []
     for (a, b), be in sorted(_boundaries(labels, edges).items()):
-        if be > p.merge_edge or abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) > p.merge_chroma:
+        if be > p.merge_edge or not same_colour(a, b):
             continue
         sa, sb = surface(a), surface(b)
         if sa is None or sb is None:
             continue
         if _one_surface(sa, sb, p.merge_tol):
             cand.append((be, a, b))
-    parent = np.arange(n)
+    return merge_convex(labels, [(a, b) for _, a, b in sorted(cand)], p.merge_concave)  # weakest boundary first
 
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
 
-    for _, a, b in sorted(cand):  # weakest boundary first
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[rb] = ra
-    root = np.array([find(i) for i in range(n)], np.int32)
+def _hull(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """(hull vertices, hull area in pixels) of (x, y) pixel centres (+ half the perimeter: the
+    pixels' own extent beyond their centres)."""
+    h = cv2.convexHull(pts.astype(np.int32))
+    return h.reshape(-1, 2), cv2.contourArea(h) + 0.5 * cv2.arcLength(h, True) + 1.0
+
+
+def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
+    """Join the pairs in order, each only while the union stays about as convex as its parts:
+    solidity (pixels / convex hull) no more than ``slack`` below the less solid part's. Pieces of
+    one leaf (split by a highlight, a vein, a stem across it) fill their joint hull; two leaves
+    overlapping at an angle, or a leaf and a patch of background, leave notches in it."""
+    from scipy.ndimage import find_objects
+
+    n = int(labels.max()) + 1
+    boxes = find_objects(labels)
+    area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
+    hull: dict[int, tuple[np.ndarray, float]] = {}
+
+    def hull_of(i: int):
+        if i not in hull:
+            sl = boxes[i - 1]
+            ys, xs = np.nonzero(labels[sl] == i)
+            hull[i] = _hull(np.stack([xs + sl[1].start, ys + sl[0].start], 1))
+        return hull[i]
+
+    def convex(ra: int, rb: int) -> bool:
+        (ha, aa), (hb, ab) = hull_of(ra), hull_of(rb)
+        hu, au = _hull(np.concatenate([ha, hb]))
+        if (area[ra] + area[rb]) / au < min(area[ra] / aa, area[rb] / ab) - slack:
+            return False
+        area[ra] += area[rb]  # ra is the joined set's root from here on
+        hull[ra] = (hu, au)
+        return True
+
+    # Pieces of one leaf can make a notched union until the rest of the leaf joins (two quadrants
+    # of a square): a refused pair is asked again after the others, until nothing more joins.
+    root = np.arange(n, dtype=np.int32)
+    pending = list(pairs)
+    while pending:
+        refused = []
+
+        def accept(ra: int, rb: int) -> bool:
+            ok = convex(ra, rb)
+            if not ok:
+                refused.append((ra, rb))
+            return ok
+
+        step = union_roots(n, [(root[a], root[b]) for a, b in pending], accept)
+        root = step[root]
+        if not (step != np.arange(n)).any():
+            break
+        pending = refused
     return root[labels]
 
 
@@ -168,17 +304,54 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     lab = lab_image(rgb)
     edges = colour_edges(rgb, p.edge_i, lab)
     interior = (plant & (edges < p.t_int)).astype(np.uint8)
-    if p.open_r > 0:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.open_r + 1, 2 * p.open_r + 1))
-        interior = cv2.morphologyEx(interior, cv2.MORPH_OPEN, k)
-    seeds = split_at_necks(interior, p.open_r)
+    seeds, necks = split_at_necks(opened(interior, p.open_r), p.open_r, p.neck_ratio)
+    if necks:
+        same = colour_test(seeds, rgb, p)
+        seeds = union_labels(seeds, [(a, b) for a, b in necks if same(a, b)])
+    if 0 < p.narrow_r < p.open_r:
+        seeds = add_narrow(seeds, interior, p)
+    core = seeds > 0  # the interiors the texture test looks at
     counts = np.bincount(seeds.ravel())
     small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
     small[0] = True
     seeds[small[seeds]] = 0
     labels = merge_segments(grow_into(seeds, plant, p.grow_px), disp, rgb, edges, p)
-    labels = drop_textured(labels, interior.astype(bool), rgb, p.max_texture)
+    labels = drop_textured(labels, core, rgb, p.max_texture)
     return drop_far(labels, disp, d_far) if d_far is not None else labels
+
+
+def opened(mask: np.ndarray, r: int) -> np.ndarray:
+    """Morphological opening with a disk of radius ``r`` (uint8 in and out)."""
+    if r <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
+
+
+def add_narrow(seeds: np.ndarray, interior: np.ndarray, p: Params) -> np.ndarray:
+    """Seeds plus the narrow leaves the opening by ``open_r`` removed: interior opened by
+    ``narrow_r`` farther than ``grow_px`` from every seed, components of at least ``min_px`` that
+    taper (a blade is widest in its middle: under a quarter of its pixels are within 70 % of its
+    largest half-width, against about 0.3 for a stem's even strip)."""
+    k = 2 * max(p.grow_px, 1) + 1
+    near_seed = cv2.dilate((seeds > 0).astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    rest = (opened(interior, p.narrow_r).astype(bool) & ~near_seed).astype(np.uint8)
+    n, lab = cv2.connectedComponents(rest, connectivity=4)
+    if n <= 1:
+        return seeds
+    dist = cv2.distanceTransform(rest, cv2.DIST_L2, 5)
+    flat = lab.ravel()
+    counts = np.bincount(flat, minlength=n)
+    top = np.zeros(n, np.float32)
+    np.maximum.at(top, flat, dist.ravel())
+    core = np.bincount(flat, (dist >= 0.7 * top[lab]).ravel().astype(np.float64), n) / np.maximum(counts, 1)
+    keep = (counts >= p.min_px) & (core < 0.25)
+    keep[0] = False
+    if not keep.any():
+        return seeds
+    lut = np.zeros(n, np.int32)
+    lut[keep] = int(seeds.max()) + 1 + np.arange(int(keep.sum()), dtype=np.int32)
+    return np.where(seeds > 0, seeds, lut[lab]).astype(np.int32)
 
 
 def log_gradient(rgb: np.ndarray) -> np.ndarray:
@@ -190,11 +363,20 @@ def log_gradient(rgb: np.ndarray) -> np.ndarray:
 
 def drop_textured(labels: np.ndarray, interior: np.ndarray, rgb: np.ndarray, max_texture: float) -> np.ndarray:
     """Segments whose interior is blotchy (mean relative gradient above ``max_texture``) are the
-    out-of-focus rows behind, not a (smooth, waxy) leaf."""
+    out-of-focus rows behind, not a (smooth, waxy) leaf. The interior is eroded by 2 px first:
+    the blurred gradient of the outline reaches ~2 px in, which on a narrow leaf is most of it."""
     n = int(labels.max()) + 1
     lg = log_gradient(rgb)
-    li = labels[interior]
-    tex = np.bincount(li, lg[interior], n) / np.maximum(np.bincount(li, minlength=n), 1)
+    inner = cv2.erode(interior.astype(np.uint8), None, iterations=2) > 0
+
+    def mean_texture(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        li = labels[mask]
+        cnt = np.bincount(li, minlength=n)
+        return np.bincount(li, lg[mask], n) / np.maximum(cnt, 1), cnt
+
+    tex, cnt = mean_texture(inner)
+    tex_all, _ = mean_texture(interior)
+    tex = np.where(cnt > 0, tex, tex_all)  # a segment too thin to erode: its whole interior
     bad = tex > max_texture
     bad[0] = False
     return np.where(bad[labels], 0, labels).astype(np.int32)
