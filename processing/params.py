@@ -118,6 +118,15 @@ class Params(BaseModel):
     loess_span_min: float = _p(0.02, "beta", "share of px", "20", "smallest LOESS span tried, the one used on "
                                "leaves without terraces (simulated leaves, exact depth: RMSE 6.5 % at 0.02, 8.9 % at "
                                "0.05; integer-disparity terraces: 6.7 % vs 8.7 %)", ge=0, le=1)
+    surface_tol_cm: float = _p(1.5, "", "cm", "20", "robust surface: depths within this of the plane most "
+                               "of a leaf's depths agree on (RANSAC), then of its quadric, are fitted; 0 = the "
+                               "quadric from the median depth (max(3 MAD, 4 cm))", ge=0)
+    surface_guard_cm: float = _p(0.0, "", "cm", "20", "where the LOESS surface leaves the leaf's robust quadric "
+                                 "by more than this, the quadric's depth (0 = off)", ge=0)
+    loess_noise_cm: float = _p(0.1, "", "cm", "20", "depth noise a LOESS neighbourhood averages down to: a fit "
+                               "whose residuals scatter by sigma grows its span by (sigma / this)² (0 = off)", ge=0)
+    pose_from_surface: bool = _p(True, "", "", "", "a leaf's centroid and facing from its fitted surface "
+                                 "(robust to wrong depths) instead of its depths near their median")
     # --- fuse: leaves across views, plants (section 7) ---
     link_cm: float = _p(4.0, "", "cm", "", "two detections in trolley coordinates this close (centroids) "
                         "can be one leaf", gt=0)
@@ -125,6 +134,8 @@ class Params(BaseModel):
                             "times the leaf's size (sqrt area): a partly hidden view's centroid moves", ge=0)
     link_gap_cm: float = _p(8.0, "", "cm", "", "two tracks of one rig, one ending a trigger or more before the "
                             "other starts, median centroids this close, are one leaf hidden for a while", ge=0)
+    link_z_weight: float = _p(0.3, "", "", "", "weight of the depth difference in the linking distances "
+                              "(stereo depth is the centroid's least sure coordinate)", ge=0, le=1)
     link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
     facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
                            "plane is at least this", ge=0, le=1)
@@ -133,6 +144,9 @@ class Params(BaseModel):
     full_share: float = _p(0.85, "", "share", "", "views showing at least this share of the most pixels any "
                            "clear view of the leaf shows are fused (fewer: hidden in part or turned away)",
                            ge=0, le=1)
+    full_quantile: float = _p(0.75, "", "share", "", "'the most pixels' of full_share: this quantile of the clear "
+                              "views' pixel counts (1 = the largest; lower: a view whose mask bled is not the bar)",
+                              gt=0, le=1)
     pot_spacing_cm: float = _p(40.0, "", "cm", "", "nominal pot spacing along the row: places a plant "
                                "back-filled from the scan's start when fewer than three labels were read", gt=0)
     label_size_cm: float = _p(8.0, "", "cm", "", "side of the pot labels' QR card (quiet zone included): a "

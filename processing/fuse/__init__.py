@@ -38,6 +38,7 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
     p = params or Params()
     track = [-1] * len(placed)
     n_tracks = 0
+    zw = np.array([1.0, 1.0, p.link_z_weight])  # depth: the centroid's least sure coordinate
     by_rig: dict[str, list[int]] = {}
     for i, d in enumerate(placed):
         by_rig.setdefault(d["rig"], []).append(i)
@@ -51,7 +52,7 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                 for k, (ck, ak, tk, _) in last.items():
                     if tk == t:
                         continue
-                    dist = float(np.linalg.norm(c - ck))
+                    dist = float(np.linalg.norm((c - ck) * zw))
                     ai = max(placed[i]["area_cm2"], 1e-6)
                     ratio = max(ai, ak) / max(min(ai, ak), 1e-6)
                     # A partial view (cut by the frame) may be much smaller than the whole leaf.
@@ -122,7 +123,7 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
                 joinable = gap > 1 or (gap == 1 and part)
                 if ra != rb or not joinable or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
                     continue
-                dist = float(np.linalg.norm(ca - cb))
+                dist = float(np.linalg.norm((ca - cb) * np.array([1.0, 1.0, p.link_z_weight])))
                 if dist <= p.link_gap_cm and (best is None or dist < best[0]):
                     best = (dist, a, b)
         if best is None:
@@ -148,7 +149,10 @@ def preferred_views(whole: list[dict], p: Params) -> list[dict]:
     if not whole:
         return []
     clear = [v for v in whole if v.get("occluded", 0.0) <= p.occluded_max] or whole
-    top = max(v.get("pixels", 0) for v in clear)
+    # The fullest view's size, robustly: a mask that bled into a neighbour or the background is
+    # the largest of all, so 'the most pixels' is the full_quantile of the views' pixels (1 = max).
+    px = np.sort([v.get("pixels", 0) for v in clear])
+    top = float(px[min(len(px) - 1, int(np.ceil(p.full_quantile * len(px))) - 1)]) if len(px) else 0.0
     full = [v for v in clear if v.get("pixels", 0) >= p.full_share * top] or clear
     return [v for v in full if v["facing"] >= p.facing_min] or full
 

@@ -35,13 +35,15 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves: list[Leaf], cm: Co
             zw = np.where(z[win] <= p.plant_z_max_cm, z[win], np.nan).astype(np.float32)
         srf = leaf_surface(zw, mw, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
                            b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True,
-                           origin=(wx0, wy0))
+                           surface_tol_cm=p.surface_tol_cm, guard_cm=p.surface_guard_cm,
+                           noise_cm=p.loess_noise_cm, origin=(wx0, wy0), with_surface=True)
         if not srf["area_cm2"] > 0:
             continue  # a green region with no depth at all (every pixel failed the check): not measurable
         rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
                          span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(zw[mw])),
                          median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
-                         **leaf_pose(zw, mw, cm, labels[win], origin=(wx0, wy0), frame=(h, w))))
+                         **leaf_pose(zw, mw, cm, labels[win], origin=(wx0, wy0), frame=(h, w),
+                                     surface=srf.get("surface") if p.pose_from_surface else None)))
     return rows
 
 

@@ -103,9 +103,16 @@ def terrace_share(x, y, z) -> float:
 
 
 def loess_eq20(x, y, z, *, b: float = 0.2, t_h: float = 0.1, spans=SPANS,
-               span_min: float = 0.0, at: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, float]:
+               span_min: float = 0.0, at: tuple[np.ndarray, np.ndarray] | None = None,
+               noise_cm: float = 0.0) -> tuple[np.ndarray, float]:
     """(fitted z, span used): the smallest span of ``spans`` (>= span_min) meeting eq. 20;
-    the fitted surface at the points ``at`` (x, y) instead of the data points when given."""
+    the fitted surface at the points ``at`` (x, y) instead of the data points when given.
+
+    ``noise_cm`` > 0: depth noise the chosen span's neighbourhoods average down to. A fit whose
+    residuals scatter by sigma (1.4826 MAD) > noise_cm follows the noise (each local plane's
+    slope, and with it the mesh area, is inflated): the span grows to at least
+    span x (sigma / noise_cm)² (the neighbourhood's points grow as the noise's variance), up to
+    the largest of ``spans``."""
     x, y, z = (np.asarray(a, float) for a in (x, y, z))
     tried = [s for s in spans if s >= span_min] or [spans[-1]]
     # Pixel coordinates: even x and even y keeps one pixel in four, evenly over the leaf.
@@ -121,6 +128,13 @@ def loess_eq20(x, y, z, *, b: float = 0.2, t_h: float = 0.1, spans=SPANS,
         if terrace_score(zs - np.asarray(lo.outputs.fitted_values, float), b) < t_h:
             chosen = s
             break
+    if noise_cm > 0 and lo is not None:
+        res = zs - np.asarray(lo.outputs.fitted_values, float)
+        sigma = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+        want = chosen * (sigma / noise_cm) ** 2
+        if want > chosen:
+            chosen = next((s for s in spans if s >= want), spans[-1])
+            lo = _model(xs, ys, zs, chosen)
     if at is None and sub.all():
         return np.asarray(lo.outputs.fitted_values, float), chosen
     # Other pixels from the (subsample's) surface, its k-d tree interpolation: no refit.

@@ -42,26 +42,31 @@ def occluded_share(z: np.ndarray, mask: np.ndarray, labels: np.ndarray) -> float
 
 
 def leaf_pose(z: np.ndarray, mask: np.ndarray, cm: ColourModel, labels: np.ndarray | None = None,
-              origin: tuple[int, int] = (0, 0), frame: tuple[int, int] | None = None) -> dict:
+              origin: tuple[int, int] = (0, 0), frame: tuple[int, int] | None = None,
+              surface: np.ndarray | None = None) -> dict:
     """``origin``: the image pixel (x, y) of ``z[0, 0]`` for a window; ``frame``: the image's
-    (height, width) then (default: the arrays are the whole image)."""
+    (height, width) then (default: the arrays are the whole image). ``surface``: the leaf's
+    fitted depth (:func:`processing.measure.area.leaf_surface`, same frame as ``z``): centroid and
+    plane from it at every leaf pixel, not from the measured depths (stereo puts whole patches of a
+    leaf at the background's depth; the fit has left them out)."""
     h, w = frame or mask.shape
     my, mx = np.nonzero(mask)
     ox, oy = origin
     border = bool(my.size) and bool(my.min() + oy == 0 or my.max() + oy == h - 1 or mx.min() + ox == 0
                                     or mx.max() + ox == w - 1)
     occ = occluded_share(z, mask, labels) if labels is not None and my.size else 0.0
+    src = z if surface is None else surface
     with np.errstate(invalid="ignore"):
-        ok = np.isfinite(z[my, mx]) & (z[my, mx] > 0)
+        ok = np.isfinite(src[my, mx]) & (src[my, mx] > 0)
     ys, xs = my[ok], mx[ok]
     if len(ys) < 3:
         return dict(cx_cm=float("nan"), cy_cm=float("nan"), cz_cm=float("nan"), facing=0.0, whole=not border,
                     occluded=occ)
-    Z = z[ys, xs].astype(float)
+    Z = src[ys, xs].astype(float)
     # Depths matched to another surface would tip the plane: keep those near the median depth.
     med = np.median(Z)
     near = np.abs(Z - med) <= 3 * 1.4826 * np.median(np.abs(Z - med)) + 1.0
-    if near.sum() >= 3:
+    if near.sum() >= 3 and surface is None:  # (a fitted surface has no such depths)
         ys, xs, Z = ys[near], xs[near], Z[near]
     X, Y = cm.backproject(xs + ox, ys + oy, Z)
     P = np.stack([X, Y, Z], 1)
