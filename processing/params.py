@@ -144,9 +144,6 @@ class Params(BaseModel):
     full_share: float = _p(0.85, "", "share", "", "views showing at least this share of the most pixels any "
                            "clear view of the leaf shows are fused (fewer: hidden in part or turned away)",
                            ge=0, le=1)
-    full_quantile: float = _p(0.75, "", "share", "", "'the most pixels' of full_share: this quantile of the clear "
-                              "views' pixel counts (1 = the largest; lower: a view whose mask bled is not the bar)",
-                              gt=0, le=1)
     pot_spacing_cm: float = _p(40.0, "", "cm", "", "nominal pot spacing along the row: places a plant "
                                "back-filled from the scan's start when fewer than three labels were read", gt=0)
     label_size_cm: float = _p(8.0, "", "cm", "", "side of the pot labels' QR card (quiet zone included): a "

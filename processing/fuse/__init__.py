@@ -149,10 +149,7 @@ def preferred_views(whole: list[dict], p: Params) -> list[dict]:
     if not whole:
         return []
     clear = [v for v in whole if v.get("occluded", 0.0) <= p.occluded_max] or whole
-    # The fullest view's size, robustly: a mask that bled into a neighbour or the background is
-    # the largest of all, so 'the most pixels' is the full_quantile of the views' pixels (1 = max).
-    px = np.sort([v.get("pixels", 0) for v in clear])
-    top = float(px[min(len(px) - 1, int(np.ceil(p.full_quantile * len(px))) - 1)]) if len(px) else 0.0
+    top = max(v.get("pixels", 0) for v in clear)
     full = [v for v in clear if v.get("pixels", 0) >= p.full_share * top] or clear
     return [v for v in full if v["facing"] >= p.facing_min] or full
 
