@@ -144,6 +144,8 @@ class Params(BaseModel):
     full_share: float = _p(0.85, "", "share", "", "views showing at least this share of the most pixels any "
                            "clear view of the leaf shows are fused (fewer: hidden in part or turned away)",
                            ge=0, le=1)
+    fuse_weighted: bool = _p(True, "", "", "", "fused area: the median of the preferred views weighted by the "
+                             "share of each view's pixels whose depth its surface kept (depth_share)")
     pot_spacing_cm: float = _p(40.0, "", "cm", "", "nominal pot spacing along the row: places a plant "
                                "back-filled from the scan's start when fewer than three labels were read", gt=0)
     label_size_cm: float = _p(8.0, "", "cm", "", "side of the pot labels' QR card (quiet zone included): a "

@@ -17,7 +17,8 @@ Layout (format ``rigd-process-results`` version 2)::
                  NaN for other surfaces), cx_cm cy_cm cz_cm (centroid, camera-local), facing
                  (|n_z| of the leaf plane), whole (not cut by the frame), x_cm (along the row,
                  trolley frame), physical (row of /physical_leaves), occluded (share of the
-                 outline bordering a nearer leaf: a partly hidden view)
+                 outline bordering a nearer leaf: a partly hidden view); (version 5 adds)
+                 depth_share (share of the leaf's pixels whose depth its fitted surface kept)
     /physical_leaves (K,) leaf_id, rig, plant_id (S64, "" = no plant row), area_cm2 (fused),
                  area_raw_cm2, n_views, n_used (views the fused area is the median of), spread
                  (relative std over those), whole, x_cm y_cm z_cm, first_trigger last_trigger,
@@ -52,14 +53,15 @@ import h5py
 import numpy as np
 
 FORMAT = "rigd-process-results"
-FORMAT_VERSION = 4  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns
+FORMAT_VERSION = 5  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share
 
 LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("area_cm2", "<f4"),
                        ("pixels", "<i4"), ("mean_z_cm", "<f4"), ("median_disparity", "<f4"),
                        ("x0", "<i4"), ("y0", "<i4"), ("x1", "<i4"), ("y1", "<i4"),
                        ("baseline_cm", "<f4"), ("area_raw_cm2", "<f4"), ("span", "<f4"),
                        ("cx_cm", "<f4"), ("cy_cm", "<f4"), ("cz_cm", "<f4"), ("facing", "<f4"),
-                       ("whole", "?"), ("x_cm", "<f4"), ("physical", "<i4"), ("occluded", "<f4")])
+                       ("whole", "?"), ("x_cm", "<f4"), ("physical", "<i4"), ("occluded", "<f4"),
+                       ("depth_share", "<f4")])
 PHYSICAL_DTYPE = np.dtype([("leaf_id", "<i4"), ("rig", "S16"), ("plant_id", "S64"), ("area_cm2", "<f4"),
                            ("area_raw_cm2", "<f4"), ("n_views", "<i4"), ("n_used", "<i4"), ("spread", "<f4"),
                            ("whole", "?"), ("x_cm", "<f4"), ("y_cm", "<f4"), ("z_cm", "<f4"),

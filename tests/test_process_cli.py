@@ -34,7 +34,7 @@ def test_process_writes_results_and_overlays(cli, demo, tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     got = read_results(res)
-    assert got["attrs"]["format_version"] == FORMAT_VERSION == 4
+    assert got["attrs"]["format_version"] == FORMAT_VERSION == 5
     im = got["images"]
     assert [int(x) for x in im["trigger"]] == [1, 2] and (im["status"] == b"ok").all()
     # Baselines are the measured travel: trigger 2 is the last, matched backwards with 1.

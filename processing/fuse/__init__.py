@@ -154,6 +154,24 @@ def preferred_views(whole: list[dict], p: Params) -> list[dict]:
     return [v for v in full if v["facing"] >= p.facing_min] or full
 
 
+def _weight(view: dict) -> float:
+    """A view's weight in the fused median: its depth_share (1 when a table has none)."""
+    w = float(view.get("depth_share", 1.0))
+    return max(w, 1e-3) if np.isfinite(w) else 1.0
+
+
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The value where the cumulative weight (in value order) reaches half; the mean of the two
+    middle values when it falls exactly between them (plain median for equal weights)."""
+    order = np.argsort(values)
+    v, c = np.asarray(values, float)[order], np.cumsum(np.asarray(weights, float)[order])
+    half = c[-1] / 2
+    i = int(np.searchsorted(c, half))
+    if np.isclose(c[i], half) and i + 1 < len(v):
+        return float((v[i] + v[i + 1]) / 2)
+    return float(v[i])
+
+
 def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[dict]:
     """One row per physical leaf: ``leaf_id``, rig, area_cm2, area_raw_cm2, n_views, n_used,
     spread, whole, x_cm, y_cm, z_cm, first_trigger, last_trigger, best_trigger, best_leaf."""
@@ -168,8 +186,11 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
         pref = preferred_views(whole, p)
         if pref:
             areas = np.array([v["area_cm2"] for v in pref])
-            area = float(np.median(areas))
-            raw = float(np.median([v["area_raw_cm2"] for v in pref]))
+            # Each view weighs by the share of its pixels whose depth its surface kept (a view
+            # whose stereo missed most of the leaf measures it least surely).
+            w = np.array([_weight(v) if p.fuse_weighted else 1.0 for v in pref])
+            area = weighted_median(areas, w)
+            raw = weighted_median(np.array([v["area_raw_cm2"] for v in pref]), w)
             spread = float(areas.std() / area) if area > 0 and len(areas) > 1 else 0.0
             best = min(pref, key=lambda v: abs(v["area_cm2"] - area))
         else:

@@ -169,6 +169,12 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
         except ValueError:  # dloess refuses degenerate point sets (a sliver, one row): local planes
             vals = None
         if vals is not None:
+            # dloess's k-d tree interpolation can fly off (±1e5 cm) in a gap of the fitted points
+            # inside their box: a value beyond the fitted depths' range (+ surface_tol_cm) is not
+            # the leaf's and takes the nearest good value instead.
+            zf = zs[use]
+            margin = max(surface_tol_cm, 1.0)
+            vals = np.where((vals >= zf.min() - margin) & (vals <= zf.max() + margin), vals, np.nan)
             zc = np.full(m.shape, np.nan, np.float32)
             zc[my, mx] = vals
             # Outside the fitted points' box (dloess does not extrapolate): the nearest value.

@@ -40,7 +40,7 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves: list[Leaf], cm: Co
         if not srf["area_cm2"] > 0:
             continue  # a green region with no depth at all (every pixel failed the check): not measurable
         rows.append(dict(leaf=lf.label, area_cm2=srf["area_cm2"], area_raw_cm2=srf["area_raw_cm2"],
-                         span=srf["span"], pixels=lf.pixels, mean_z_cm=float(np.nanmean(zw[mw])),
+                         span=srf["span"], pixels=lf.pixels, depth_share=srf.get("inlier_share", 0.0), mean_z_cm=float(np.nanmean(zw[mw])),
                          median_disparity=lf.median_disparity, x0=x0, y0=y0, x1=x1, y1=y1,
                          **leaf_pose(zw, mw, cm, labels[win], origin=(wx0, wy0), frame=(h, w),
                                      surface=srf.get("surface") if p.pose_from_surface else None)))
