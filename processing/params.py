@@ -121,8 +121,6 @@ class Params(BaseModel):
     surface_tol_cm: float = _p(1.5, "", "cm", "20", "robust surface: depths within this of the plane most "
                                "of a leaf's depths agree on (RANSAC), then of its quadric, are fitted; 0 = the "
                                "quadric from the median depth (max(3 MAD, 4 cm))", ge=0)
-    surface_guard_cm: float = _p(0.0, "", "cm", "20", "where the LOESS surface leaves the leaf's robust quadric "
-                                 "by more than this, the quadric's depth (0 = off)", ge=0)
     loess_noise_cm: float = _p(0.1, "", "cm", "20", "depth noise a LOESS neighbourhood averages down to: a fit "
                                "whose residuals scatter by sigma grows its span by (sigma / this)² (0 = off)", ge=0)
     pose_from_surface: bool = _p(True, "", "", "", "a leaf's centroid and facing from its fitted surface "

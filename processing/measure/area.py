@@ -21,7 +21,7 @@ import numpy as np
 from calibration.models import ColourModel
 
 from processing.depth.occlusion import nearest_fill
-from processing.measure.quadric import eval_quadric, fit_quadric, ransac_plane
+from processing.measure.quadric import fit_quadric, ransac_plane
 from processing.params import Params
 
 # Defaults live in processing.params. SMOOTH_SIGMA: bench/process.py tried 2-12 px, 8 gives the
@@ -99,7 +99,7 @@ def leaf_area_cm2(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, smooth: b
 def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: str = "loess",
                  sigma: float = SMOOTH_SIGMA, outlier_cm: float = OUTLIER_CM, b: float = 0.2, t_h: float = 0.1,
                  span_min: float = SPAN_MIN, with_raw: bool = False, robust: bool = True,
-                 robust_cm: float = 4.0, surface_tol_cm: float = 0.0, guard_cm: float = 0.0, noise_cm: float = 0.0,
+                 robust_cm: float = 4.0, surface_tol_cm: float = 0.0, noise_cm: float = 0.0,
                  origin: tuple[int, int] = (0, 0), with_surface: bool = False) -> dict:
     """``{"area_cm2", "span", "area_raw_cm2" (with_raw)}`` of the leaf ``mask``.
 
@@ -141,16 +141,17 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
     with np.errstate(invalid="ignore"):
         fit = np.abs(zs - med) <= outlier_cm
     known = m & np.isfinite(zs)
-    quad = None
     if robust and np.count_nonzero(known & fit) >= 30:
         # Patches matched to the wrong surface are far from the leaf's robust quadric: left out.
         qy, qx = np.nonzero(known & fit)
         zq = zs[qy, qx]
         if surface_tol_cm > 0:
+            # Seeded on the plane most depths agree on (the median depth may be off the leaf
+            # when stereo matched much of it to the background), tolerance the stereo's own.
             start = ransac_plane(qx, qy, zq, surface_tol_cm)
-            quad, inl = fit_quadric(qx, qy, zq, floor_cm=surface_tol_cm, start=start)
+            _, inl = fit_quadric(qx, qy, zq, floor_cm=surface_tol_cm, start=start)
         else:
-            quad, inl = fit_quadric(qx, qy, zq, floor_cm=robust_cm)
+            _, inl = fit_quadric(qx, qy, zq, floor_cm=robust_cm)
         out["inlier_share"] = float(inl.sum() / max(np.count_nonzero(m), 1))
         fit = fit.copy()
         fit[qy[~inl], qx[~inl]] = False
@@ -182,14 +183,6 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
             out["span"] = float(span)
     if zc is None:
         zc = smooth_depth(zs, m, sigma, fit=fit)
-    if guard_cm > 0 and quad is not None:
-        # Where the local fit leaves the leaf's one robust quadric by more than guard_cm (a cliff
-        # to a patch of wrong depths it followed), the quadric's surface.
-        yy, xx = np.mgrid[0:m.shape[0], 0:m.shape[1]]
-        q = eval_quadric(quad, xx[m], yy[m])
-        zm = zc[m]
-        zc = zc.copy()
-        zc[m] = np.where(np.abs(zm - q) <= guard_cm, zm, q)
     out["area_cm2"] = _mesh_area(zc, m, cm, x0, y0)
     if with_surface:  # the fitted depth at every leaf pixel, in z's frame (NaN elsewhere)
         full = np.full(z.shape, np.nan, np.float32)

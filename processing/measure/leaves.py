@@ -35,7 +35,7 @@ def measure_leaves(z: np.ndarray, labels: np.ndarray, leaves: list[Leaf], cm: Co
             zw = np.where(z[win] <= p.plant_z_max_cm, z[win], np.nan).astype(np.float32)
         srf = leaf_surface(zw, mw, cm, surface=p.surface, sigma=p.smooth_sigma, outlier_cm=p.outlier_cm,
                            b=p.loess_b, t_h=p.loess_T_h, span_min=p.loess_span_min, with_raw=True,
-                           surface_tol_cm=p.surface_tol_cm, guard_cm=p.surface_guard_cm,
+                           surface_tol_cm=p.surface_tol_cm,
                            noise_cm=p.loess_noise_cm, origin=(wx0, wy0), with_surface=True)
         if not srf["area_cm2"] > 0:
             continue  # a green region with no depth at all (every pixel failed the check): not measurable
