@@ -38,6 +38,7 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
     p = params or Params()
     track = [-1] * len(placed)
     n_tracks = 0
+    zw = np.array([1.0, 1.0, p.link_z_weight])  # depth: the centroid's least sure coordinate
     by_rig: dict[str, list[int]] = {}
     for i, d in enumerate(placed):
         by_rig.setdefault(d["rig"], []).append(i)
@@ -51,7 +52,7 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                 for k, (ck, ak, tk, _) in last.items():
                     if tk == t:
                         continue
-                    dist = float(np.linalg.norm(c - ck))
+                    dist = float(np.linalg.norm((c - ck) * zw))
                     ai = max(placed[i]["area_cm2"], 1e-6)
                     ratio = max(ai, ak) / max(min(ai, ak), 1e-6)
                     # A partial view (cut by the frame) may be much smaller than the whole leaf.
@@ -122,7 +123,7 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
                 joinable = gap > 1 or (gap == 1 and part)
                 if ra != rb or not joinable or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
                     continue
-                dist = float(np.linalg.norm(ca - cb))
+                dist = float(np.linalg.norm((ca - cb) * np.array([1.0, 1.0, p.link_z_weight])))
                 if dist <= p.link_gap_cm and (best is None or dist < best[0]):
                     best = (dist, a, b)
         if best is None:
@@ -153,6 +154,24 @@ def preferred_views(whole: list[dict], p: Params) -> list[dict]:
     return [v for v in full if v["facing"] >= p.facing_min] or full
 
 
+def _weight(view: dict) -> float:
+    """A view's weight in the fused median: its depth_share (1 when a table has none)."""
+    w = float(view.get("depth_share", 1.0))
+    return max(w, 1e-3) if np.isfinite(w) else 1.0
+
+
+def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """The value where the cumulative weight (in value order) reaches half; the mean of the two
+    middle values when it falls exactly between them (plain median for equal weights)."""
+    order = np.argsort(values)
+    v, c = np.asarray(values, float)[order], np.cumsum(np.asarray(weights, float)[order])
+    half = c[-1] / 2
+    i = int(np.searchsorted(c, half))
+    if np.isclose(c[i], half) and i + 1 < len(v):
+        return float((v[i] + v[i + 1]) / 2)
+    return float(v[i])
+
+
 def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[dict]:
     """One row per physical leaf: ``leaf_id``, rig, area_cm2, area_raw_cm2, n_views, n_used,
     spread, whole, x_cm, y_cm, z_cm, first_trigger, last_trigger, best_trigger, best_leaf."""
@@ -167,8 +186,11 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
         pref = preferred_views(whole, p)
         if pref:
             areas = np.array([v["area_cm2"] for v in pref])
-            area = float(np.median(areas))
-            raw = float(np.median([v["area_raw_cm2"] for v in pref]))
+            # Each view weighs by the share of its pixels whose depth its surface kept (a view
+            # whose stereo missed most of the leaf measures it least surely).
+            w = np.array([_weight(v) if p.fuse_weighted else 1.0 for v in pref])
+            area = weighted_median(areas, w)
+            raw = weighted_median(np.array([v["area_raw_cm2"] for v in pref]), w)
             spread = float(areas.std() / area) if area > 0 and len(areas) > 1 else 0.0
             best = min(pref, key=lambda v: abs(v["area_cm2"] - area))
         else:
