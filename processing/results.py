@@ -55,7 +55,7 @@ import h5py
 import numpy as np
 
 FORMAT = "rigd-process-results"
-FORMAT_VERSION = 5  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share
+FORMAT_VERSION = 5  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share, /leaf_lengths.complete
 
 LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("area_cm2", "<f4"),
                        ("pixels", "<i4"), ("mean_z_cm", "<f4"), ("median_disparity", "<f4"),
