@@ -130,7 +130,7 @@ def terms(left: np.ndarray, right: np.ndarray, lo: np.ndarray, hi: np.ndarray, d
     of a pair after ``normalise_pair`` (``p``: Params), the one place the matchers and the
     benches build the energy from."""
     a, b, _gain = normalise_pair(left, right)
-    if getattr(p, "data_term", "abs") == "census":
+    if p.data_term == "census":
         from processing.depth.census import census_volume
 
         C = census_volume(a, b, lo, hi, d0, n, p.T_d)
