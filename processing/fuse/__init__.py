@@ -33,12 +33,17 @@ def place(detections: list[dict], position_cm: np.ndarray) -> list[dict]:
     return out
 
 
+def link_weights(p: Params) -> np.ndarray:
+    """Weights of (x, y, z) in the linking distances: depth is the centroid's least sure coordinate."""
+    return np.array([1.0, 1.0, p.link_z_weight])
+
+
 def link(placed: list[dict], params: Params | None = None) -> list[int]:
     """Track id (0..) of every detection, in input order."""
     p = params or Params()
     track = [-1] * len(placed)
     n_tracks = 0
-    zw = np.array([1.0, 1.0, p.link_z_weight])  # depth: the centroid's least sure coordinate
+    zw = link_weights(p)
     by_rig: dict[str, list[int]] = {}
     for i, d in enumerate(placed):
         by_rig.setdefault(d["rig"], []).append(i)
@@ -108,6 +113,7 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
         return placed[idx[0]]["rig"], {placed[i]["trigger"] for i in idx}, c, clear, top
 
     info = {k: summary(k) for k in members}
+    zw = link_weights(p)
     while True:
         best = None
         keys = sorted(info)
@@ -123,7 +129,7 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
                 joinable = gap > 1 or (gap == 1 and part)
                 if ra != rb or not joinable or not (np.isfinite(ca).all() and np.isfinite(cb).all()):
                     continue
-                dist = float(np.linalg.norm((ca - cb) * np.array([1.0, 1.0, p.link_z_weight])))
+                dist = float(np.linalg.norm((ca - cb) * zw))
                 if dist <= p.link_gap_cm and (best is None or dist < best[0]):
                     best = (dist, a, b)
         if best is None:
