@@ -23,6 +23,13 @@ import numpy as np
 UNKNOWN_PREFIX = "unknown-"  # the daemon's name rule for unreadable labels (rigd.plants)
 
 
+def median_spacing(xs, default_cm: float) -> float:
+    """Median gap between neighbouring label positions ``xs``; fewer than two labels: the row's
+    nominal pot spacing ``default_cm``."""
+    gaps = np.diff(sorted(xs))
+    return float(np.median(np.abs(gaps))) if len(gaps) else default_cm
+
+
 def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: float,
                     step_cm: float, start: int = 0, spacing_cm: float = 40.0, card_cm: float = 0.0) -> list[float]:
     """Estimated label position along the row (cm, trolley frame) of every plant row
@@ -36,9 +43,7 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
         first = order[0]
         if plants[first]["first_trigger"] <= start:
             rest = sorted(xs[i] for i in order[1:])
-            gaps = np.diff(rest)
-            # Fewer than two other labels: the row's nominal pot spacing.
-            spacing = float(np.median(np.abs(gaps))) if len(gaps) else spacing_cm
+            spacing = median_spacing(rest, spacing_cm)
             xs[first] = rest[0] - sign * spacing if sign > 0 else rest[-1] - sign * spacing
     return xs
 
@@ -46,14 +51,16 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
 def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float], start: int,
                      spacing_cm: float) -> list[float]:
     """A plant back-filled from the scan's start has no label reading of its own: its position
-    ("one spacing before the next label") is a guess. With at least three of its leaves (by that
-    guess) it moves to their area-weighted median x — the leaves spread around the stem —, kept
-    within half a spacing of the guess."""
+    ("one spacing before the next label", :func:`label_positions`) is a guess. With at least three
+    of its leaves (by that guess) it moves to their area-weighted median x — the leaves spread
+    around the stem —, kept within half a spacing of the guess (the other labels' median spacing;
+    the nominal ``spacing_cm`` with fewer than two of them, as :func:`label_positions`)."""
     if len(plants) < 2:
         return list(label_x)
     first = int(np.argmin([pl["first_trigger"] for pl in plants]))
     if plants[first]["first_trigger"] > start:
         return list(label_x)
+    spacing = median_spacing([x for i, x in enumerate(label_x) if i != first], spacing_cm)
     guess = np.asarray(label_x, float)
     xs = guess.copy()
     lx = np.array([lf["x_cm"] for lf in leaves], float)
@@ -67,7 +74,7 @@ def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float
         order = np.argsort(lx[mine])
         cw = np.cumsum(w[mine][order])
         med = float(lx[mine][order][np.searchsorted(cw, cw[-1] / 2)])
-        new = float(np.clip(med, guess[first] - spacing_cm / 2, guess[first] + spacing_cm / 2))
+        new = float(np.clip(med, guess[first] - spacing / 2, guess[first] + spacing / 2))
         if abs(new - xs[first]) < 0.1:
             break
         xs[first] = new
