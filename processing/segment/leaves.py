@@ -107,6 +107,15 @@ def plant_mask(rgb: np.ndarray, disp: np.ndarray, exg_t: float = EXG_T, min_grey
     return m
 
 
+def opened(mask: np.ndarray, r: int) -> np.ndarray:
+    """Morphological opening with a disk of radius ``r`` (uint8 in and out; r <= 0: ``mask``):
+    cuts stems and petioles off the leaf interiors."""
+    if r <= 0:
+        return mask
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
+
+
 def near_share(disp: np.ndarray, d_far: float, win: int) -> np.ndarray:
     """Share of the pixels with a disparity in a ``win`` x ``win`` window that are nearer than
     ``d_far`` (1 where the window has none): a region vote where the per-pixel disparity is
@@ -188,10 +197,7 @@ def segment(rgb: np.ndarray, disp: np.ndarray, *, gamma: float = GAMMA, t_c: flo
 def _segment_interiors(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
     plant = plant_mask(rgb, disp, p.exg_t, p.min_grey, d_far)
     edges = combined_edges(rgb, disp, p.gamma, p.edge_i, p.edge_d)
-    interior = (plant & (edges < p.T_c)).astype(np.uint8)
-    if p.open_r > 0:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * p.open_r + 1, 2 * p.open_r + 1))
-        interior = cv2.morphologyEx(interior, cv2.MORPH_OPEN, k)
+    interior = opened((plant & (edges < p.T_c)).astype(np.uint8), p.open_r)
     n, lab = cv2.connectedComponents(interior, connectivity=4)
     counts = np.bincount(lab.ravel(), minlength=n)
     small = counts < p.min_px

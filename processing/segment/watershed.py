@@ -54,7 +54,7 @@ from skimage.segmentation import watershed
 
 from processing.measure.quadric import eval_quadric, fit_quadric
 from processing.params import Params
-from processing.segment.leaves import _sobel_mag, colour_edges, green_lit, grow_into, lab_image, near_share
+from processing.segment.leaves import _sobel_mag, colour_edges, green_lit, grow_into, lab_image, near_share, opened
 
 _FIT_PX = 400  # pixels per segment the quadric is fitted on (a random subset: the fit is for a test)
 _MIN_VALID = 30  # a segment needs this many pixels with a disparity to have a surface
@@ -254,10 +254,8 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
     solidity (pixels / convex hull) no more than ``slack`` below the less solid part's. Pieces of
     one leaf (split by a highlight, a vein, a stem across it) fill their joint hull; two leaves
     overlapping at an angle, or a leaf and a patch of background, leave notches in it."""
-    from scipy.ndimage import find_objects
-
     n = int(labels.max()) + 1
-    boxes = find_objects(labels)
+    boxes = ndimage.find_objects(labels)
     area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
     hull: dict[int, tuple[np.ndarray, float]] = {}
 
@@ -318,14 +316,6 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     labels = merge_segments(grow_into(seeds, plant, p.grow_px), disp, rgb, edges, p)
     labels = drop_textured(labels, core, rgb, p.max_texture)
     return drop_far(labels, disp, d_far) if d_far is not None else labels
-
-
-def opened(mask: np.ndarray, r: int) -> np.ndarray:
-    """Morphological opening with a disk of radius ``r`` (uint8 in and out)."""
-    if r <= 0:
-        return mask
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, k)
 
 
 def add_narrow(seeds: np.ndarray, interior: np.ndarray, p: Params) -> np.ndarray:
