@@ -238,7 +238,10 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     pe = float(np.mean(plant_err)) if plant_err else float("nan")
     log(f"per-plant total over complete leaves: mean |error| {pe:.1f} %, max {max(plant_err, default=float('nan')):.1f} %")
     return dict(detected=detected, r=r, rmse_pct=pct, plant_err_pct=pe, s_per_image=s_img,
-                view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets))
+                view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets),
+                # For diagnostics (scripts that call run()): the row step's tables and their truth.
+                details=dict(placed=placed, physical=phys, phys_truth=phys_truth, truth_of_det=truth_of_det,
+                             true_area=true_area, targets=targets, found=found_in_complete, plant_of=plant_of))
 
 
 def main() -> None:

@@ -155,8 +155,9 @@ class Params(BaseModel):
                            "plane is at least this", ge=0, le=1)
     occluded_max: float = _p(0.1, "", "share", "", "a view whose outline borders a nearer leaf over more than "
                              "this share is partly hidden: fused only when no clearer view exists", ge=0, le=1)
-    full_share: float = _p(0.85, "", "share", "", "views showing at least this share of the most pixels any "
-                           "clear view of the leaf shows are fused (fewer: hidden in part or turned away)",
+    full_share: float = _p(0.85, "", "share", "", "views showing at least this share of the most pixels on the "
+                           "leaf's surface (pixels x depth_share) any clear view of the leaf shows are fused (fewer: "
+                           "hidden in part or turned away)",
                            ge=0, le=1)
     fuse_weighted: bool = _p(True, "", "", "", "fused area: the median of the preferred views weighted by the "
                              "share of each view's pixels whose depth its surface kept (depth_share)")

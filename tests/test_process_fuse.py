@@ -158,6 +158,18 @@ def test_fusion_prefers_unhidden_views_showing_the_whole_leaf():
     assert a["area_cm2"] == pytest.approx(100.0)
 
 
+def test_a_view_that_bled_into_the_background_does_not_set_the_fullest_bar():
+    # The detector's mask of one view ran into the background: more pixels and a larger area, but
+    # most of the added pixels have no depth on the leaf's surface (low depth_share).
+    pos = np.arange(10) * 5.0
+    dets = [_det("rig0", t, 30 - pos[t], 100.0 + t) for t in range(5)]
+    for d in dets:
+        d.update(pixels=4000, depth_share=0.7)
+    dets[2].update(area_cm2=250.0, pixels=7000, depth_share=0.3)
+    (a,), _ = physical_leaves(dets, pos, Params())
+    assert a["n_used"] == 4 and a["area_cm2"] < 105.0
+
+
 def test_other_rigs_and_far_detections_are_not_linked():
     pos = np.arange(4) * 5.0
     dets = [_det("rig0", 0, 10.0, 50), _det("rig1", 0, 10.0, 50), _det("rig0", 1, 10.0 - 5 + 6, 50)]

@@ -146,17 +146,27 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
     return new
 
 
+def surface_pixels(view: dict) -> float:
+    """How much of the leaf a view shows on the leaf's own surface: its pixels times the share of
+    them whose depth the fitted surface kept (``depth_share``; all pixels when a table has none).
+    A mask that bled into the background or a neighbour has more pixels but not more on the leaf's
+    surface (the bled pixels' depths are the background's, or none): it no longer sets the bar."""
+    share = view.get("depth_share", 1.0)
+    share = float(share) if share is not None and np.isfinite(share) else 1.0
+    return float(view.get("pixels", 0)) * min(max(share, 0.0), 1.0)
+
+
 def preferred_views(whole: list[dict], p: Params) -> list[dict]:
     """The views of one leaf its fused area comes from: of the views not cut by the frame, those
     not partly hidden behind a nearer leaf (``occluded`` <= ``occluded_max``), then those showing
-    the leaf at its fullest (pixels >= ``full_share`` of the most any such view shows: a stem, a
-    pot or a small leaf in front, or the leaf turned away, only ever lose pixels), then the
-    camera-facing ones (``facing_min``); each step is skipped when it would leave none."""
+    the leaf at its fullest (:func:`surface_pixels` >= ``full_share`` of the most any such view
+    shows: a stem, a pot or a small leaf in front, or the leaf turned away, only ever lose pixels),
+    then the camera-facing ones (``facing_min``); each step is skipped when it would leave none."""
     if not whole:
         return []
     clear = [v for v in whole if v.get("occluded", 0.0) <= p.occluded_max] or whole
-    top = max(v.get("pixels", 0) for v in clear)
-    full = [v for v in clear if v.get("pixels", 0) >= p.full_share * top] or clear
+    top = max(surface_pixels(v) for v in clear)
+    full = [v for v in clear if surface_pixels(v) >= p.full_share * top] or clear
     return [v for v in full if v["facing"] >= p.facing_min] or full
 
 
