@@ -94,6 +94,7 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     frames = {}
     dets, t_area, t_depth = [], [], []
     truth_of_det, view_scores = [], []  # per detection: matched truth leaf id (or 0)
+    view_truth = []  # per detection: (truth leaf overlapped most, its IoU, pixels / that leaf's visible pixels)
     complete_views: dict[int, list[tuple[str, int]]] = {}
     found_in_complete: set[int] = set()
     label_first: dict[int, int] = {}
@@ -134,6 +135,8 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
                         best, best_iou = int(lid), iou
                 match = best if best_iou >= 0.5 else 0
                 dets.append(dict(row, rig=name, trigger=i, baseline_cm=tp.baseline_cm))
+                # Diagnostics only (the worst-leaf lines): this view against the truth leaf it overlaps most.
+                view_truth.append((best, float(best_iou), row["pixels"] / max(int((tid == best).sum()), 1) if best else 0.0))
                 truth_of_det.append(match)
                 if match and truth.leaves[match].complete:
                     found_in_complete.add(match)
@@ -227,12 +230,21 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     log(fmt("single view, raw", vr, vt))
     log(fmt("fused per leaf, smoothed", fm, ft))
     log(fmt("fused per leaf, raw", fr, ft))
-    for err, pl, lid in sorted(worst, key=lambda w: -w[0])[:5]:
-        views = [f"{d['area_cm2']:.0f}/{d['facing']:.2f}/{d.get('occluded', 0):.2f}{'' if d['whole'] else 'b'}"
-                 for d in placed if d["physical"] == pl["leaf_id"]]
+    # The worst fused leaves and why: masks (IoU of its whole views with the truth leaf, their pixels
+    # against the leaf's visible pixels: < 1 partial, > 1 bled) or depth (good masks, area still off:
+    # the median area of its views whose IoU >= 0.8 says what fusing only good masks would give).
+    for err, pl, lid in sorted(worst, key=lambda w: -w[0])[:10]:
+        mine = [(d, vt) for d, vt in zip(placed, view_truth) if d["physical"] == pl["leaf_id"]]
+        on = [(d, vt) for d, vt in mine if d["whole"] and vt[0] == lid]
+        good = [d["area_cm2"] for d, vt in on if vt[1] >= 0.8]
+        views = [f"{d['area_cm2']:.0f}/{d['facing']:.2f}/{d.get('occluded', 0):.2f}/{vt[1] if vt[0] == lid else 0:.2f}"
+                 f"{'' if d['whole'] else 'b'}" for d, vt in mine]
+        iou = np.median([vt[1] for _, vt in on]) if on else 0.0
+        pxr = np.median([vt[2] for _, vt in on]) if on else float("nan")
         log(f"  worst fused: truth leaf {lid} {true_area[lid]:.1f} cm², fused {pl['area_cm2']:.1f} "
-            f"({pl['n_used']}/{pl['n_views']} views used) views (area/facing/occluded, b = cut by the frame) "
-            f"{' '.join(views)}")
+            f"({pl['n_used']}/{pl['n_views']} views used); its whole views: median IoU {iou:.2f}, pixels / true "
+            f"{pxr:.2f}; {len(good)} with IoU >= 0.8" + (f" (median {np.median(good):.0f} cm²)" if good else "")
+            + f"; views (area/facing/occluded/IoU, b = cut by the frame) {' '.join(views)}")
     for ln in lines:
         log(ln)
     pe = float(np.mean(plant_err)) if plant_err else float("nan")
