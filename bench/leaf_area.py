@@ -249,8 +249,31 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         log(ln)
     pe = float(np.mean(plant_err)) if plant_err else float("nan")
     log(f"per-plant total over complete leaves: mean |error| {pe:.1f} %, max {max(plant_err, default=float('nan')):.1f} %")
+    # Diagnostic, not the scored figures above: a physical leaf whose views are mostly poor segments
+    # (IoU < 0.5) has majority truth 0, so its area is left out of the plant sums above even when its
+    # matched views (IoU >= 0.5) are all of one complete leaf. Here each physical leaf with a matched
+    # view is that leaf's: every physical leaf a leaf is split over counts (as /plants counts it).
+    any_truth = {k: next((lid for lid, _ in c.most_common() if lid), 0) for k, c in votes.items()}
+    am, at, a_err = [], [], []
+    for pl in phys:
+        lid = any_truth[pl["leaf_id"]]
+        if lid in targets and lid in found_in_complete and pl["whole"]:
+            am.append(pl["area_cm2"])
+            at.append(true_area[lid])
+    for prow in plants_out:
+        k = next((i for i, v in id_of.items() if v == prow["plant_id"]), None)
+        true_set = {lid for lid in targets if plant_of.get(lid) == k}
+        tru = sum(true_area[lid] for lid in true_set)
+        meas = sum(pl["area_cm2"] for pl in phys if pl["plant_id"] == prow["plant_id"] and any_truth[pl["leaf_id"]] in true_set)
+        if tru > 0:
+            a_err.append(100 * abs(meas / tru - 1))
+    n_split = sum(1 for c in Counter(v for v in any_truth.values() if v in targets).values() if c > 1)
+    log(f"diagnostic, each physical leaf given the leaf its matched views matched most: " + fmt("fused", am, at).strip()
+        + f"; complete leaves over several physical leaves {n_split}; per-plant total mean |error| "
+        f"{np.mean(a_err) if a_err else float('nan'):.1f} %")
     return dict(detected=detected, r=r, rmse_pct=pct, plant_err_pct=pe, s_per_image=s_img,
                 view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets),
+                any_vote=(*rstats(am, at), float(np.mean(a_err)) if a_err else float("nan"), n_split),
                 # For diagnostics (scripts that call run()): the row step's tables and their truth.
                 details=dict(placed=placed, physical=phys, phys_truth=phys_truth, truth_of_det=truth_of_det,
                              true_area=true_area, targets=targets, found=found_in_complete, plant_of=plant_of))
