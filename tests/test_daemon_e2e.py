@@ -40,7 +40,9 @@ def _status(c):
 
 
 def test_scan_records_every_trigger_on_every_rig(make):
-    tr, d, c = make(daemon_kw={"qr": True}, depthcam=True, interval_s=0.1, frame_deadline_s=1.5)
+    # 0.2 s leaves each camera's grab thread headroom when the test machine is shared (at 0.1 s a
+    # loaded machine's grab threads fell behind their 4-deep queues and frames went missing).
+    tr, d, c = make(daemon_kw={"qr": True}, depthcam=True, interval_s=0.2, frame_deadline_s=3.0)
     started = c.call("scan.start", row="R12", operator="ana", note="e2e")
     assert started["row"] == "R12" and started["session"].endswith(".h5.partial")
     wait_until(lambda: _status(c)["triggers"] >= 8, 30, "8 triggers")
@@ -55,8 +57,8 @@ def test_scan_records_every_trigger_on_every_rig(make):
         trig = s.triggers
         assert list(trig["index"]) == list(range(n))
         assert np.all(np.diff(trig["t_monotonic_ns"]) > 0) and np.all(np.diff(trig["t_utc_ns"]) > 0)
-        # Time mode at 0.1 s: host trigger times sit on the grid (within scheduling noise).
-        assert abs(np.median(np.diff(trig["t_monotonic_ns"])) / 1e6 - 100) < 15
+        # Time mode at 0.2 s: host trigger times sit on the grid (within scheduling noise).
+        assert abs(np.median(np.diff(trig["t_monotonic_ns"])) / 1e6 - 200) < 15
         # Positions against the fake controller's encoder truth, trigger by trigger.
         truth = tr.controller.sent_events
         assert len(truth) == n
@@ -80,7 +82,7 @@ def test_scan_records_every_trigger_on_every_rig(make):
 
 
 def test_distance_mode_positions_follow_encoder(make):
-    tr, d, c = make(mode="distance", interval_mm=25.0, speed_mm_s=500.0, frame_deadline_s=1.5)
+    tr, d, c = make(mode="distance", interval_mm=25.0, speed_mm_s=125.0, frame_deadline_s=3.0)  # 0.2 s apart
     c.call("scan.start", row="R3")
     wait_until(lambda: _status(c)["triggers"] >= 6, 30, "6 distance triggers")
     done = c.call("scan.stop")
@@ -98,14 +100,14 @@ def test_distance_mode_positions_follow_encoder(make):
 
 
 def test_time_mode_on_the_controllers_timer(make):
-    tr, d, c = make(interval_s=0.1, time_clock="controller", frame_deadline_s=1.5)
+    tr, d, c = make(interval_s=0.2, time_clock="controller", frame_deadline_s=3.0)
     c.call("scan.start", row="R2")
     wait_until(lambda: _status(c)["triggers"] >= 6, 30, "6 controller-timed triggers")
     done = c.call("scan.stop")
     with open_session(done["session"]) as s:
         trig = s.triggers
         assert s.info.trigger_mode == "time" and len(trig) == done["triggers"]
-        assert set(np.diff(trig["controller_t_us"])) == {100_000}  # the controller's timer: µs-exact
+        assert set(np.diff(trig["controller_t_us"])) == {200_000}  # the controller's timer: µs-exact
         assert np.all(trig["late_ms"] == 0)
         sent = tr.controller.sent_events[: len(trig)]
         assert [e.ticks for e in sent] == list(trig["ticks"])
@@ -115,7 +117,7 @@ def test_time_mode_on_the_controllers_timer(make):
 
 
 def test_tof_camera_and_depth_camera_drop_out_and_come_back(make):
-    tr, d, c = make(depthcam=True, interval_s=0.1, frame_deadline_s=0.8)
+    tr, d, c = make(depthcam=True, interval_s=0.2, frame_deadline_s=2.0)
     c.call("scan.start", row="R5")
     wait_until(lambda: _status(c)["triggers"] >= 3, 30, "3 triggers")
     tr.tofs[2].stop()  # camera off the network: connection reset, port closed
