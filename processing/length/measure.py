@@ -27,7 +27,7 @@ from scipy import ndimage
 from processing.length.leaves import depth_in_rgb, depth_sample_xy, leaf_masks, plant_mask
 from processing.length.params import LengthParams
 from processing.length.surface import fit_inverse_depth, surface_depth
-from processing.length.visible import why_incomplete
+from processing.length.visible import facing, why_incomplete
 
 
 def levels_to_mm(levels: np.ndarray, offset_mm: float, mm_per_level: float) -> np.ndarray:
@@ -125,8 +125,13 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     gy, gx = np.mgrid[y0:y1, x0:x1]
     fit = surface_depth(coef, np.stack([gx.ravel(), gy.ravel()], 1), (h, w), f).reshape(m.shape)
     zb = depth_rgb[y0:y1, x0:x1]
+    # a depth sample is the leaf's only where the depth pixel's centre lies on the leaf: near the
+    # outline the nearest sample may have been taken on the surface beside it (a nearer leaf)
+    sxi = np.clip(np.rint(sample_xy[0][x0:x1]).astype(int), 0, w - 1)
+    syi = np.clip(np.rint(sample_xy[1][y0:y1]).astype(int), 0, h - 1)
+    centre_on = mask[syi[:, None], sxi[None, :]]
     with np.errstate(invalid="ignore"):
-        valid = m & np.isfinite(zb) & (np.abs(zb - fit) <= tol_mm)
+        valid = m & centre_on & np.isfinite(zb) & (np.abs(zb - fit) <= tol_mm)
     sx = np.broadcast_to(sample_xy[0][x0:x1][None, :] - x0, m.shape)
     sy = np.broadcast_to(sample_xy[1][y0:y1][:, None] - y0, m.shape)
     zv = np.where(valid, zb, 0.0)
@@ -184,6 +189,19 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     t = np.linspace(0.0, 1.0, n_mid)
     mid = base + np.outer(t * Lc, ax) + np.stack([t * (1 - t), t * t * (1 - t)], 1) @ coef
     return base, tip, mid
+
+
+def _leaf_samples_3d(mask: np.ndarray, depth_mm: np.ndarray, p: LengthParams) -> np.ndarray:
+    """(N, 3) mm: the depth samples whose depth pixel's centre lies on the leaf, lifted into 3-D."""
+    h, w = mask.shape
+    dh, dw = depth_mm.shape
+    k = p.depth_f_px / p.rgb_f_px
+    sx = (np.arange(dw) - (dw - 1) / 2) / k + (w - 1) / 2
+    sy = (np.arange(dh) - (dh - 1) / 2) / k + (h - 1) / 2
+    on = mask[np.clip(np.rint(sy).astype(int), 0, h - 1)[:, None], np.clip(np.rint(sx).astype(int), 0, w - 1)[None, :]]
+    r, c = np.nonzero(on & np.isfinite(depth_mm))
+    z = depth_mm[r, c]
+    return np.stack([(sx[c] - (w - 1) / 2) * z / p.rgb_f_px, (sy[r] - (h - 1) / 2) * z / p.rgb_f_px, z], 1)
 
 
 def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, mm_per_level: float,
@@ -244,8 +262,9 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
                 pts = pts[::-1]
         if pts is None:
             pts = _midline(mask, a, b, p.midline_samples)
+        cos = facing(_leaf_samples_3d(mask, depth, p)) if depth is not None else float("nan")
         row.update(base_x=float(a[0]), base_y=float(a[1]), tip_x=float(b[0]), tip_y=float(b[1]),
-                   complete=why_incomplete(mask, (a, b), depth_rgb, plant, range_mm, p))
+                   complete=why_incomplete(mask, (a, b), depth_rgb, plant, range_mm, p, cos))
         mids[i] = pts
         rows.append(row)
     return LengthFrame(labels, rows, mids, notes)

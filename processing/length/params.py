@@ -38,6 +38,9 @@ class LengthParams(BaseModel):
                                                  "pixel), RGB px")
     occluder_px: int = Field(25, ge=1, description="this many RGB px nearer than an end (by depth_cut_mm) beside it: "
                                                    "the end may be hidden (~ one depth pixel)")
+    min_facing: float = Field(0.35, ge=0, le=1, description="a leaf whose plane is seen at more than arccos(this) "
+                                                          "from face-on (0.35: 70 deg) is edge-on: its near half "
+                                                          "hides the midrib")
     # depth
     midline_samples: int = Field(40, ge=5, description="points along the midline")
     min_depth_share: float = Field(0.5, ge=0, le=1, description="a leaf needs depth on this share of its "

@@ -1,6 +1,7 @@
 """Is a measured leaf wholly seen? A leaf the image border cuts, whose end runs out of the depth
-camera's range or lies next to something nearer (which may hide the rest) gets a length, but
-not one to trust as the leaf's: it is marked, not dropped (``complete`` in ``/leaf_lengths``).
+camera's range or lies next to something nearer (which may hide the rest), or that is seen
+edge-on (its near half hides the midrib), gets a length, but not one to trust as the leaf's:
+it is marked, not dropped (``complete`` in ``/leaf_lengths``).
 """
 
 from __future__ import annotations
@@ -21,19 +22,35 @@ def _disc(shape: tuple[int, int], centre: np.ndarray, r: int) -> tuple[tuple[sli
     return (slice(y0, y1), slice(x0, x1)), (xx - cx) ** 2 + (yy - cy) ** 2 <= r * r
 
 
+def facing(points_mm: np.ndarray) -> float:
+    """|cos| of the angle between the leaf's plane (least-squares, through its 3-D depth samples)
+    and the line of sight to its centre: 1 = seen face-on, 0 = edge-on; NaN = too few samples."""
+    if len(points_mm) < 6:
+        return float("nan")
+    c = points_mm.mean(0)
+    normal = np.linalg.eigh(np.cov((points_mm - c).T))[1][:, 0]
+    return float(abs(normal @ c) / max(float(np.linalg.norm(c)), 1e-9))
+
+
 def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_rgb: np.ndarray | None,
-                   plant: np.ndarray, range_mm: tuple[float, float], p: LengthParams) -> str:
+                   plant: np.ndarray, range_mm: tuple[float, float], p: LengthParams,
+                   facing_cos: float = float("nan")) -> str:
     """"ok", or why the leaf may be more than the image shows: "border" (the leaf touches the
     image border), "range" (at an end the leaf's depth reaches the camera's range limit right
     where pixels without depth, of the leaf or of plant beside it, go on: the leaf may
     continue beyond the range),
     "occluded" (beside an end, within ``end_gap_px`` of the leaf, lies something nearer than
-    the end by more than ``depth_cut_mm``: it may hide the rest of the leaf)."""
+    the end by more than ``depth_cut_mm``: it may hide the rest of the leaf), "edge-on" (the
+    leaf's plane is seen at more than arccos(``min_facing``) from face-on, ``facing_cos``:
+    across a leaf seen so steeply the camera sees its near half, and at its narrow ends the
+    depth samples lie on that half, not on the midrib: the 3-D length comes out short)."""
     m = p.border_px
     if mask[:m].any() or mask[-m:].any() or mask[:, :m].any() or mask[:, -m:].any():
         return "border"
     if depth_rgb is None:
         return COMPLETE
+    if facing_cos < p.min_facing:  # NaN (no plane) compares False
+        return "edge-on"
     lo, hi = range_mm
     k = np.ones((2 * p.end_gap_px + 1, 2 * p.end_gap_px + 1), np.uint8)
     for end in ends:
