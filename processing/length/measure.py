@@ -191,17 +191,21 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     return base, tip, mid
 
 
-def _leaf_samples_3d(mask: np.ndarray, depth_mm: np.ndarray, p: LengthParams) -> np.ndarray:
-    """(N, 3) mm: the depth samples whose depth pixel's centre lies on the leaf, lifted into 3-D."""
+def _leaf_samples(mask: np.ndarray, depth_mm: np.ndarray, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 3) mm: the depth samples whose depth pixel's centre lies on the leaf, lifted into 3-D;
+    (M, 2) RGB px: where such samples have no depth (level 0))."""
     h, w = mask.shape
     dh, dw = depth_mm.shape
     k = p.depth_f_px / p.rgb_f_px
     sx = (np.arange(dw) - (dw - 1) / 2) / k + (w - 1) / 2
     sy = (np.arange(dh) - (dh - 1) / 2) / k + (h - 1) / 2
     on = mask[np.clip(np.rint(sy).astype(int), 0, h - 1)[:, None], np.clip(np.rint(sx).astype(int), 0, w - 1)[None, :]]
-    r, c = np.nonzero(on & np.isfinite(depth_mm))
+    ok = np.isfinite(depth_mm)
+    r, c = np.nonzero(on & ok)
     z = depth_mm[r, c]
-    return np.stack([(sx[c] - (w - 1) / 2) * z / p.rgb_f_px, (sy[r] - (h - 1) / 2) * z / p.rgb_f_px, z], 1)
+    pts = np.stack([(sx[c] - (w - 1) / 2) * z / p.rgb_f_px, (sy[r] - (h - 1) / 2) * z / p.rgb_f_px, z], 1)
+    r0, c0 = np.nonzero(on & ~ok)
+    return pts, np.stack([sx[c0], sy[r0]], 1)
 
 
 def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, mm_per_level: float,
@@ -262,9 +266,9 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
                 pts = pts[::-1]
         if pts is None:
             pts = _midline(mask, a, b, p.midline_samples)
-        cos = facing(_leaf_samples_3d(mask, depth, p)) if depth is not None else float("nan")
+        pts3, no_depth = _leaf_samples(mask, depth, p) if depth is not None else (np.zeros((0, 3)), np.zeros((0, 2)))
         row.update(base_x=float(a[0]), base_y=float(a[1]), tip_x=float(b[0]), tip_y=float(b[1]),
-                   complete=why_incomplete(mask, (a, b), depth_rgb, plant, range_mm, p, cos))
+                   complete=why_incomplete(mask, (a, b), depth_rgb, plant, range_mm, p, facing(pts3), no_depth))
         mids[i] = pts
         rows.append(row)
     return LengthFrame(labels, rows, mids, notes)

@@ -34,6 +34,9 @@ class LengthParams(BaseModel):
     end_radius_px: int = Field(20, ge=1, description="the end of a leaf: this radius around base and tip, RGB px")
     range_margin_mm: float = Field(2.0, ge=0, description="depth this close to the camera's range limits at an end: "
                                                           "the leaf may go on beyond the range")
+    end_no_depth_samples: int = Field(2, ge=1, description="this many depth samples on the leaf without depth (level "
+                                                             "0: beyond the range) within end_radius_px of an end: "
+                                                             "that end is not measured")
     end_gap_px: int = Field(6, ge=1, description="what lies this close to a leaf's end is beside it (~ one depth "
                                                  "pixel), RGB px")
     occluder_px: int = Field(25, ge=1, description="this many RGB px nearer than an end (by depth_cut_mm) beside it: "

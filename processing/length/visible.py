@@ -34,7 +34,7 @@ def facing(points_mm: np.ndarray) -> float:
 
 def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_rgb: np.ndarray | None,
                    plant: np.ndarray, range_mm: tuple[float, float], p: LengthParams,
-                   facing_cos: float = float("nan")) -> str:
+                   facing_cos: float = float("nan"), no_depth_xy: np.ndarray | None = None) -> str:
     """"ok", or why the leaf may be more than the image shows: "border" (the leaf touches the
     image border), "range" (at an end the leaf's depth reaches the camera's range limit right
     where pixels without depth, of the leaf or of plant beside it, go on: the leaf may
@@ -49,6 +49,10 @@ def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_
         return "border"
     if depth_rgb is None:
         return COMPLETE
+    if no_depth_xy is not None and len(no_depth_xy):
+        for end in ends:  # depth samples on the leaf without depth at an end: that end is not measured
+            if (np.linalg.norm(no_depth_xy - end, axis=1) <= p.end_radius_px).sum() >= p.end_no_depth_samples:
+                return "range"
     if facing_cos < p.min_facing:  # NaN (no plane) compares False
         return "edge-on"
     lo, hi = range_mm
