@@ -159,6 +159,34 @@ def test_leaves_not_wholly_seen_are_marked_not_dropped():
     assert [x["complete"] for x in r] == ["ok"]
 
 
+def test_a_leaf_seen_edge_on_is_marked_not_dropped():
+    # 400 x 50 px in the image; its depth climbs 3.4 mm per px across it (y): its plane is seen
+    # ~78 deg from face-on (cos ~0.2), where the camera sees the near half of a real leaf
+    cy = 480
+    rgb, levels = _depth_frame([((640, cy), (200, 25))], lambda x, y: 700.0 + (y - cy) * 3.4)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    assert [x["complete"] for x in r] == ["edge-on"]
+    assert np.isfinite(r[0]["midline_mm"])  # measured all the same
+    # tilted less (cos ~0.8): complete
+    rgb, levels = _depth_frame([((640, cy), (200, 25))], lambda x, y: 700.0 + (y - cy) * 0.5)
+    assert [x["complete"] for x in measure_frame(rgb, levels, 600.0, 0.78125, P).rows] == ["ok"]
+    assert [x["complete"] for x in measure_frame(rgb, levels, 600.0, 0.78125,
+                                                 LengthParams(min_facing=0.9)).rows] == ["edge-on"]
+
+
+def test_a_leaf_end_without_depth_is_not_complete():
+    # a flat leaf at 700 mm, well inside the range, but the depth camera returns nothing (level 0)
+    # on its last 40 px: that end is not measured, whatever the mask
+    rgb, levels = _depth_frame([((640, 480), (200, 80))], lambda x, y: 0 * x + 700.0)
+    k = P.depth_f_px / P.rgb_f_px
+    xr = (np.arange(DW) - (DW - 1) / 2) / k + (W - 1) / 2
+    whole = (rgb[..., 1] > 0).astype(np.int32)
+    assert [x["complete"] for x in measure_frame(rgb, levels, 600.0, 0.78125, P, labels=whole).rows] == ["ok"]
+    levels[:, xr > 800] = 0
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P, labels=whole).rows
+    assert [x["complete"] for x in r] == ["range"]
+
+
 def test_simulated_greenhouse_frame_lengths_against_the_midribs():
     # row 8, trigger 9 of the greenhouse preset: two leaves the truth shows whole and in the
     # depth range (bench/leaf_length.py scores them); found, marked complete, 3-D midline
