@@ -17,7 +17,7 @@ length-measurement error.
 
 The method marks each leaf it measures as wholly seen or not (``complete``:
 processing/length/visible.py: cut by the image border, an end at the depth range's limit
-where the leaf may go on, something nearer beside an end). The method table and the last
+where the leaf may go on or without depth, seen edge-on, something nearer beside an end). The method table and the last
 line are over the detected leaves it marks complete (how many of the visible ones: printed
 as ``leaves=<complete>/<visible>`` on the line before the last); the 3-D midline over every detected
 leaf, complete or not, is printed beside them. ``--per-leaf`` prints for every scored leaf
