@@ -48,15 +48,21 @@ def depth_in_rgb(depth_mm: np.ndarray, rgb_shape: tuple[int, int], p: LengthPara
     return depth_mm[yd[:, None], xd[None, :]]
 
 
+def depth_pixel_centres(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
+    """(x per depth column, y per depth row): each depth pixel's centre in RGB px (shared centre)."""
+    h, w = rgb_shape
+    dh, dw = depth_shape
+    k = p.depth_f_px / p.rgb_f_px
+    return (np.arange(dw) - (dw - 1) / 2) / k + (w - 1) / 2, (np.arange(dh) - (dh - 1) / 2) / k + (h - 1) / 2
+
+
 def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
     """(x per RGB column, y per RGB row): where, in RGB px, the depth sample :func:`depth_in_rgb`
     gives each pixel was taken (the depth pixel's centre), for fits that must not smear the depth
     over the ~5 RGB px one depth pixel covers."""
-    h, w = rgb_shape
-    dh, dw = depth_shape
     xd, yd = _depth_index(rgb_shape, depth_shape, p)
-    k = p.depth_f_px / p.rgb_f_px
-    return (xd - (dw - 1) / 2) / k + (w - 1) / 2, (yd - (dh - 1) / 2) / k + (h - 1) / 2
+    cx, cy = depth_pixel_centres(rgb_shape, depth_shape, p)
+    return cx[xd], cy[yd]
 
 
 def depth_edges(depth_mm: np.ndarray, cut_mm: float) -> np.ndarray:

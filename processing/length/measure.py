@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from processing.length.leaves import depth_in_rgb, depth_sample_xy, leaf_masks, plant_mask
+from processing.length.leaves import depth_in_rgb, depth_pixel_centres, depth_sample_xy, leaf_masks, plant_mask
 from processing.length.params import LengthParams
 from processing.length.surface import fit_inverse_depth, surface_depth
 from processing.length.visible import facing, why_incomplete
@@ -195,10 +195,7 @@ def _leaf_samples(mask: np.ndarray, depth_mm: np.ndarray, p: LengthParams) -> tu
     """((N, 3) mm: the depth samples whose depth pixel's centre lies on the leaf, lifted into 3-D;
     (M, 2) RGB px: where such samples have no depth (level 0))."""
     h, w = mask.shape
-    dh, dw = depth_mm.shape
-    k = p.depth_f_px / p.rgb_f_px
-    sx = (np.arange(dw) - (dw - 1) / 2) / k + (w - 1) / 2
-    sy = (np.arange(dh) - (dh - 1) / 2) / k + (h - 1) / 2
+    sx, sy = depth_pixel_centres((h, w), depth_mm.shape, p)
     on = mask[np.clip(np.rint(sy).astype(int), 0, h - 1)[:, None], np.clip(np.rint(sx).astype(int), 0, w - 1)[None, :]]
     ok = np.isfinite(depth_mm)
     r, c = np.nonzero(on & ok)

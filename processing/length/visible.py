@@ -38,7 +38,8 @@ def why_incomplete(mask: np.ndarray, ends: tuple[np.ndarray, np.ndarray], depth_
     """"ok", or why the leaf may be more than the image shows: "border" (the leaf touches the
     image border), "range" (at an end the leaf's depth reaches the camera's range limit right
     where pixels without depth, of the leaf or of plant beside it, go on: the leaf may
-    continue beyond the range),
+    continue beyond the range; or ``end_no_depth_samples`` depth samples on the leaf,
+    ``no_depth_xy``, have no depth within ``end_radius_px`` of an end: that end is not measured),
     "occluded" (beside an end, within ``end_gap_px`` of the leaf, lies something nearer than
     the end by more than ``depth_cut_mm``: it may hide the rest of the leaf), "edge-on" (the
     leaf's plane is seen at more than arccos(``min_facing``) from face-on, ``facing_cos``:
