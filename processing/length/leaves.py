@@ -3,7 +3,7 @@
 2g - r - b on the chromaticities (r = R / (R + G + B), ...) for the plant pixels; with depth,
 the pixels the depth camera ranges and those beyond its range (the next row, the far side
 of the plant) segmented apart, and cuts where the depth steps beyond the local slope (one
-leaf in front of another); small holes (shade, highlights) filled; a square opening that
+leaf in front of another); small holes (shade, highlights) filled and highlights on a leaf's rim given to it; a square opening that
 cuts the stem and petioles off (the paper chose 5-15 px per image by hand; here one
 parameter); leaves still touching through a narrow neck split by a distance-transform
 watershed; thin pieces (stems the opening left) dropped by their axis ratio.
@@ -63,6 +63,30 @@ def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p:
     xd, yd = _depth_index(rgb_shape, depth_shape, p)
     cx, cy = depth_pixel_centres(rgb_shape, depth_shape, p)
     return cx[xd], cy[yd]
+
+
+def highlights(rgb: np.ndarray, plant: np.ndarray, region: np.ndarray, p: LengthParams) -> np.ndarray:
+    """Specular highlights on the leaves of ``plant & region``: bright, washed-out pixels (2g - r - b
+    below ``exg_t`` but still greenish, above ``highlight_exg``; grey >= ``highlight_grey`` x the
+    plant's median) in pieces whose surrounding ring is at least ``highlight_border`` plant
+    (one highlight may span two leaves; the depth cuts and the neck split part them again). A highlight on a leaf's rim is not a hole (the background borders
+    it), so filling holes misses it, and the leaf loses its tip; a bright object (pot, frame) is
+    bordered by other things than leaves."""
+    near = plant & region
+    if p.highlight_grey <= 0 or not near.any():
+        return np.zeros(plant.shape, bool)
+    grey = rgb.astype(np.float32).mean(axis=2)
+    cand = region & ~plant & (excess_green(rgb, p.min_grey) > p.highlight_exg) & (grey >= p.highlight_grey * np.median(grey[near]))
+    lab, n = ndimage.label(cand, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return cand
+    ring = cv2.dilate(cand.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~cand
+    owner = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)[ring]  # the piece beside
+    around = np.bincount(owner, minlength=n + 1)
+    on_plant = np.bincount(owner[near[ring]], minlength=n + 1)
+    keep = on_plant >= p.highlight_border * np.maximum(around, 1)
+    keep[0] = False
+    return keep[lab]
 
 
 def depth_edges(depth_mm: np.ndarray, cut_mm: float) -> np.ndarray:
@@ -248,12 +272,13 @@ def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) ->
     if depth_mm is not None and np.isfinite(depth_mm).any():
         ranged = depth_in_rgb(np.isfinite(depth_mm).astype(np.float32), plant.shape, p) > 0
         cut = depth_in_rgb(depth_edges(depth_mm, p.depth_cut_mm).astype(np.float32), plant.shape, p) > 0
-        near = _pieces(plant & ranged & ~cut, p, depth_in_rgb(depth_mm, plant.shape, p))
+        near = _pieces((plant | highlights(rgb, plant, ranged, p)) & ranged & ~cut, p,
+                       depth_in_rgb(depth_mm, plant.shape, p))
         far = _pieces(plant & ~ranged, p)
         lab = np.where(near > 0, near, np.where(far > 0, far + near.max(), 0))
         n = int(lab.max())
     else:
-        lab = _pieces(plant, p)
+        lab = _pieces(plant | highlights(rgb, plant, np.ones(plant.shape, bool), p), p)
         n = int(lab.max())
     if n == 0:
         return lab.astype(np.int32), plant

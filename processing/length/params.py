@@ -22,6 +22,10 @@ class LengthParams(BaseModel):
                                                         "pixels separates two leaves")
     max_hole_px: int = Field(4000, ge=0, description="holes in the plant mask up to this size (shade, "
                                                      "highlights) are filled, RGB px")
+    highlight_grey: float = Field(2.0, ge=0, description="a specular highlight is this x brighter than the plant's "
+                                                         "median grey (processing/length/leaves.highlights); 0 = off")
+    highlight_exg: float = Field(0.1, description="... and still greenish: 2g - r - b above this (below exg_t)")
+    highlight_border: float = Field(0.6, ge=0, le=1, description="... and this share of the ring around it is plant")
     neck_ratio: float = Field(0.7, ge=0, le=1, description="touching leaves are split where the neck is "
                                                           "narrower than this x the smaller one's width")
     tip_hull_ratio: float = Field(2.0, ge=0, description="a piece the opening removed goes back to the one leaf "
