@@ -56,6 +56,26 @@ def test_a_stem_is_cut_off_by_the_opening():
     assert len(r) == 1 and r[0]["chord_px"] == pytest.approx(400, abs=6)
 
 
+WASHED_OUT = (180, 230, 190)  # a specular highlight on a green leaf: bright, 2g - r - b ~0.15 (below exg_t)
+
+
+def test_a_highlight_on_a_leaf_tip_stays_with_the_leaf_but_a_bright_object_beside_it_does_not():
+    rgb, levels, true_3d = _tilted_leaf()
+    band = rgb[:, 750:800]
+    band[band.any(axis=2)] = WASHED_OUT  # a highlight across the leaf near its tip (reaches the rim: not a hole)
+    r = measure_frame(rgb, levels, 600.0, 0.78125, P).rows
+    assert len(r) == 1 and r[0]["chord_px"] == pytest.approx(400, abs=4)
+    assert r[0]["midline_mm"] == pytest.approx(true_3d, rel=0.02)
+    # without the highlight rule the tip is lost
+    off = measure_frame(rgb, levels, 600.0, 0.78125, LengthParams(highlight_grey=0)).rows
+    assert off[0]["chord_px"] < 370
+    # a bright object touching the leaf's end (mostly bordered by background) is not the leaf
+    rgb2, levels2, _ = _tilted_leaf()
+    cv2.rectangle(rgb2, (835, 380), (1000, 580), WASHED_OUT, -1)
+    r2 = measure_frame(rgb2, levels2, 600.0, 0.78125, P).rows
+    assert len(r2) == 1 and r2[0]["chord_px"] == pytest.approx(400, abs=6)
+
+
 def test_no_depth_and_all_zero_levels_give_rgb_only_lengths_and_a_note():
     rgb, levels, _ = _tilted_leaf()
     for lv in (None, np.zeros_like(levels)):
