@@ -274,6 +274,9 @@ def test_qr_labels_become_plants_in_the_session(make):
     tr.colours[0].source = lambda i: labels["P-001" if i < 4 else "P-002"]  # rig0 sees pot 1, then pot 2
     c.call("scan.start", row="R8")
     wait_until(lambda: _status(c)["triggers"] >= 8 and _status(c)["plants_seen"] >= 2, 60, "two plants")
+    # Decoding skips frames when it falls behind (a loaded machine): each skipped frame may delay
+    # the second plant's first sighting by one trigger; the counts say how many there were.
+    qr = _status(c)["qr"]
     done = c.call("scan.stop")
     n = done["triggers"]
     assert done["plants"] == 2
@@ -282,5 +285,7 @@ def test_qr_labels_become_plants_in_the_session(make):
         assert set(rows) == {"P-001", "P-002"}
         a, b = rows["P-001"], rows["P-002"]
         assert int(a["first_trigger"]) == 0 and int(a["last_trigger"]) + 1 == int(b["first_trigger"])
-        assert 4 <= int(b["first_trigger"]) <= 5 and int(b["last_trigger"]) == n - 1  # one skipped frame at most
-        assert int(a["decode_count"]) >= 2 and int(b["decode_count"]) >= 2
+        # At most one frame missed by the decoder itself, beyond those skipped while it was busy.
+        assert 4 <= int(b["first_trigger"]) <= 5 + qr["skipped"] and int(b["last_trigger"]) == n - 1
+        assert int(a["decode_count"]) >= 1 and int(b["decode_count"]) >= 1
+        assert int(a["decode_count"]) + int(b["decode_count"]) >= qr["done"] - 1  # every decoded frame read its label
