@@ -106,7 +106,7 @@ def diagnose(lid: int, labels: np.ndarray, truth: np.ndarray, rgb: np.ndarray, p
 def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) -> dict:
     files = sorted(cache_dir.glob(pattern))
     sets: dict[str, dict] = defaultdict(lambda: dict(complete=set(), found=set(), fp=0, det=0, bleed=[],
-                                                     miss={}, images=0))
+                                                     cover=[], miss={}, images=0))
     seconds = []
     for f in files:
         z = np.load(f)
@@ -135,6 +135,7 @@ def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) 
                     best[int(lid)] = iou
                 if iou >= IOU and int(lid) in z["complete"]:
                     s["bleed"].append(1 - c / lm.sum())
+                    s["cover"].append(c / (truth == lid).sum())
         plant = lit = bright = None
         for lid in map(int, z["complete"]):
             key = (tag, lid)
@@ -150,12 +151,13 @@ def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) 
             prev = s["miss"].get(lid)
             if prev is None or best.get(lid, 0) > prev[0]:
                 s["miss"][lid] = (best.get(lid, 0), view, why, int((truth == lid).sum()))
-    tot = dict(complete=0, found=0, fp=0, det=0, bleed=[])
+    tot = dict(complete=0, found=0, fp=0, det=0, bleed=[], cover=[])
     by_preset: dict[str, list[int]] = defaultdict(lambda: [0, 0, 0])
     for tag, s in sorted(sets.items()):
         found = s["found"] & s["complete"]
         print(f"{tag:<26} {s['images']:3d} images  found {len(found):3d}/{len(s['complete']):3d}  "
-              f"false {s['fp']:4d}/{s['det']:4d}  bleed {np.mean(s['bleed']) if s['bleed'] else 0:.3f}")
+              f"false {s['fp']:4d}/{s['det']:4d}  bleed {np.mean(s['bleed']) if s['bleed'] else 0:.3f}  "
+              f"cover {np.mean(s['cover']) if s['cover'] else 0:.3f}")
         if verbose:
             for lid, (iou, view, why, px) in sorted(s["miss"].items()):
                 if lid not in found:
@@ -169,11 +171,12 @@ def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) 
         tot["fp"] += s["fp"]
         tot["det"] += s["det"]
         tot["bleed"] += s["bleed"]
+        tot["cover"] += s["cover"]
     for name, (fd, cp, fp) in sorted(by_preset.items()):
         print(f"{name:<26} found {fd}/{cp} ({100 * fd / max(cp, 1):.1f} %)  false {fp}")
     print(f"{'all':<26} found {tot['found']}/{tot['complete']} ({100 * tot['found'] / max(tot['complete'], 1):.1f} %)  "
           f"false {tot['fp']}/{tot['det']}  bleed {np.mean(tot['bleed']) if tot['bleed'] else 0:.3f}  "
-          f"detection {np.median(seconds) if seconds else float('nan'):.3f} CPU s/image (median)")
+          f"cover {np.mean(tot['cover']) if tot['cover'] else 0:.3f}  detection {np.median(seconds) if seconds else float('nan'):.3f} CPU s/image (median)")
     return tot
 
 

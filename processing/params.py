@@ -120,7 +120,7 @@ class Params(BaseModel):
                             "|grad log grey| is above this is the blotchy background, not a leaf", gt=0)
     min_px: int = _p(300, "", "px", "5", "smallest leaf interior", ge=1)
     open_r: int = _p(8, "", "px", "5", "opening radius that cuts stems off the interiors", ge=0)
-    grow_px: int = _p(6, "", "px", "5", "how far a leaf grows back over edge pixels", ge=0)
+    grow_px: int = _p(8, "", "px", "5", "how far a leaf grows back over edge pixels", ge=0)
     # --- measure: leaf area (section 6) ---
     smooth_sigma: float = _p(8.0, "", "px", "20", "width of the local linear depth smoothing", ge=0)
     outlier_cm: float = _p(1.0, "", "cm", "20", "depth this far from its 5x5 median is left out of the fit",
