@@ -93,7 +93,7 @@ class Params(BaseModel):
     plane_tol: float = _p(1.0, "", "px", "Table 1", "table1: pixels this close to the largest disparity left "
                           "form the nearest plane", gt=0)
     max_seeds: int = _p(400, "", "", "Table 1", "table1: most seeds tried per image", ge=1)
-    t_int: float = _p(0.28, "", "", "5", "watershed: colour-edge magnitude (M(I) scaled as in eq. 19) below "
+    t_int: float = _p(0.25, "", "", "5", "watershed: colour-edge magnitude (M(I) scaled as in eq. 19) below "
                       "which a plant pixel is leaf interior", gt=0, le=1)
     near_win: int = _p(31, "", "px", "5", "watershed: window of the near/far vote that keeps green background "
                        "(next row, wall) out of the plant mask where the disparity is missing or noisy", ge=1)
