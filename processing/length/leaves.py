@@ -3,10 +3,10 @@
 2g - r - b on the chromaticities (r = R / (R + G + B), ...) for the plant pixels; with depth,
 the pixels the depth camera ranges and those beyond its range (the next row, the far side
 of the plant) segmented apart, and cuts where the depth steps beyond the local slope (one
-leaf in front of another); small holes (shade, highlights) filled and highlights on a leaf's rim given to it; a square opening that
-cuts the stem and petioles off (the paper chose 5-15 px per image by hand; here one
-parameter); leaves still touching through a narrow neck split by a distance-transform
-watershed; thin pieces (stems the opening left) dropped by their axis ratio.
+leaf in front of another); small holes (shade, highlights) filled and highlights on a leaf's
+rim given to it; a square opening that cuts the stem and petioles off (the paper chose 5-15 px
+per image by hand; here one parameter); leaves still touching through a narrow neck split by a
+distance-transform watershed; thin pieces (stems the opening left) dropped by their axis ratio.
 """
 
 from __future__ import annotations
@@ -56,6 +56,13 @@ def depth_pixel_centres(rgb_shape: tuple[int, int], depth_shape: tuple[int, int]
     return (np.arange(dw) - (dw - 1) / 2) / k + (w - 1) / 2, (np.arange(dh) - (dh - 1) / 2) / k + (h - 1) / 2
 
 
+def centres_on(mask: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(len(ys), len(xs)) bool: whether each depth pixel's centre (``xs`` per column, ``ys`` per row,
+    RGB px) lies on ``mask`` (the nearest RGB pixel; centres beyond the image take its edge)."""
+    h, w = mask.shape
+    return mask[np.clip(np.rint(ys).astype(int), 0, h - 1)[:, None], np.clip(np.rint(xs).astype(int), 0, w - 1)[None, :]]
+
+
 def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
     """(x per RGB column, y per RGB row): where, in RGB px, the depth sample :func:`depth_in_rgb`
     gives each pixel was taken (the depth pixel's centre), for fits that must not smear the depth
@@ -69,9 +76,10 @@ def highlights(rgb: np.ndarray, plant: np.ndarray, region: np.ndarray, p: Length
     """Specular highlights on the leaves of ``plant & region``: bright, washed-out pixels (2g - r - b
     below ``exg_t`` but still greenish, above ``highlight_exg``; grey >= ``highlight_grey`` x the
     plant's median) in pieces whose surrounding ring is at least ``highlight_border`` plant
-    (one highlight may span two leaves; the depth cuts and the neck split part them again). A highlight on a leaf's rim is not a hole (the background borders
-    it), so filling holes misses it, and the leaf loses its tip; a bright object (pot, frame) is
-    bordered by other things than leaves."""
+    (one highlight may span two leaves; the depth cuts and the neck split part them again). A
+    highlight on a leaf's rim is not a hole (the background borders it), so filling holes misses
+    it, and the leaf loses its tip; a bright object (pot, frame) is bordered by other things than
+    leaves."""
     near = plant & region
     if p.highlight_grey <= 0 or not near.any():
         return np.zeros(plant.shape, bool)

@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from processing.length.leaves import depth_in_rgb, depth_pixel_centres, depth_sample_xy, leaf_masks, plant_mask
+from processing.length.leaves import (centres_on, depth_in_rgb, depth_pixel_centres, depth_sample_xy, leaf_masks,
+                                      plant_mask)
 from processing.length.params import LengthParams
 from processing.length.surface import fit_inverse_depth, surface_depth
 from processing.length.visible import facing, why_incomplete
@@ -127,9 +128,7 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     zb = depth_rgb[y0:y1, x0:x1]
     # a depth sample is the leaf's only where the depth pixel's centre lies on the leaf: near the
     # outline the nearest sample may have been taken on the surface beside it (a nearer leaf)
-    sxi = np.clip(np.rint(sample_xy[0][x0:x1]).astype(int), 0, w - 1)
-    syi = np.clip(np.rint(sample_xy[1][y0:y1]).astype(int), 0, h - 1)
-    centre_on = mask[syi[:, None], sxi[None, :]]
+    centre_on = centres_on(mask, sample_xy[0][x0:x1], sample_xy[1][y0:y1])
     with np.errstate(invalid="ignore"):
         valid = m & centre_on & np.isfinite(zb) & (np.abs(zb - fit) <= tol_mm)
     sx = np.broadcast_to(sample_xy[0][x0:x1][None, :] - x0, m.shape)
@@ -196,7 +195,7 @@ def _leaf_samples(mask: np.ndarray, depth_mm: np.ndarray, p: LengthParams) -> tu
     (M, 2) RGB px: where such samples have no depth (level 0))."""
     h, w = mask.shape
     sx, sy = depth_pixel_centres((h, w), depth_mm.shape, p)
-    on = mask[np.clip(np.rint(sy).astype(int), 0, h - 1)[:, None], np.clip(np.rint(sx).astype(int), 0, w - 1)[None, :]]
+    on = centres_on(mask, sx, sy)
     ok = np.isfinite(depth_mm)
     r, c = np.nonzero(on & ok)
     z = depth_mm[r, c]
