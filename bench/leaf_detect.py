@@ -19,6 +19,7 @@ the pieces' grey levels: a highlight is a bright piece), ``dropped`` (in the mas
 
     .venv/bin/python bench/leaf_detect.py cache /tmp/d13 --preset greenhouse --seed 1 --rigs 1,2
     .venv/bin/python bench/leaf_detect.py score /tmp/d13 [--set t_int=0.3] [--disparity truth] [-v]
+    .venv/bin/python bench/leaf_detect.py          # both on greenhouse seed 1, rigs 1, 2, in a temporary folder
 """
 
 from __future__ import annotations
@@ -182,7 +183,8 @@ def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    # No step given (``make bench``): cache one small greenhouse set in a temporary folder and score it.
+    sub = ap.add_subparsers(dest="cmd")
     c = sub.add_parser("cache")
     c.add_argument("dir", type=Path)
     c.add_argument("--preset", default="greenhouse")
@@ -198,6 +200,13 @@ def main() -> None:
     s.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     s.add_argument("-v", "--verbose", action="store_true", help="one line per missed leaf")
     a = ap.parse_args()
+    if a.cmd is None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="leaf_detect_") as tmp:
+            cache(Path(tmp), "greenhouse", 1, 2, 0.0, [1, 2], 2)
+            score(Path(tmp), make_params({}, where="leaf_detect"), "stereo", False, "*.npz")
+        return
     if a.cmd == "cache":
         cache(a.dir, a.preset, a.seed, a.plants, a.sunlight, [int(x) for x in a.rigs.split(",")], a.step)
         return
