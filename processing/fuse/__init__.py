@@ -146,14 +146,19 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
     return new
 
 
-def surface_pixels(view: dict) -> float:
-    """How much of the leaf a view shows on the leaf's own surface: its pixels times the share of
-    them whose depth the fitted surface kept (``depth_share``; all pixels when a table has none).
-    A mask that bled into the background or a neighbour has more pixels but not more on the leaf's
-    surface (the bled pixels' depths are the background's, or none): it no longer sets the bar."""
+def depth_share(view: dict) -> float:
+    """The share of a view's pixels whose depth its fitted surface kept; 1 when a table has none
+    (older results) or it is NaN."""
     share = view.get("depth_share", 1.0)
-    share = float(share) if share is not None and np.isfinite(share) else 1.0
-    return float(view.get("pixels", 0)) * min(max(share, 0.0), 1.0)
+    return float(share) if share is not None and np.isfinite(share) else 1.0
+
+
+def surface_pixels(view: dict) -> float:
+    """How much of the leaf a view shows on the leaf's own surface: its pixels times
+    :func:`depth_share`. A mask that bled into the background or a neighbour has more pixels but
+    not more on the leaf's surface (the bled pixels' depths are the background's, or none): it no
+    longer sets the bar."""
+    return float(view.get("pixels", 0)) * min(max(depth_share(view), 0.0), 1.0)
 
 
 def preferred_views(whole: list[dict], p: Params) -> list[dict]:
@@ -171,9 +176,8 @@ def preferred_views(whole: list[dict], p: Params) -> list[dict]:
 
 
 def _weight(view: dict) -> float:
-    """A view's weight in the fused median: its depth_share (1 when a table has none)."""
-    w = float(view.get("depth_share", 1.0))
-    return max(w, 1e-3) if np.isfinite(w) else 1.0
+    """A view's weight in the fused median: its :func:`depth_share` (kept above 0)."""
+    return max(depth_share(view), 1e-3)
 
 
 def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
