@@ -190,11 +190,13 @@ def _leaf_3d(mask: np.ndarray, depth_rgb: np.ndarray, sample_xy: tuple[np.ndarra
     return base, tip, mid
 
 
-def _leaf_samples(mask: np.ndarray, depth_mm: np.ndarray, p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
-    """((N, 3) mm: the depth samples whose depth pixel's centre lies on the leaf, lifted into 3-D;
-    (M, 2) RGB px: where such samples have no depth (level 0))."""
+def _leaf_samples(mask: np.ndarray, depth_mm: np.ndarray, centres: tuple[np.ndarray, np.ndarray],
+                  p: LengthParams) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 3) mm: the depth samples whose depth pixel's centre (``centres``,
+    :func:`depth_pixel_centres`) lies on the leaf, lifted into 3-D; (M, 2) RGB px: where such
+    samples have no depth (level 0))."""
     h, w = mask.shape
-    sx, sy = depth_pixel_centres((h, w), depth_mm.shape, p)
+    sx, sy = centres
     on = centres_on(mask, sx, sy)
     ok = np.isfinite(depth_mm)
     r, c = np.nonzero(on & ok)
@@ -228,6 +230,7 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
     ref = p.ref_distance_mm or (offset_mm + 127.5 * mm_per_level)
     depth_rgb = depth_in_rgb(depth, (h, w), p) if depth is not None else None
     sample_xy = depth_sample_xy((h, w), depth.shape, p) if depth is not None else None
+    centres = depth_pixel_centres((h, w), depth.shape, p) if depth is not None else None
     range_mm = (offset_mm + mm_per_level, offset_mm + 255 * mm_per_level)  # levels 1..255
     cut = plant & (labels == 0)  # what the opening removed: stems and petioles
     cut_dist = ndimage.distance_transform_edt(~cut) if cut.any() else None
@@ -262,7 +265,7 @@ def measure_frame(rgb: np.ndarray, levels: np.ndarray | None, offset_mm: float, 
                 pts = pts[::-1]
         if pts is None:
             pts = _midline(mask, a, b, p.midline_samples)
-        pts3, no_depth = _leaf_samples(mask, depth, p) if depth is not None else (np.zeros((0, 3)), np.zeros((0, 2)))
+        pts3, no_depth = _leaf_samples(mask, depth, centres, p) if depth is not None else (np.zeros((0, 3)), np.zeros((0, 2)))
         row.update(base_x=float(a[0]), base_y=float(a[1]), tip_x=float(b[0]), tip_y=float(b[1]),
                    complete=why_incomplete(mask, (a, b), depth_rgb, plant, range_mm, p, facing(pts3), no_depth))
         mids[i] = pts
