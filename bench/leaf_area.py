@@ -34,7 +34,7 @@ from calibration.models import ColourModel
 from processing.errors import ProcessingError
 from processing.fuse import row_results
 from processing.params import Params, make_params
-from processing.report import area_stats
+from processing.report import area_stats, truth_overlaps
 from processing.depth.pipeline import depth_image
 from processing.measure.leaves import labelled_leaves, measure_leaves
 from processing.runner import process_image
@@ -124,15 +124,8 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
                 t_area.append(as_)
             tid = truth.colour_leaf_id
             for row in rows:
-                lm = labels == row["leaf"]
-                ids, cnt = np.unique(tid[lm], return_counts=True)
-                best, best_iou = 0, 0.0
-                for lid, c in zip(ids, cnt):
-                    if lid == 0:
-                        continue
-                    iou = c / (lm | (tid == lid)).sum()
-                    if iou > best_iou:
-                        best, best_iou = int(lid), iou
+                ids, ious, _ = truth_overlaps(labels == row["leaf"], tid)
+                best, best_iou = (int(ids[np.argmax(ious)]), float(ious.max())) if ids.size else (0, 0.0)
                 match = best if best_iou >= 0.5 else 0
                 dets.append(dict(row, rig=name, trigger=i, baseline_cm=tp.baseline_cm))
                 # Diagnostics only (the worst-leaf lines): this view against the truth leaf it overlaps most.
@@ -186,14 +179,24 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
             ft.append(true_area[lid])
     # Plants: measured = fused areas assigned to the plant (our assignment), over truth-complete leaves.
     id_of = {pl.index: pl.id for pl in scene.plants}
+    index_of = {v: i for i, v in id_of.items()}
+
+    def plant_sums(truth_of: dict) -> list[tuple[dict, int | None, float, float]]:
+        """(plant row, its scene index, measured, true) per /plants row, each physical leaf counted
+        for the truth leaf ``truth_of`` gives it."""
+        out = []
+        for prow in plants_out:
+            k = index_of.get(prow["plant_id"])
+            true_set = {lid for lid in targets if plant_of.get(lid) == k}
+            meas = sum(pl["area_cm2"] for pl in phys
+                       if pl["plant_id"] == prow["plant_id"] and truth_of[pl["leaf_id"]] in true_set)
+            out.append((prow, k, meas, sum(true_area[lid] for lid in true_set)))
+        return out
+
     plant_err = []
     lines = []
-    for prow in plants_out:
+    for prow, k, meas, tru in plant_sums(phys_truth):
         pid = prow["plant_id"]
-        k = next((i for i, v in id_of.items() if v == pid), None)
-        true_set = {lid for lid in targets if plant_of.get(lid) == k}
-        meas = sum(pl["area_cm2"] for pl in phys if pl["plant_id"] == pid and phys_truth[pl["leaf_id"]] in true_set)
-        tru = sum(true_area[lid] for lid in true_set)
         if tru > 0:
             plant_err.append(100 * abs(meas / tru - 1))
         where = f" x {prow['x_cm']:6.1f} (true {scene.plants[k].x_cm:6.1f})" if k is not None else ""
@@ -254,19 +257,13 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     # matched views (IoU >= 0.5) are all of one complete leaf. Here each physical leaf with a matched
     # view is that leaf's: every physical leaf a leaf is split over counts (as /plants counts it).
     any_truth = {k: next((lid for lid, _ in c.most_common() if lid), 0) for k, c in votes.items()}
-    am, at, a_err = [], [], []
+    am, at = [], []
     for pl in phys:
         lid = any_truth[pl["leaf_id"]]
         if lid in targets and lid in found_in_complete and pl["whole"]:
             am.append(pl["area_cm2"])
             at.append(true_area[lid])
-    for prow in plants_out:
-        k = next((i for i, v in id_of.items() if v == prow["plant_id"]), None)
-        true_set = {lid for lid in targets if plant_of.get(lid) == k}
-        tru = sum(true_area[lid] for lid in true_set)
-        meas = sum(pl["area_cm2"] for pl in phys if pl["plant_id"] == prow["plant_id"] and any_truth[pl["leaf_id"]] in true_set)
-        if tru > 0:
-            a_err.append(100 * abs(meas / tru - 1))
+    a_err = [100 * abs(meas / tru - 1) for _, _, meas, tru in plant_sums(any_truth) if tru > 0]
     n_split = sum(1 for c in Counter(v for v in any_truth.values() if v in targets).values() if c > 1)
     log(f"diagnostic, each physical leaf given the leaf its matched views matched most: " + fmt("fused", am, at).strip()
         + f"; complete leaves over several physical leaves {n_split}; per-plant total mean |error| "

@@ -35,6 +35,7 @@ import numpy as np
 from calibration.models import ColourModel
 from processing.errors import ProcessingError
 from processing.params import make_params
+from processing.report import truth_overlaps
 from processing.segment.leaves import green_lit, segment
 from processing.segment.watershed import plant_pixels
 
@@ -125,13 +126,11 @@ def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) 
         best: dict[int, float] = {}
         for lf in leaves:
             lm = labels == lf.label
-            ids, cnt = np.unique(truth[lm], return_counts=True)
-            if ids[np.argmax(cnt)] == 0:
+            ids, ious, cnt = truth_overlaps(lm, truth)
+            background = int(lm.sum()) - int(cnt.sum())
+            if not ids.size or (background > 0 and background >= cnt.max()):  # mostly on no leaf (ties: no leaf)
                 s["fp"] += 1
-            for lid, c in zip(ids, cnt):
-                if lid == 0:
-                    continue
-                iou = c / (lm | (truth == lid)).sum()
+            for lid, iou, c in zip(ids, ious, cnt):
                 if iou > best.get(int(lid), 0):
                     best[int(lid)] = iou
                 if iou >= IOU and int(lid) in z["complete"]:
@@ -139,7 +138,6 @@ def score(cache_dir: Path, params, disparity: str, verbose: bool, pattern: str) 
                     s["cover"].append(c / (truth == lid).sum())
         plant = lit = bright = None
         for lid in map(int, z["complete"]):
-            key = (tag, lid)
             s["complete"].add(lid)
             if best.get(lid, 0) >= IOU:
                 s["found"].add(lid)

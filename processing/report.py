@@ -48,6 +48,16 @@ def area_stats(measured, true) -> dict:
     return out
 
 
+def truth_overlaps(mask: np.ndarray, truth_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The simulator's leaves a detection's ``mask`` lies on: (their ids > 0, ascending; each one's
+    IoU with the mask; the pixels they share). The benches' matching rule is IoU >= 0.5."""
+    ids, cnt = np.unique(truth_ids[mask], return_counts=True)
+    on = ids > 0
+    ids, cnt = ids[on], cnt[on]
+    iou = np.array([c / (mask | (truth_ids == t)).sum() for t, c in zip(ids, cnt)], float)
+    return ids, iou, cnt
+
+
 def pair_stats(pairs: list[tuple[dict, dict]]) -> dict:
     """:func:`area_stats` of (physical leaf, truth leaf) pairs."""
     return area_stats([a["area_cm2"] for a, _ in pairs], [b["area_cm2"] for _, b in pairs])
