@@ -37,6 +37,7 @@ from processing.params import Params, make_params
 from processing.report import area_stats, truth_overlaps
 from processing.depth.pipeline import depth_image
 from processing.measure.leaves import labelled_leaves, measure_leaves
+from processing.measure.tof_tilt import tof_samples
 from processing.runner import process_image
 from processing.segment.leaves import segment
 from rigd.sim.params import TrolleyParams
@@ -76,7 +77,7 @@ def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str
         disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
         labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)
     c0 = time.process_time()
-    rows = measure_leaves(z, labels, leaves, cm, params)
+    rows = measure_leaves(z, labels, leaves, cm, params, tof=tof_samples(f0.tof_distance, cm, tm, params.z_near_cm))
     MEASURE_CPU.append((time.process_time() - c0, len(leaves)))
     return labels, rows, time.perf_counter() - t1, ds
 

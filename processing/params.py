@@ -139,6 +139,19 @@ class Params(BaseModel):
                                "quadric from the median depth (max(3 MAD, 4 cm))", ge=0)
     loess_noise_cm: float = _p(0.1, "", "cm", "20", "depth noise a LOESS neighbourhood averages down to: a fit "
                                "whose residuals scatter by sigma grows its span by (sigma / this)² (0 = off)", ge=0)
+    tof_tilt: bool = _p(True, "", "", "20", "a leaf's tilt from the ToF samples inside it where the ToF agrees "
+                        "with the stereo (measure/tof_tilt.py): the plane through ToF - surface is added to the surface "
+                        "(stereo flattens tilted leaves to 0.80-0.92 of their slope)")
+    tof_gate_cm: float = _p(4.0, "", "cm", "20", "a ToF sample inside a leaf's mask farther than this from the "
+                            "leaf's median ToF - surface offset is not the leaf (the ToF sees past its edge)", gt=0)
+    tof_agree_cm: float = _p(2.0, "", "cm", "20", "the ToF tilts leaves only in images where ToF - surface "
+                             "scatters by at most this (1.4826 MAD over every leaf's samples; a second ToF on the "
+                             "channel: 2.5-6 cm, a clean ToF 0.2-1.9 cm)", gt=0)
+    stereo_slope_err: float = _p(0.3, "", "share of slope", "20", "how far the stereo surface's slope may be "
+                                 "off (prior of the ToF correction): the ToF's tilt is shrunk towards the stereo's "
+                                 "by its own uncertainty against this; 0 = the ToF's tilt as measured", ge=0, le=1)
+    stereo_slope_floor: float = _p(0.05, "", "dZ/dX", "20", "plus this much slope (a leaf the stereo shows flat "
+                                   "may be tilted)", ge=0, le=2)
     pose_from_surface: bool = _p(True, "", "", "", "a leaf's centroid and facing from its fitted surface "
                                  "(robust to wrong depths) instead of its depths near their median")
     # --- fuse: leaves across views, plants (section 7) ---

@@ -77,6 +77,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     cross-view step (:mod:`processing.fuse`) needs, in camera-local cm."""
     from processing.depth.pipeline import depth_image
     from processing.measure.leaves import measure_leaves
+    from processing.measure.tof_tilt import tof_samples
     from processing.segment.leaves import segment
 
     p = params or Params()
@@ -84,7 +85,8 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     t1 = time.perf_counter()
     disp, z = dep.disparity, dep.z_cm
     labels, leaves = segment(ref, disp, params=p, d_far=abs(baseline_cm) * cm.f / p.plant_z_max_cm)
-    rows = measure_leaves(z, labels, leaves, cm, p)
+    tof = tof_samples(dist_m, cm, tm, p.z_near_cm) if dist_m is not None else None
+    rows = measure_leaves(z, labels, leaves, cm, p, tof=tof)
     return dep, labels, rows, time.perf_counter() - t1
 
 

@@ -129,7 +129,7 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
     if with_raw or surface == "raw":
         # Raw: the depths as they are (terraces, noise); pixels without one take the nearest
         # leaf depth, as the smoothed surface does, so raw and smoothed differ by smoothing only.
-        raw = _mesh_area(np.where(m, filled, np.nan), m, cm, x0, y0)
+        raw = mesh_area(np.where(m, filled, np.nan), m, cm, x0, y0)
         out["area_raw_cm2"] = raw
         if surface == "raw":
             out["area_cm2"] = raw
@@ -183,7 +183,7 @@ def leaf_surface(z: np.ndarray, mask: np.ndarray, cm: ColourModel, *, surface: s
             out["span"] = float(span)
     if zc is None:
         zc = smooth_depth(zs, m, sigma, fit=fit)
-    out["area_cm2"] = _mesh_area(zc, m, cm, x0, y0)
+    out["area_cm2"] = mesh_area(zc, m, cm, x0, y0)
     if with_surface:  # the fitted depth at every leaf pixel, in z's frame (NaN elsewhere)
         full = np.full(z.shape, np.nan, np.float32)
         full[wy0:wy0 + m.shape[0], wx0:wx0 + m.shape[1]] = np.where(m, zc, np.nan)
@@ -203,7 +203,7 @@ def _slopes(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def _mesh_area(zc: np.ndarray, m: np.ndarray, cm: ColourModel, x0: int, y0: int) -> float:
+def mesh_area(zc: np.ndarray, m: np.ndarray, cm: ColourModel, x0: int, y0: int) -> float:
     """Two triangles per leaf pixel between its four corners. Inside the leaf a corner's depth is
     the mean of the four pixels' depths; on the outline (fewer leaf pixels) it is the mean of those
     pixels' tangent planes (depth and slopes) at the corner, the leaf's own slope carried out. (Plain means of the depths flatten the outline's ring of pixels on a
