@@ -11,7 +11,8 @@ offset (the ToF, beside the colour camera, sees past a leaf's edge onto what lie
 
 The correction is the plane through ``ToF - surface`` at those samples, added to the surface:
 tilt from the ToF, relief and level from stereo, compared at the same points (a curved leaf's
-plane depends on where it is sampled). It is used only when the ToF agrees with the stereo over
+plane depends on where it is sampled); shrunk towards none by its own uncertainty against how far
+the stereo's slope may be off (``stereo_slope_err``, ``stereo_slope_floor``). It is used only when the ToF agrees with the stereo over
 the image: the robust spread of ``ToF - surface`` over every leaf's samples is at most
 ``tof_agree_cm``. A second ToF on the same modulation channel adds a smooth wave of several cm
 across the frame (simulated greenhouse rigs 1 and 3: spread 2.5-6 cm, against 0.2-1.9 cm
