@@ -33,6 +33,7 @@ import numpy as np
 from calibration.models import ColourModel
 from processing.errors import ProcessingError
 from processing.fuse import row_results
+from processing.fuse.ends import leaf_ends
 from processing.params import Params, make_params
 from processing.report import area_stats, truth_overlaps
 from processing.depth.pipeline import depth_image
@@ -76,7 +77,7 @@ def _view(f0, f1, truth, cm, tm, baseline_cm, params, masks: str, disparity: str
         disp = np.where(z > 0, abs(baseline_cm) * cm.f / z, np.nan).astype(np.float32)
         labels, leaves = segment(f0.colour, disp, params=params, d_far=abs(baseline_cm) * cm.f / params.plant_z_max_cm)
     c0 = time.process_time()
-    rows = measure_leaves(z, labels, leaves, cm, params)
+    rows = leaf_ends(labels, measure_leaves(z, labels, leaves, cm, params), cm)
     MEASURE_CPU.append((time.process_time() - c0, len(leaves)))
     return labels, rows, time.perf_counter() - t1, ds
 
@@ -206,6 +207,36 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     assigned = [pl["plant_id"] == id_of.get(plant_of.get(phys_truth[pl["leaf_id"]])) for pl in phys
                 if phys_truth[pl["leaf_id"]] in targets]
     lines.append(f"  plant assignment: {sum(assigned)}/{len(assigned)} leaves on their own plant")
+    # Where each plant's error comes from (diagnostic; it adds up to the scored error): the true area of
+    # complete leaves that no detection matched (missed), that were matched but no physical leaf is
+    # mostly theirs (pieces: split detections, or tracks mostly of other segments), whose physical
+    # leaves all went to another plant (assignment), and the fused areas' error over the rest (area,
+    # duplicates included).
+    matched_any = set(truth_of_det) - {0}
+    parts = []
+    for prow, k, meas, tru in plant_sums(phys_truth):
+        if tru <= 0:
+            continue
+        miss = piece = asg = area = 0.0
+        for lid in (lid for lid in targets if plant_of.get(lid) == k):
+            own = [pl for pl in phys if phys_truth[pl["leaf_id"]] == lid]
+            on = [pl["area_cm2"] for pl in own if pl["plant_id"] == prow["plant_id"]]
+            if on:
+                area += sum(on) - true_area[lid]
+            elif own:
+                asg += true_area[lid]
+            elif lid in matched_any:
+                piece += true_area[lid]
+            else:
+                miss += true_area[lid]
+        row = 100 * np.array([-miss, -piece, -asg, area]) / tru
+        parts.append(row)
+        lines.append(f"  plant {prow['plant_id']:<18} error {100 * (meas / tru - 1):+6.1f} % = missed {row[0]:+6.1f} "
+                     f"pieces {row[1]:+6.1f} assignment {row[2]:+6.1f} area {row[3]:+6.1f} (% of its true total)")
+    if parts:
+        m = np.mean(parts, 0)
+        lines.append(f"  plant error parts, mean over plants: missed {m[0]:+.1f} pieces {m[1]:+.1f} assignment {m[2]:+.1f} "
+                     f"area {m[3]:+.1f} %")
     vm, vr, vt = (np.array(x) for x in zip(*view_scores)) if view_scores else (np.zeros(0),) * 3
     detected = len(found_in_complete & targets) / max(len(targets), 1)
     r, rmse, pct = rstats(fm, ft)

@@ -165,6 +165,9 @@ class Params(BaseModel):
                                "back-filled from the scan's start when fewer than three labels were read", gt=0)
     label_size_cm: float = _p(8.0, "", "cm", "", "side of the pot labels' QR card (quiet zone included): a "
                               "label is first read whole when its far edge enters the view", ge=0)
+    base_lower_cm: float = _p(10.0, "", "cm", "", "plants: a leaf's distance to a plant is that of its higher "
+                              "end (its base, where it hangs from the petiole), or of its lower end plus this when "
+                              "that is nearer (a leaf pointing up)", ge=0)
     label_z_cm: float = _p(77.0, "", "cm", "", "depth of the pot labels (plant positions from the "
                            "trigger a label was first read at)", gt=0)
 

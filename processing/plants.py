@@ -5,7 +5,8 @@ The daemon gives every trigger to the plant whose QR label was read last, so a p
 at that trigger the label sits near the leading edge of the view, so its position along
 the row is ``x(first_trigger) + travel_sign * (half the view width at label_z_cm -
 half a step - half the card)``. Each plant owns the stretch of row nearer its label than any other label
-(boundaries half-way between neighbouring labels). A plant whose row starts the session
+(boundaries half-way between neighbouring labels), measured from the leaf's base: the
+higher end of its long axis (:func:`plant_distances`). A plant whose row starts the session
 (``first_trigger`` = the first trigger: triggers back-filled before the first label) is
 placed one median plant spacing before the next label (the nominal ``pot_spacing_cm``
 when fewer than three labels were read), then moved to the middle of its leaves
@@ -81,14 +82,32 @@ def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float
     return [float(x) for x in xs]
 
 
-def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float]) -> tuple[list[dict], list[dict]]:
-    """(leaves with ``plant_id``, plant rows). Plant row: plant_id, known, x_cm, n_leaves,
-    total_area_cm2, mean_area_cm2, mean_height_cm (-mean y of its leaves, in the rig frame), areas."""
+def plant_distances(leaf: dict, label_x, lower_cm: float) -> np.ndarray:
+    """How far (cm along the row) a physical leaf is from each plant's label position ``label_x``.
+
+    A leaf grows from its base, and its centroid sits about half a leaf length away from it in
+    the leaf's own direction (on a dense row often nearer the neighbour's label). The base is
+    one end of the leaf's long axis, usually the higher one (a blade hangs from its petiole): the
+    distance is that of the higher end (``top_x_cm``), or of the lower end (``bottom_x_cm``) plus
+    ``lower_cm`` when that is still nearer (a leaf pointing up, or its ends mistaken). A leaf
+    without ends (older tables) is measured from its centroid ``x_cm``."""
+    x = np.asarray(label_x, float)
+    top, bottom = leaf.get("top_x_cm", np.nan), leaf.get("bottom_x_cm", np.nan)
+    if not (np.isfinite(top) and np.isfinite(bottom)):
+        return np.abs(leaf["x_cm"] - x)
+    return np.minimum(np.abs(top - x), np.abs(bottom - x) + lower_cm)
+
+
+def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float],
+                  lower_cm: float = 10.0) -> tuple[list[dict], list[dict]]:
+    """(leaves with ``plant_id``, plant rows): each leaf goes to the nearest plant by
+    :func:`plant_distances`. Plant row: plant_id, known, x_cm, n_leaves, total_area_cm2,
+    mean_area_cm2, mean_height_cm (-mean y of its leaves, in the rig frame), areas."""
     out = []
     for lf in leaves:
         pid = ""
         if plants:
-            i = int(np.argmin([abs(lf["x_cm"] - x) for x in label_x]))
+            i = int(np.argmin(plant_distances(lf, label_x, lower_cm)))
             pid = plants[i]["plant_id"]
         out.append(dict(lf, plant_id=pid))
     rows = []

@@ -18,11 +18,14 @@ Layout (format ``rigd-process-results`` version 2)::
                  (|n_z| of the leaf plane), whole (not cut by the frame), x_cm (along the row,
                  trolley frame), physical (row of /physical_leaves), occluded (share of the
                  outline bordering a nearer leaf: a partly hidden view); (version 5 adds)
-                 depth_share (share of the leaf's pixels whose depth its fitted surface kept)
+                 depth_share (share of the leaf's pixels whose depth its fitted surface kept); (version 6
+                 adds) top_x_cm top_y_cm bottom_x_cm bottom_y_cm (the higher and the lower end of the
+                 leaf's long axis, camera-local cm at its centroid depth: which plant it grows from)
     /physical_leaves (K,) leaf_id, rig, plant_id (S64, "" = no plant row), area_cm2 (fused),
                  area_raw_cm2, n_views, n_used (views the fused area is the median of), spread
                  (relative std over those), whole, x_cm y_cm z_cm, first_trigger last_trigger,
-                 best_trigger best_leaf (the view closest to the fused area)
+                 best_trigger best_leaf (the view closest to the fused area); (version 6 adds)
+                 top_x_cm bottom_x_cm (its long axis' higher and lower end along the row, trolley frame)
     /plants      (P,) plant_id, known (False: unknown-N or no plant row), x_cm (label position
                  along the row), n_leaves, total_area_cm2, mean_area_cm2, mean_height_cm
     /tof_leaves  (K,) compound  per ToF-only leaf (seeds 001/002, processing.tof): rig, trigger,
@@ -55,7 +58,8 @@ import h5py
 import numpy as np
 
 FORMAT = "rigd-process-results"
-FORMAT_VERSION = 5  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share, /leaf_lengths.complete
+FORMAT_VERSION = 6  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share, /leaf_lengths.complete;
+# 6: /leaves and /physical_leaves top_x_cm, bottom_x_cm (+ /leaves top_y_cm, bottom_y_cm: the leaf's long-axis ends)
 
 LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("area_cm2", "<f4"),
                        ("pixels", "<i4"), ("mean_z_cm", "<f4"), ("median_disparity", "<f4"),
@@ -63,12 +67,13 @@ LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("ar
                        ("baseline_cm", "<f4"), ("area_raw_cm2", "<f4"), ("span", "<f4"),
                        ("cx_cm", "<f4"), ("cy_cm", "<f4"), ("cz_cm", "<f4"), ("facing", "<f4"),
                        ("whole", "?"), ("x_cm", "<f4"), ("physical", "<i4"), ("occluded", "<f4"),
-                       ("depth_share", "<f4")])
+                       ("depth_share", "<f4"), ("top_x_cm", "<f4"), ("top_y_cm", "<f4"),
+                       ("bottom_x_cm", "<f4"), ("bottom_y_cm", "<f4")])
 PHYSICAL_DTYPE = np.dtype([("leaf_id", "<i4"), ("rig", "S16"), ("plant_id", "S64"), ("area_cm2", "<f4"),
                            ("area_raw_cm2", "<f4"), ("n_views", "<i4"), ("n_used", "<i4"), ("spread", "<f4"),
                            ("whole", "?"), ("x_cm", "<f4"), ("y_cm", "<f4"), ("z_cm", "<f4"),
                            ("first_trigger", "<i4"), ("last_trigger", "<i4"), ("best_trigger", "<i4"),
-                           ("best_leaf", "<i4")])
+                           ("best_leaf", "<i4"), ("top_x_cm", "<f4"), ("bottom_x_cm", "<f4")])
 PLANT_DTYPE = np.dtype([("plant_id", "S64"), ("known", "?"), ("x_cm", "<f4"), ("n_leaves", "<i4"),
                         ("total_area_cm2", "<f4"), ("mean_area_cm2", "<f4"), ("mean_height_cm", "<f4")])
 TEXT = ("rig", "status", "plant_id")

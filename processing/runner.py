@@ -76,6 +76,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     Pure per-image work (detection + surface + area): the rows carry everything the
     cross-view step (:mod:`processing.fuse`) needs, in camera-local cm."""
     from processing.depth.pipeline import depth_image
+    from processing.fuse.ends import leaf_ends
     from processing.measure.leaves import measure_leaves
     from processing.segment.leaves import segment
 
@@ -84,7 +85,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     t1 = time.perf_counter()
     disp, z = dep.disparity, dep.z_cm
     labels, leaves = segment(ref, disp, params=p, d_far=abs(baseline_cm) * cm.f / p.plant_z_max_cm)
-    rows = measure_leaves(z, labels, leaves, cm, p)
+    rows = leaf_ends(labels, measure_leaves(z, labels, leaves, cm, p), cm)
     return dep, labels, rows, time.perf_counter() - t1
 
 

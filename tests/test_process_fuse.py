@@ -222,3 +222,64 @@ def test_back_filled_plant_moves_to_the_middle_of_its_leaves():
     assert xs[1] == 38.0 and xs[0] == pytest.approx(10.0, abs=2.0)
     # A plant with a label reading of its own stays where the reading puts it.
     assert place_backfilled(leaves, [dict(plants[0], first_trigger=1), plants[1]], [-2.0, 38.0], 0, 40.0) == [-2.0, 38.0]
+
+
+def test_leaf_ends_are_the_long_axis_ends_higher_first():
+    from processing.fuse.ends import leaf_ends
+
+    cm = ColourModel(800.0)
+    h, w = 480, 640
+    yy, xx = np.mgrid[0:h, 0:w]
+    # A blade hanging down to the right: long axis from (200, 150) to (360, 270) px.
+    a, b = np.array([200.0, 150.0]), np.array([360.0, 270.0])
+    c, ax = (a + b) / 2, (b - a) / np.linalg.norm(b - a)
+    s = (xx - c[0]) * ax[0] + (yy - c[1]) * ax[1]
+    t = -(xx - c[0]) * ax[1] + (yy - c[1]) * ax[0]
+    labels = np.where((s / 100.0) ** 2 + (t / 40.0) ** 2 <= 1, 3, 0)
+    row = leaf_ends(labels, [dict(leaf=3, cz_cm=80.0, x0=0, y0=0, x1=w, y1=h)], cm)[0]
+    top, bottom = cm.backproject(a[0], a[1], 80.0), cm.backproject(b[0], b[1], 80.0)
+    # The ends are the outermost 5 % of the pixels: inside the outline by a few pixels (0.1 cm each).
+    assert row["top_x_cm"] == pytest.approx(top[0], abs=1.0) and row["top_y_cm"] == pytest.approx(top[1], abs=1.0)
+    assert row["bottom_x_cm"] == pytest.approx(bottom[0], abs=1.0)
+    assert row["bottom_y_cm"] == pytest.approx(bottom[1], abs=1.0)
+    assert np.isnan(leaf_ends(labels, [dict(leaf=3, cz_cm=np.nan)], cm)[0]["top_x_cm"])
+
+
+def test_a_leaf_goes_to_the_plant_its_higher_end_is_nearest():
+    plants = [dict(plant_id="P01", first_trigger=1), dict(plant_id="P02", first_trigger=5)]
+    xs = [0.0, 20.0]
+    hanging = dict(x_cm=12.0, y_cm=-50.0, area_cm2=50.0, top_x_cm=5.0, bottom_x_cm=19.0)  # from P01 towards P02
+    no_ends = dict(x_cm=12.0, y_cm=-50.0, area_cm2=50.0)  # an older table: by its centroid
+    pointing_up = dict(x_cm=8.0, y_cm=-50.0, area_cm2=50.0, top_x_cm=14.0, bottom_x_cm=1.0)
+    out, _ = assign_plants([hanging, no_ends, pointing_up], plants, xs, lower_cm=10.0)
+    assert [lf["plant_id"] for lf in out] == ["P01", "P02", "P02"]
+    # The lower end counts when it is more than lower_cm nearer than the higher one.
+    out, _ = assign_plants([pointing_up], plants, xs, lower_cm=4.0)
+    assert out[0]["plant_id"] == "P01"
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_higher_end_assigns_more_simulated_leaf_area_to_its_own_plant_than_the_centroid(seed):
+    """Truth geometry of a dense simulated row (greenhouse preset: plants ~25 cm apart, leaves
+    reaching past the neighbour's stem): the ends of each leaf's long axis, as the image gives
+    them (world y grows downwards like image rows), put more leaf area on the right plant."""
+    from processing.fuse.ends import mask_ends
+    from rigd.sim.params import TrolleyParams
+    from rigd.sim.presets import make_scene
+
+    scene = make_scene(seed, "greenhouse", TrolleyParams(), n_plants=3)
+    xs = [pl.x_cm for pl in scene.plants]
+    plants = [dict(plant_id=str(pl.index)) for pl in scene.plants]
+    leaves = []
+    for lf in scene.leaves:
+        v = lf.mesh.vertices
+        (tx, _), (bx, _) = mask_ends(v[:, 1], v[:, 0])
+        leaves.append(dict(x_cm=float(v[:, 0].mean()), y_cm=0.0, area_cm2=lf.area_cm2, top_x_cm=tx, bottom_x_cm=bx,
+                           truth=str(lf.plant_index)))
+    by_ends, _ = assign_plants(leaves, plants, xs)
+    by_centroid, _ = assign_plants([{k: v for k, v in lf.items() if "_x_" not in k} for lf in leaves], plants, xs)
+
+    def own(out):
+        return sum(lf["area_cm2"] for lf in out if lf["plant_id"] == lf["truth"]) / sum(lf["area_cm2"] for lf in out)
+
+    assert own(by_ends) >= own(by_centroid) + 0.03, (own(by_ends), own(by_centroid))

@@ -26,11 +26,22 @@ from processing.params import Params
 
 
 def place(detections: list[dict], position_cm: np.ndarray) -> list[dict]:
-    """Add ``x_cm`` (along the row, trolley frame), ``y_cm``, ``z_cm`` to every detection."""
+    """Add ``x_cm`` (along the row, trolley frame), ``y_cm``, ``z_cm`` to every detection, and
+    ``top_row_cm`` / ``bottom_row_cm``: its long axis' ends along the row (NaN when a table has none)."""
     out = []
     for d in detections:
-        out.append(dict(d, x_cm=float(position_cm[d["trigger"]]) + d["cx_cm"], y_cm=d["cy_cm"], z_cm=d["cz_cm"]))
+        at = float(position_cm[d["trigger"]])
+        out.append(dict(d, x_cm=at + d["cx_cm"], y_cm=d["cy_cm"], z_cm=d["cz_cm"],
+                        top_row_cm=at + d.get("top_x_cm", np.nan), bottom_row_cm=at + d.get("bottom_x_cm", np.nan)))
     return out
+
+
+def fused_ends(views: list[dict]) -> tuple[float, float]:
+    """(top, bottom) end along the row of one leaf: the medians over ``views`` that have them
+    (partial views' ends are the visible part's; the caller passes the preferred views first)."""
+    ends = np.array([[v.get("top_row_cm", np.nan), v.get("bottom_row_cm", np.nan)] for v in views], float)
+    ok = np.isfinite(ends).all(1)
+    return (float(np.median(ends[ok, 0])), float(np.median(ends[ok, 1]))) if ok.any() else (float("nan"),) * 2
 
 
 def link_weights(p: Params) -> np.ndarray:
@@ -194,7 +205,8 @@ def weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
 
 def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[dict]:
     """One row per physical leaf: ``leaf_id``, rig, area_cm2, area_raw_cm2, n_views, n_used,
-    spread, whole, x_cm, y_cm, z_cm, first_trigger, last_trigger, best_trigger, best_leaf."""
+    spread, whole, x_cm, y_cm, z_cm, first_trigger, last_trigger, best_trigger, best_leaf, top_x_cm,
+    bottom_x_cm (its long axis' higher and lower end along the row, :func:`fused_ends`)."""
     p = params or Params()
     groups: dict[int, list[dict]] = {}
     for d, k in zip(placed, tracks):
@@ -216,6 +228,9 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
         else:
             best = max(views, key=lambda v: v["area_cm2"])
             area, raw, spread, pref = float(best["area_cm2"]), float(best["area_raw_cm2"]), 0.0, [best]
+        top, bottom = fused_ends(pref)
+        if not np.isfinite(top):
+            top, bottom = fused_ends(views)
         out.append(dict(leaf_id=k, rig=views[0]["rig"], area_cm2=area, area_raw_cm2=raw, n_views=len(views),
                         n_used=len(pref), spread=spread, whole=bool(whole),
                         x_cm=float(np.median([v["x_cm"] for v in views])),
@@ -223,7 +238,8 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
                         z_cm=float(np.median([v["z_cm"] for v in views])),
                         first_trigger=int(min(v["trigger"] for v in views)),
                         last_trigger=int(max(v["trigger"] for v in views)),
-                        best_trigger=int(best["trigger"]), best_leaf=int(best["leaf"])))
+                        best_trigger=int(best["trigger"]), best_leaf=int(best["leaf"]),
+                        top_x_cm=top, bottom_x_cm=bottom))
     return out
 
 
@@ -250,7 +266,7 @@ def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[di
     step = float(np.median(np.abs(np.diff(position_cm)))) if len(position_cm) > 1 else 0.0
     label_x = label_positions(plants, position_cm, half_view_cm, step, start, p.pot_spacing_cm, p.label_size_cm)
     label_x = place_backfilled(phys, plants, label_x, start, p.pot_spacing_cm)
-    phys, plant_rows = assign_plants(phys, plants, label_x)
+    phys, plant_rows = assign_plants(phys, plants, label_x, p.base_lower_cm)
     placed = place(detections, position_cm)
     dets = [dict(d, physical=k) for d, k in zip(placed, tracks)]
     return dets, phys, plant_rows
