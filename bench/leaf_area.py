@@ -303,7 +303,7 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
                 view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets),
                 any_vote=(*rstats(am, at), float(np.mean(a_err)) if a_err else float("nan"), n_split),
                 # For diagnostics (scripts that call run()): the row step's tables and their truth.
-                details=dict(placed=placed, physical=phys, phys_truth=phys_truth, truth_of_det=truth_of_det,
+                details=dict(placed=placed, physical=phys, phys_truth=phys_truth, truth_of_det=truth_of_det, view_truth=view_truth,
                              true_area=true_area, targets=targets, found=found_in_complete, plant_of=plant_of))
 
 

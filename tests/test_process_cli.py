@@ -34,7 +34,7 @@ def test_process_writes_results_and_overlays(cli, demo, tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     got = read_results(res)
-    assert got["attrs"]["format_version"] == FORMAT_VERSION == 5
+    assert got["attrs"]["format_version"] == FORMAT_VERSION == 6
     im = got["images"]
     assert [int(x) for x in im["trigger"]] == [1, 2] and (im["status"] == b"ok").all()
     # Baselines are the measured travel: trigger 2 is the last, matched backwards with 1.
@@ -45,6 +45,9 @@ def test_process_writes_results_and_overlays(cli, demo, tmp_path):
     lv = got["leaves"]
     assert len(lv) == s["leaves"] == s["rigs"]["rig1"]["leaves"] > 0
     assert (lv["rig"] == b"rig1").all() and (lv["area_cm2"] > 0).all()
+    # Each leaf's long-axis ends (which plant it grows from, v6): the higher end is above the lower.
+    ok = np.isfinite(lv["cz_cm"])
+    assert ok.any() and np.isfinite(lv["top_x_cm"][ok]).all() and (lv["top_y_cm"][ok] <= lv["bottom_y_cm"][ok]).all()
     # Every leaf of the simulated row lies at Z = 55-120 cm.
     assert np.median(lv["mean_z_cm"]) == pytest.approx(87, abs=33)
     assert s["total_area_cm2"] == pytest.approx(float(lv["area_cm2"].sum()), abs=0.01)
