@@ -58,8 +58,9 @@ import h5py
 import numpy as np
 
 FORMAT = "rigd-process-results"
-FORMAT_VERSION = 6  # 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share, /leaf_lengths.complete;
+# 4: /leaves.occluded, /tof_leaves target + confirm_* columns; 5: /leaves.depth_share, /leaf_lengths.complete;
 # 6: /leaves and /physical_leaves top_x_cm, bottom_x_cm (+ /leaves top_y_cm, bottom_y_cm: the leaf's long-axis ends)
+FORMAT_VERSION = 6
 
 LEAF_DTYPE = np.dtype([("rig", "S16"), ("trigger", "<i4"), ("leaf", "<i4"), ("area_cm2", "<f4"),
                        ("pixels", "<i4"), ("mean_z_cm", "<f4"), ("median_disparity", "<f4"),

@@ -6,6 +6,7 @@ import pytest
 
 from calibration.models import ColourModel
 from processing.fuse import row_results
+from processing.fuse.ends import leaf_ends
 from processing.measure.leaves import labelled_leaves, measure_leaves
 from processing.params import Params
 from rigd.sim.params import TrolleyParams
@@ -23,7 +24,8 @@ def row():
     for t in range(12):
         tr = render_trigger(scene, t, depthcam=False, noise=False, rigs=[rig]).truth.rigs[name]
         labels, leaves = labelled_leaves(tr.colour_leaf_id, p.min_px)
-        dets += [dict(r, rig=name, trigger=t) for r in measure_leaves(tr.colour_depth, labels, leaves, cm, p)]
+        rows = leaf_ends(labels, measure_leaves(tr.colour_depth, labels, leaves, cm, p), cm)
+        dets += [dict(r, rig=name, trigger=t) for r in rows]
         complete |= {i for i, s in tr.leaves.items() if s.complete}
     pos = np.array([scene.shift_cm(t) for t in range(13)])
     # /plants as the daemon writes it: the trigger each label is first wholly in the lowest rig's view.
