@@ -50,12 +50,13 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
 
 
 def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float], start: int,
-                     spacing_cm: float) -> list[float]:
+                     spacing_cm: float, lower_cm: float = 10.0) -> list[float]:
     """A plant back-filled from the scan's start has no label reading of its own: its position
     ("one spacing before the next label", :func:`label_positions`) is a guess. With at least three
-    of its leaves (by that guess) it moves to their area-weighted median x — the leaves spread
-    around the stem —, kept within half a spacing of the guess (the other labels' median spacing;
-    the nominal ``spacing_cm`` with fewer than two of them, as :func:`label_positions`)."""
+    of its leaves (by that guess, :func:`plant_distances`) it moves to the area-weighted median
+    of their bases (:func:`base_x`) — the leaves spread around the stem —, kept within half a
+    spacing of the guess (the other labels' median spacing; the nominal ``spacing_cm`` with fewer
+    than two of them, as :func:`label_positions`)."""
     if len(plants) < 2:
         return list(label_x)
     first = int(np.argmin([pl["first_trigger"] for pl in plants]))
@@ -64,12 +65,12 @@ def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float
     spacing = median_spacing([x for i, x in enumerate(label_x) if i != first], spacing_cm)
     guess = np.asarray(label_x, float)
     xs = guess.copy()
-    lx = np.array([lf["x_cm"] for lf in leaves], float)
+    lx = np.array([base_x(lf) for lf in leaves], float)
     w = np.array([max(lf["area_cm2"], 0.0) for lf in leaves], float)
     ok = np.isfinite(lx)
     for _ in range(5):  # its leaves, their middle, its leaves again (the boundary moves with it)
         mine = ok.copy()
-        mine[ok] = np.argmin(np.abs(lx[ok, None] - xs[None, :]), axis=1) == first
+        mine[ok] = [int(np.argmin(plant_distances(lf, xs, lower_cm))) == first for lf, o in zip(leaves, ok) if o]
         if mine.sum() < 3 or w[mine].sum() <= 0:
             break
         order = np.argsort(lx[mine])
@@ -80,6 +81,13 @@ def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float
             break
         xs[first] = new
     return [float(x) for x in xs]
+
+
+def base_x(leaf: dict) -> float:
+    """Where a physical leaf grows from along the row: its higher end (:func:`plant_distances`),
+    its centroid when the table has no ends."""
+    top = leaf.get("top_x_cm", np.nan)
+    return float(top) if np.isfinite(top) else float(leaf["x_cm"])
 
 
 def plant_distances(leaf: dict, label_x, lower_cm: float) -> np.ndarray:

@@ -265,7 +265,7 @@ def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[di
     phys, tracks = physical_leaves(detections, position_cm, p)
     step = float(np.median(np.abs(np.diff(position_cm)))) if len(position_cm) > 1 else 0.0
     label_x = label_positions(plants, position_cm, half_view_cm, step, start, p.pot_spacing_cm, p.label_size_cm)
-    label_x = place_backfilled(phys, plants, label_x, start, p.pot_spacing_cm)
+    label_x = place_backfilled(phys, plants, label_x, start, p.pot_spacing_cm, p.base_lower_cm)
     phys, plant_rows = assign_plants(phys, plants, label_x, p.base_lower_cm)
     placed = place(detections, position_cm)
     dets = [dict(d, physical=k) for d, k in zip(placed, tracks)]
