@@ -15,7 +15,9 @@ computed elsewhere are merged:
 3. :func:`fuse` — one area per track: the median over its *preferred* views
    (:func:`preferred_views`: whole — not cut by the frame —, not hidden behind a nearer leaf,
    showing the leaf at its fullest, camera-facing), else the largest partial view (flagged
-   ``whole = False``); with the number of views and their spread (relative std of those used).
+   ``whole = False``); with the number of views and their spread (relative std of those used),
+   and the leaf's long-axis ends along the row (:mod:`processing.fuse.ends`, medians over the
+   same views), from which :mod:`processing.plants` tells the plant it grows from.
 """
 
 from __future__ import annotations
