@@ -5,7 +5,8 @@ The daemon gives every trigger to the plant whose QR label was read last, so a p
 at that trigger the label sits near the leading edge of the view, so its position along
 the row is ``x(first_trigger) + travel_sign * (half the view width at label_z_cm -
 half a step - half the card)``. Each plant owns the stretch of row nearer its label than any other label
-(boundaries half-way between neighbouring labels). A plant whose row starts the session
+(boundaries half-way between neighbouring labels), measured from the leaf's base: the
+higher end of its long axis (:func:`plant_distances`). A plant whose row starts the session
 (``first_trigger`` = the first trigger: triggers back-filled before the first label) is
 placed one median plant spacing before the next label (the nominal ``pot_spacing_cm``
 when fewer than three labels were read), then moved to the middle of its leaves
@@ -49,12 +50,13 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
 
 
 def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float], start: int,
-                     spacing_cm: float) -> list[float]:
+                     spacing_cm: float, lower_cm: float = 10.0) -> list[float]:
     """A plant back-filled from the scan's start has no label reading of its own: its position
     ("one spacing before the next label", :func:`label_positions`) is a guess. With at least three
-    of its leaves (by that guess) it moves to their area-weighted median x — the leaves spread
-    around the stem —, kept within half a spacing of the guess (the other labels' median spacing;
-    the nominal ``spacing_cm`` with fewer than two of them, as :func:`label_positions`)."""
+    of its leaves (by that guess, :func:`plant_distances`) it moves to the area-weighted median
+    of their bases (:func:`base_x`) — the leaves spread around the stem —, kept within half a
+    spacing of the guess (the other labels' median spacing; the nominal ``spacing_cm`` with fewer
+    than two of them, as :func:`label_positions`)."""
     if len(plants) < 2:
         return list(label_x)
     first = int(np.argmin([pl["first_trigger"] for pl in plants]))
@@ -63,12 +65,12 @@ def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float
     spacing = median_spacing([x for i, x in enumerate(label_x) if i != first], spacing_cm)
     guess = np.asarray(label_x, float)
     xs = guess.copy()
-    lx = np.array([lf["x_cm"] for lf in leaves], float)
+    lx = np.array([base_x(lf) for lf in leaves], float)
     w = np.array([max(lf["area_cm2"], 0.0) for lf in leaves], float)
     ok = np.isfinite(lx)
     for _ in range(5):  # its leaves, their middle, its leaves again (the boundary moves with it)
         mine = ok.copy()
-        mine[ok] = np.argmin(np.abs(lx[ok, None] - xs[None, :]), axis=1) == first
+        mine[ok] = [int(np.argmin(plant_distances(lf, xs, lower_cm))) == first for lf, o in zip(leaves, ok) if o]
         if mine.sum() < 3 or w[mine].sum() <= 0:
             break
         order = np.argsort(lx[mine])
@@ -81,14 +83,39 @@ def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float
     return [float(x) for x in xs]
 
 
-def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float]) -> tuple[list[dict], list[dict]]:
-    """(leaves with ``plant_id``, plant rows). Plant row: plant_id, known, x_cm, n_leaves,
-    total_area_cm2, mean_area_cm2, mean_height_cm (-mean y of its leaves, in the rig frame), areas."""
+def base_x(leaf: dict) -> float:
+    """Where a physical leaf grows from along the row: its higher end (:func:`plant_distances`),
+    its centroid when the table has no ends."""
+    top = leaf.get("top_x_cm", np.nan)
+    return float(top) if np.isfinite(top) else float(leaf["x_cm"])
+
+
+def plant_distances(leaf: dict, label_x, lower_cm: float) -> np.ndarray:
+    """How far (cm along the row) a physical leaf is from each plant's label position ``label_x``.
+
+    A leaf grows from its base, and its centroid sits about half a leaf length away from it in
+    the leaf's own direction (on a dense row often nearer the neighbour's label). The base is
+    one end of the leaf's long axis, usually the higher one (a blade hangs from its petiole): the
+    distance is that of the higher end (``top_x_cm``), or of the lower end (``bottom_x_cm``) plus
+    ``lower_cm`` when that is still nearer (a leaf pointing up, or its ends mistaken). A leaf
+    without ends (older tables) is measured from its centroid ``x_cm``."""
+    x = np.asarray(label_x, float)
+    top, bottom = leaf.get("top_x_cm", np.nan), leaf.get("bottom_x_cm", np.nan)
+    if not (np.isfinite(top) and np.isfinite(bottom)):
+        return np.abs(leaf["x_cm"] - x)
+    return np.minimum(np.abs(top - x), np.abs(bottom - x) + lower_cm)
+
+
+def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float],
+                  lower_cm: float = 10.0) -> tuple[list[dict], list[dict]]:
+    """(leaves with ``plant_id``, plant rows): each leaf goes to the nearest plant by
+    :func:`plant_distances`. Plant row: plant_id, known, x_cm, n_leaves, total_area_cm2,
+    mean_area_cm2, mean_height_cm (-mean y of its leaves, in the rig frame), areas."""
     out = []
     for lf in leaves:
         pid = ""
         if plants:
-            i = int(np.argmin([abs(lf["x_cm"] - x) for x in label_x]))
+            i = int(np.argmin(plant_distances(lf, label_x, lower_cm)))
             pid = plants[i]["plant_id"]
         out.append(dict(lf, plant_id=pid))
     rows = []

@@ -76,6 +76,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     Pure per-image work (detection + surface + area): the rows carry everything the
     cross-view step (:mod:`processing.fuse`) needs, in camera-local cm."""
     from processing.depth.pipeline import depth_image
+    from processing.fuse.ends import leaf_ends
     from processing.measure.leaves import measure_leaves
     from processing.measure.tof_tilt import tof_samples
     from processing.segment.leaves import segment
@@ -86,7 +87,7 @@ def process_image(ref, partner, dist_m, cm, tm, baseline_cm: float, params: Para
     disp, z = dep.disparity, dep.z_cm
     labels, leaves = segment(ref, disp, params=p, d_far=abs(baseline_cm) * cm.f / p.plant_z_max_cm)
     tof = tof_samples(dist_m, cm, tm, p.z_near_cm) if dist_m is not None else None
-    rows = measure_leaves(z, labels, leaves, cm, p, tof=tof)
+    rows = leaf_ends(labels, measure_leaves(z, labels, leaves, cm, p, tof=tof), cm)
     return dep, labels, rows, time.perf_counter() - t1
 
 
