@@ -224,3 +224,51 @@ def test_simulated_greenhouse_frame_lengths_against_the_midribs():
     for tid, row in got.items():
         assert row["complete"] == "ok"
         assert row["midline_mm"] == pytest.approx(10.0 * scene.leaves[tid - 1].length_cm, rel=0.05)
+
+
+def test_a_leaf_keeps_its_edge_where_the_depth_pixels_beside_it_see_beyond_the_range():
+    # a slanted leaf at 700 mm in front of darker green beyond the range (level 0): every depth pixel
+    # whose centre falls off the leaf takes its ~5 x 5 RGB pixels from the leaf (a staircase along
+    # the outline); the colour edge gives them back
+    rgb = np.zeros((H, W, 3), np.uint8)
+    cv2.rectangle(rgb, (300, 250), (1000, 720), (20, 90, 15), -1)
+    leaf = np.zeros((H, W), np.uint8)
+    cv2.ellipse(leaf, (640, 480), (220, 70), 30, 0, 360, 1, -1)
+    rgb[leaf > 0] = (40, 160, 30)
+    k = P.depth_f_px / P.rgb_f_px
+    xr = np.clip(np.rint((np.arange(DW) - (DW - 1) / 2) / k + (W - 1) / 2).astype(int), 0, W - 1)
+    yr = np.clip(np.rint((np.arange(DH) - (DH - 1) / 2) / k + (H - 1) / 2).astype(int), 0, H - 1)
+    levels = np.where(leaf[np.ix_(yr, xr)] > 0, np.rint((700.0 - 600.0) / 0.78125), 0).astype(np.uint8)
+
+    def iou(params):
+        fr = measure_frame(rgb, levels, 600.0, 0.78125, params)
+        ranged = [r for r in fr.rows if np.isfinite(r["midline_mm"])]
+        assert len(ranged) == 1
+        m, t = fr.labels == ranged[0]["leaf"], leaf > 0
+        return (m & t).sum() / (m | t).sum(), ranged[0]
+
+    on, row = iou(P)
+    off, _ = iou(LengthParams(block_reach_px=0))
+    assert on >= 0.985 and off <= 0.98 and row["complete"] == "ok"
+    assert row["chord_px"] == pytest.approx(440, abs=6)
+
+
+def test_simulated_leaf_edge_beside_green_beyond_the_range_comes_back():
+    # greenhouse row 23, trigger 15, leaf 217: its upper-left edge lies against green beyond the
+    # depth range; the depth pixels there took a staircase of blocks (its base among them)
+    from rigd.sim.presets import GREENHOUSE, make_scene
+    from rigd.sim.render import leaf_ids, render_depthcam
+
+    scene = make_scene(23, GREENHOUSE)
+    rgb, levels, sf, _ = render_depthcam(scene, 15)
+    truth = leaf_ids(sf) == 217
+    d = scene.trolley.depthcam
+
+    def cover(params):
+        lab = measure_frame(rgb, levels, d.depth_offset_mm, d.depth_mm_per_level, params).labels
+        best = np.bincount(lab[truth][lab[truth] > 0]).argmax()
+        m = lab == best
+        return (m & truth).sum() / truth.sum(), (m & ~truth).sum() / m.sum()
+
+    (c_on, extra_on), (c_off, _) = cover(P), cover(LengthParams(block_reach_px=0))
+    assert c_on >= 0.945 and c_off < 0.935 and extra_on < 0.04

@@ -220,6 +220,45 @@ def recover_tips(labels: np.ndarray, removed: np.ndarray, p: LengthParams,
     return out
 
 
+def claim_blocks(labels: np.ndarray, split_off: np.ndarray, rgb: np.ndarray, reach_px: int) -> np.ndarray:
+    """``labels`` with the plant pixels the depth split took from the leaves (``split_off``: beyond
+    the range or on the far side of a depth step) within ``reach_px`` of a leaf shared out by the
+    image: a marker watershed on the colour gradient from the leaves and from everything else
+    (background, plant that is no leaf, the pixels farther off).
+
+    The depth split works in depth pixels: every RGB pixel of a depth pixel (~5 x 5) whose
+    centre lies behind the leaf or beyond the range leaves the leaf, while the leaf's true edge
+    lies somewhere inside that block; a slanted edge loses a staircase of blocks, a base or tip
+    among them. The colour edge between the leaf and what lies behind it places the boundary
+    inside the block."""
+    n = int(labels.max())
+    if n == 0 or not split_off.any():
+        return labels
+    k = np.ones((2 * reach_px + 1, 2 * reach_px + 1), np.uint8)
+    todo = split_off & (labels == 0) & cv2.dilate((labels > 0).astype(np.uint8), k).astype(bool)
+    if not todo.any():
+        return labels
+    from skimage.segmentation import watershed
+
+    ys, xs = np.nonzero(todo)
+    pad = reach_px + 2
+    y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, labels.shape[0])
+    x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, labels.shape[1])
+    sl = np.s_[y0:y1, x0:x1]
+    img = cv2.GaussianBlur(rgb[sl].astype(np.float32), (0, 0), 1.0)
+    grad = np.zeros(img.shape[:2], np.float32)
+    for c in range(3):
+        gx, gy = cv2.Sobel(img[..., c], cv2.CV_32F, 1, 0), cv2.Sobel(img[..., c], cv2.CV_32F, 0, 1)
+        grad = np.maximum(grad, np.hypot(gx, gy))
+    markers = np.where(labels[sl] > 0, labels[sl], n + 1).astype(np.int32)  # n + 1: not a leaf
+    markers[todo[sl]] = 0
+    ws = watershed(grad, markers)
+    out = labels.copy()
+    won = todo[sl] & (ws <= n)
+    out[sl][won] = ws[won]
+    return out
+
+
 def split_necks(mask: np.ndarray, min_distance: int, neck_ratio: float) -> np.ndarray:
     """Labels of ``mask`` with touching blobs split: a watershed of the distance transform from its
     local maxima, then neighbouring basins merged again unless the neck between them is narrower
@@ -280,9 +319,15 @@ def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) ->
     if depth_mm is not None and np.isfinite(depth_mm).any():
         ranged = depth_in_rgb(np.isfinite(depth_mm).astype(np.float32), plant.shape, p) > 0
         cut = depth_in_rgb(depth_edges(depth_mm, p.depth_cut_mm).astype(np.float32), plant.shape, p) > 0
-        near = _pieces((plant | highlights(rgb, plant, ranged, p)) & ranged & ~cut, p,
-                       depth_in_rgb(depth_mm, plant.shape, p))
-        far = _pieces(plant & ~ranged, p)
+        lit = plant | highlights(rgb, plant, ranged, p)
+        near = _pieces(lit & ranged & ~cut, p, depth_in_rgb(depth_mm, plant.shape, p))
+        if p.block_reach_px > 0:  # never up to a split-off depth pixel's centre: that lies off the leaf
+            cx, cy = depth_pixel_centres(plant.shape, depth_mm.shape, p)
+            centre = np.zeros(plant.shape, bool)
+            centre[np.ix_(np.clip(np.rint(cy).astype(int), 0, plant.shape[0] - 1),
+                          np.clip(np.rint(cx).astype(int), 0, plant.shape[1] - 1))] = True
+            near = claim_blocks(near, lit & ~(ranged & ~cut) & ~centre, rgb, p.block_reach_px)
+        far = _pieces(plant & ~ranged & (near == 0), p)
         lab = np.where(near > 0, near, np.where(far > 0, far + near.max(), 0))
         n = int(lab.max())
     else:

@@ -26,6 +26,11 @@ class LengthParams(BaseModel):
                                                          "median grey (processing/length/leaves.highlights); 0 = off")
     highlight_exg: float = Field(0.1, description="... and still greenish: 2g - r - b above this (below exg_t)")
     highlight_border: float = Field(0.6, ge=0, le=1, description="... and this share of the ring around it is plant")
+    block_reach_px: int = Field(3, ge=0, description="plant pixels the depth split took from a leaf (beyond the "
+                                                     "range, far side of a step) within this of it (~ half a depth "
+                                                     "pixel: its true edge lies before the next depth pixel's "
+                                                     "centre) are shared out by the colour edge "
+                                                     "(leaves.claim_blocks); 0 = off")
     neck_ratio: float = Field(0.7, ge=0, le=1, description="touching leaves are split where the neck is "
                                                           "narrower than this x the smaller one's width")
     tip_hull_ratio: float = Field(2.0, ge=0, description="a piece the opening removed goes back to the one leaf "
