@@ -52,8 +52,10 @@ def tof_to_colour_depth(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel,
     return _splat(dist_m, cm, tm, z_near_cm)[0]
 
 
-def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tuple[np.ndarray, int]:
-    z = np.full((cm.height, cm.width), np.inf, np.float32)
+def valid_readings(dist_m, tm: ToFModel, z_near_cm: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(distances m, rows, columns, n_dropped) of a ToF frame's readings that are measurements: in
+    the sensor's valid rows, finite and > 0 (0 / NaN: no return), and not nearer than ``z_near_cm``
+    (artefacts, module docstring; ``n_dropped`` counts those)."""
     d = np.asarray(dist_m, float)[: tm.valid_rows]
     yy, xx = np.nonzero(np.isfinite(d) & (d > 0))
     dropped = 0
@@ -61,6 +63,12 @@ def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tu
         near = tm.z_from_tof(d[yy, xx]) < z_near_cm
         dropped = int(near.sum())
         yy, xx = yy[~near], xx[~near]
+    return d, yy, xx, dropped
+
+
+def _splat(dist_m, cm: ColourModel, tm: ToFModel, z_near_cm: float | None) -> tuple[np.ndarray, int]:
+    z = np.full((cm.height, cm.width), np.inf, np.float32)
+    d, yy, xx, dropped = valid_readings(dist_m, tm, z_near_cm)
     if yy.size:
         Z = tm.z_from_tof(d[yy, xx])
         # The ToF pixel square's corners, through world coordinates, into the colour image.

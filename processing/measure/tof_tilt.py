@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from calibration.models import ColourModel, ToFModel, tof_to_colour
+from processing.depth.tof_range import valid_readings
 
 MIN_SAMPLES = 8  # a plane from fewer samples follows the ToF noise (0.2-0.3 cm per sample)
 
@@ -45,13 +46,10 @@ class ToFSamples:
 
 def tof_samples(dist_m: np.ndarray, cm: ColourModel, tm: ToFModel, z_near_cm: float | None = None) -> ToFSamples:
     """Every valid ToF pixel's centre in the colour image at its measured depth (readings nearer
-    than ``z_near_cm`` are artefacts, as for the ToF range)."""
-    d = np.asarray(dist_m, float)[: tm.valid_rows]
-    yy, xx = np.nonzero(np.isfinite(d) & (d > 0))
+    than ``z_near_cm`` are artefacts: :func:`processing.depth.tof_range.valid_readings`, as for the ToF range)."""
+    d, yy, xx, _ = valid_readings(dist_m, tm, z_near_cm)
     u, v, z = tof_to_colour(cm, tm, xx, yy, d[yy, xx])
     keep = (u > -0.5) & (u < cm.width - 0.5) & (v > -0.5) & (v < cm.height - 0.5) & (z > 0)
-    if z_near_cm is not None:
-        keep &= z >= z_near_cm
     return ToFSamples(u[keep], v[keep], z[keep], int(np.ceil(0.5 * cm.f / tm.f)), cm.f)
 
 
