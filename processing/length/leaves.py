@@ -56,11 +56,19 @@ def depth_pixel_centres(rgb_shape: tuple[int, int], depth_shape: tuple[int, int]
     return (np.arange(dw) - (dw - 1) / 2) / k + (w - 1) / 2, (np.arange(dh) - (dh - 1) / 2) / k + (h - 1) / 2
 
 
+def centre_pixels(shape: tuple[int, int], xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(RGB row per depth row, RGB column per depth column): the RGB pixel each depth pixel's centre
+    (``xs`` per column, ``ys`` per row, RGB px) falls on (the nearest; centres beyond the image take
+    its edge)."""
+    h, w = shape
+    return np.clip(np.rint(ys).astype(int), 0, h - 1), np.clip(np.rint(xs).astype(int), 0, w - 1)
+
+
 def centres_on(mask: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """(len(ys), len(xs)) bool: whether each depth pixel's centre (``xs`` per column, ``ys`` per row,
-    RGB px) lies on ``mask`` (the nearest RGB pixel; centres beyond the image take its edge)."""
-    h, w = mask.shape
-    return mask[np.clip(np.rint(ys).astype(int), 0, h - 1)[:, None], np.clip(np.rint(xs).astype(int), 0, w - 1)[None, :]]
+    RGB px) lies on ``mask`` (:func:`centre_pixels`)."""
+    rows, cols = centre_pixels(mask.shape, xs, ys)
+    return mask[rows[:, None], cols[None, :]]
 
 
 def depth_sample_xy(rgb_shape: tuple[int, int], depth_shape: tuple[int, int], p: LengthParams):
@@ -324,8 +332,7 @@ def leaf_masks(rgb: np.ndarray, depth_mm: np.ndarray | None, p: LengthParams) ->
         if p.block_reach_px > 0:  # never up to a split-off depth pixel's centre: that lies off the leaf
             cx, cy = depth_pixel_centres(plant.shape, depth_mm.shape, p)
             centre = np.zeros(plant.shape, bool)
-            centre[np.ix_(np.clip(np.rint(cy).astype(int), 0, plant.shape[0] - 1),
-                          np.clip(np.rint(cx).astype(int), 0, plant.shape[1] - 1))] = True
+            centre[np.ix_(*centre_pixels(plant.shape, cx, cy))] = True
             near = claim_blocks(near, lit & ~(ranged & ~cut) & ~centre, rgb, p.block_reach_px)
         far = _pieces(plant & ~ranged & (near == 0), p)
         lab = np.where(near > 0, near, np.where(far > 0, far + near.max(), 0))
