@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from processing.params import Params
+
+BASE_LOWER_CM = Params().base_lower_cm  # default lower_cm of place_backfilled and assign_plants (one place: params)
 UNKNOWN_PREFIX = "unknown-"  # the daemon's name rule for unreadable labels (rigd.plants)
 
 
@@ -50,7 +53,7 @@ def label_positions(plants: list[dict], position_cm: np.ndarray, half_view_cm: f
 
 
 def place_backfilled(leaves: list[dict], plants: list[dict], label_x: list[float], start: int,
-                     spacing_cm: float, lower_cm: float = 10.0) -> list[float]:
+                     spacing_cm: float, lower_cm: float = BASE_LOWER_CM) -> list[float]:
     """A plant back-filled from the scan's start has no label reading of its own: its position
     ("one spacing before the next label", :func:`label_positions`) is a guess. With at least three
     of its leaves (by that guess, :func:`plant_distances`) it moves to the area-weighted median
@@ -107,7 +110,7 @@ def plant_distances(leaf: dict, label_x, lower_cm: float) -> np.ndarray:
 
 
 def assign_plants(leaves: list[dict], plants: list[dict], label_x: list[float],
-                  lower_cm: float = 10.0) -> tuple[list[dict], list[dict]]:
+                  lower_cm: float = BASE_LOWER_CM) -> tuple[list[dict], list[dict]]:
     """(leaves with ``plant_id``, plant rows): each leaf goes to the nearest plant by
     :func:`plant_distances`. Plant row: plant_id, known, x_cm, n_leaves, total_area_cm2,
     mean_area_cm2, mean_height_cm (-mean y of its leaves, in the rig frame), areas."""
