@@ -172,6 +172,18 @@ class Params(BaseModel):
                            "leaf's surface (pixels x depth_share) any clear view of the leaf shows are fused (fewer: "
                            "hidden in part or turned away)",
                            ge=0, le=1)
+    fuse_pieces: bool = _p(True, "", "", "", "pieces of one image that together tile a leaf whose track shows "
+                           "it whole elsewhere join that track as one composite view (processing.fuse.pieces)")
+    piece_share: float = _p(0.5, "", "share", "", "a whole view with under this share of the surface pixels the "
+                            "fullest whole view of its track shows is a piece or another object: not fused while a "
+                            "fuller view exists (hidden or not)", ge=0, le=1)
+    piece_min_views: int = _p(2, "", "views", "", "clear whole views at full size a track needs before its size "
+                              "is the reference pieces are measured against", ge=1)
+    piece_gap_px: float = _p(4.0, "", "px", "", "pieces of one leaf: their boxes touch within this many pixels",
+                             ge=0)
+    piece_over: float = _p(1.15, "", "share", "", "a composite of pieces may have at most this share of the "
+                           "track's reference pixels", ge=1)
+    piece_max: int = _p(5, "", "pieces", "", "most detections of one image fused into one view of a leaf", ge=2)
     fuse_weighted: bool = _p(True, "", "", "", "fused area: the median of the preferred views weighted by the "
                              "share of each view's pixels whose depth its surface kept (depth_share)")
     pot_spacing_cm: float = _p(40.0, "", "cm", "", "nominal pot spacing along the row: places a plant "

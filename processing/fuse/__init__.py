@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from processing.fuse.pieces import absorb_pieces, composite
 from processing.params import Params
 
 
@@ -185,6 +186,9 @@ def preferred_views(whole: list[dict], p: Params) -> list[dict]:
     clear = [v for v in whole if v.get("occluded", 0.0) <= p.occluded_max] or whole
     top = max(surface_pixels(v) for v in clear)
     full = [v for v in clear if surface_pixels(v) >= p.full_share * top] or clear
+    # A composite of pieces (processing.fuse.pieces) sets the bar like any view, but the area
+    # comes from views detected whole when there are any: each piece's outline is cut.
+    full = [v for v in full if v.get("pieces", 1) == 1] or full
     return [v for v in full if v["facing"] >= p.facing_min] or full
 
 
@@ -215,8 +219,12 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
         groups.setdefault(k, []).append(d)
     out = []
     for k in sorted(groups):
-        views = groups[k]
-        whole = [v for v in views if v["whole"]]
+        views = image_views(groups[k])
+        # A view with under ``piece_share`` of the surface pixels the track's fullest view shows
+        # (cut by the frame or not) is a piece of the leaf or another object the track held for
+        # a trigger, hidden or not: it is not the leaf's measure.
+        most = max(surface_pixels(v) for v in views)
+        whole = [v for v in views if v["whole"] and surface_pixels(v) >= p.piece_share * most]
         pref = preferred_views(whole, p)
         if pref:
             areas = np.array([v["area_cm2"] for v in pref])
@@ -245,12 +253,30 @@ def fuse(placed: list[dict], tracks: list[int], params: Params | None = None) ->
     return out
 
 
+def image_views(views: list[dict]) -> list[dict]:
+    """One view per image of a track: its detections of one (rig, trigger) as one
+    :func:`processing.fuse.pieces.composite` (a single detection as it is), in trigger order."""
+    by_image: dict[tuple, list[dict]] = {}
+    for v in views:
+        by_image.setdefault((v["rig"], v["trigger"]), []).append(v)
+    return [composite(by_image[key]) for key in sorted(by_image, key=lambda key: (key[1], key[0]))]
+
+
+def renumber(tracks: list[int]) -> list[int]:
+    """Track ids 0.. in order of first appearance."""
+    new: dict[int, int] = {}
+    return [new.setdefault(k, len(new)) for k in tracks]
+
+
 def physical_leaves(detections: list[dict], position_cm: np.ndarray,
                     params: Params | None = None) -> tuple[list[dict], list[int]]:
-    """place + link + fuse: (physical-leaf rows, track id of every detection)."""
+    """place + link (+ pieces) + fuse: (physical-leaf rows, track id of every detection)."""
+    p = params or Params()
     placed = place(detections, position_cm)
-    tracks = link(placed, params)
-    return fuse(placed, tracks, params), tracks
+    tracks = link(placed, p)
+    if p.fuse_pieces:
+        tracks = renumber(absorb_pieces(placed, tracks, p))
+    return fuse(placed, tracks, p), tracks
 
 
 def row_results(detections: list[dict], position_cm: np.ndarray, plants: list[dict], half_view_cm: float,
