@@ -98,6 +98,7 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     dets, t_area, t_depth = [], [], []
     truth_of_det, view_scores = [], []  # per detection: matched truth leaf id (or 0)
     view_truth = []  # per detection: (truth leaf overlapped most, its IoU, pixels / that leaf's visible pixels)
+    overlaps = []  # per detection: (its pixels, {truth leaf: (shared pixels, that leaf's visible pixels)})
     complete_views: dict[int, list[tuple[str, int]]] = {}
     found_in_complete: set[int] = set()
     label_first: dict[int, int] = {}
@@ -127,7 +128,9 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
                 t_area.append(as_)
             tid = truth.colour_leaf_id
             for row in rows:
-                ids, ious, _ = truth_overlaps(labels == row["leaf"], tid)
+                ids, ious, shared = truth_overlaps(labels == row["leaf"], tid)
+                px = int((labels == row["leaf"]).sum())
+                overlaps.append((px, {int(t): (int(c), int(round(c / u - px + c))) for t, c, u in zip(ids, shared, ious)}))
                 best, best_iou = (int(ids[np.argmax(ious)]), float(ious.max())) if ids.size else (0, 0.0)
                 match = best if best_iou >= 0.5 else 0
                 dets.append(dict(row, rig=name, trigger=i, baseline_cm=tp.baseline_cm))
@@ -301,12 +304,47 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     log(f"diagnostic, each physical leaf given the leaf its matched views matched most: " + fmt("fused", am, at).strip()
         + f"; complete leaves over several physical leaves {n_split}; per-plant total mean |error| "
         f"{np.mean(a_err) if a_err else float('nan'):.1f} %")
+    # Diagnostic: the row step may fuse one image's pieces into one view of a leaf; here each physical
+    # leaf's detections of one image count as one view, matched when their union has IoU >= 0.5 with a
+    # truth leaf (pieces are disjoint), and the physical leaf is the leaf most of its views matched.
+    view_votes: dict[int, Counter] = {}
+    for key, members in _image_groups(placed).items():
+        px = sum(overlaps[i][0] for i in members)
+        shared: Counter = Counter()
+        size = {}
+        for i in members:
+            for lid, (c, n) in overlaps[i][1].items():
+                shared[lid] += c
+                size[lid] = n
+        ious = {lid: c / (px + size[lid] - c) for lid, c in shared.items()}
+        best = max(ious, key=ious.get) if ious else 0
+        view_votes.setdefault(key[0], Counter())[best if best and ious[best] >= 0.5 else 0] += 1
+    view_truth_of = {k: c.most_common(1)[0][0] for k, c in view_votes.items()}
+    vm_, vt_ = [], []
+    for pl in phys:
+        lid = view_truth_of[pl["leaf_id"]]
+        if lid in targets and lid in found_in_complete and pl["whole"]:
+            vm_.append(pl["area_cm2"])
+            vt_.append(true_area[lid])
+    v_err = [100 * abs(meas / tru - 1) for _, _, meas, tru in plant_sums(view_truth_of) if tru > 0]
+    v_split = sum(1 for c in Counter(v for v in view_truth_of.values() if v in targets).values() if c > 1)
+    log(f"diagnostic, each image's detections of a physical leaf as one view (their union's IoU): "
+        + fmt("fused", vm_, vt_).strip() + f"; complete leaves over several physical leaves {v_split}; per-plant total "
+        f"mean |error| {np.mean(v_err) if v_err else float('nan'):.1f} %")
     return dict(detected=detected, r=r, rmse_pct=pct, plant_err_pct=pe, s_per_image=s_img,
                 view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets),
                 any_vote=(*rstats(am, at), float(np.mean(a_err)) if a_err else float("nan"), n_split),
                 # For diagnostics (scripts that call run()): the row step's tables and their truth.
                 details=dict(placed=placed, physical=phys, phys_truth=phys_truth, truth_of_det=truth_of_det, view_truth=view_truth,
                              true_area=true_area, targets=targets, found=found_in_complete, plant_of=plant_of))
+
+
+def _image_groups(placed: list[dict]) -> dict[tuple, list[int]]:
+    """(physical leaf, rig, trigger) -> indices of its detections in that image."""
+    out: dict[tuple, list[int]] = {}
+    for i, d in enumerate(placed):
+        out.setdefault((d["physical"], d["rig"], d["trigger"]), []).append(i)
+    return out
 
 
 def main() -> None:

@@ -163,6 +163,8 @@ class Params(BaseModel):
                             "other starts, median centroids this close, are one leaf hidden for a while", ge=0)
     link_z_weight: float = _p(0.3, "", "", "", "weight of the depth difference in the linking distances "
                               "(stereo depth is the centroid's least sure coordinate)", ge=0, le=1)
+    link_area_cost: float = _p(0.0, "", "cm", "", "linking: a detection's distance to a track plus this times "
+                               "|ln| of their area ratio decides which pairs link first", ge=0)
     link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
     facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
                            "plane is at least this", ge=0, le=1)
@@ -179,6 +181,8 @@ class Params(BaseModel):
                             "fuller view exists (hidden or not)", ge=0, le=1)
     piece_min_views: int = _p(2, "", "views", "", "clear whole views at full size a track needs before its size "
                               "is the reference pieces are measured against", ge=1)
+    piece_most: float = _p(0.7, "", "share", "", "a track's view with under this share of its reference pixels "
+                           "is a piece: the image's touching detections may complete it", ge=0, le=1)
     piece_gap_px: float = _p(4.0, "", "px", "", "pieces of one leaf: their boxes touch within this many pixels",
                              ge=0)
     piece_over: float = _p(1.15, "", "share", "", "a composite of pieces may have at most this share of the "

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from processing.fuse.pieces import absorb_pieces, composite
+from processing.fuse.pieces import absorb_pieces, composite, join_continued
 from processing.params import Params
 
 
@@ -80,7 +80,9 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     # by up to about the hidden share times the leaf's size.
                     reach = p.link_cm + p.link_hidden * (1 - 1 / ratio) * np.sqrt(max(ai, ak))
                     if dist <= reach and ok_area:
-                        pairs.append((dist, i, k))
+                        # Nearest first, a change of size counting as distance: a piece, or another
+                        # leaf, passing near a track's leaf does not take the track from it.
+                        pairs.append((dist + p.link_area_cost * abs(np.log(ratio)), i, k))
             used_i, used_k = set(), set()
             for dist, i, k in sorted(pairs):
                 if i in used_i or k in used_k:
@@ -275,7 +277,7 @@ def physical_leaves(detections: list[dict], position_cm: np.ndarray,
     placed = place(detections, position_cm)
     tracks = link(placed, p)
     if p.fuse_pieces:
-        tracks = renumber(absorb_pieces(placed, tracks, p))
+        tracks = renumber(join_continued(placed, absorb_pieces(placed, tracks, p), p))
     return fuse(placed, tracks, p), tracks
 
 

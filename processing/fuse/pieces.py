@@ -84,23 +84,36 @@ def _centre(v: dict) -> np.ndarray:
     return np.array([v["x_cm"], v["y_cm"], v["z_cm"]], float)
 
 
-def references(placed: list[dict], tracks: list[int], p: Params) -> dict[int, tuple[float, np.ndarray]]:
-    """Track -> (reference pixels, median centroid) for tracks with at least ``piece_min_views``
-    clear whole views within ``full_share`` of their fullest: the leaf's size when whole."""
-    members: dict[int, list[int]] = {}
+def _tally(views: list[dict]) -> tuple[float, np.ndarray, float]:
+    """(pixels, area-weighted sum of centroids, area) of a group of pieces (the composite's
+    centroid is the second over the third, as :func:`composite` weighs it)."""
+    a = np.array([max(v["area_cm2"], 1e-6) for v in views])
+    return (float(sum(v["pixels"] for v in views)), (a[:, None] * np.array([_centre(v) for v in views])).sum(0),
+            float(a.sum()))
+
+
+def reference(views: list[dict], p: Params) -> tuple[float, np.ndarray] | None:
+    """(reference pixels, median centroid) of one track's views when it has at least
+    ``piece_min_views`` clear whole views: the median pixels of their upper half (pieces pull a
+    plain median down; one view that bled into a neighbour would set a maximum). Else None."""
+    clear = np.sort([v["pixels"] for v in views if _clear(v, p)])
+    if len(clear) < p.piece_min_views:
+        return None
+    c = np.median([_centre(v) for v in views if np.isfinite(v["x_cm"])], 0)
+    return float(np.median(clear[len(clear) // 2:])), c
+
+
+def _members(tracks: list[int]) -> dict[int, list[int]]:
+    out: dict[int, list[int]] = {}
     for i, k in enumerate(tracks):
-        members.setdefault(k, []).append(i)
-    out = {}
-    for k, idx in members.items():
-        clear = [placed[i] for i in idx if _clear(placed[i], p)]
-        if not clear:
-            continue
-        top = max(v["pixels"] for v in clear)
-        full = [v for v in clear if v["pixels"] >= p.full_share * top]
-        if len(full) >= p.piece_min_views:
-            out[k] = (float(np.median([v["pixels"] for v in full])),
-                      np.median([_centre(placed[i]) for i in idx if np.isfinite(placed[i]["x_cm"])], 0))
+        out.setdefault(k, []).append(i)
     return out
+
+
+def references(placed: list[dict], tracks: list[int], p: Params) -> dict[int, tuple[float, np.ndarray]]:
+    """Track -> :func:`reference`, for the tracks that have one: the leaf's size when whole."""
+    refs = {k: reference([placed[i] for i in idx], p) for k, idx in _members(tracks).items()}
+    return {k: r for k, r in refs.items() if r is not None}
 
 
 def absorb_pieces(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[int]:
@@ -116,52 +129,92 @@ def absorb_pieces(placed: list[dict], tracks: list[int], params: Params | None =
     for i, d in enumerate(placed):
         by_image.setdefault((d["rig"], d["trigger"]), []).append(i)
 
-    members: dict[int, list[int]] = {}
-    for i, k in enumerate(tracks):
-        members.setdefault(k, []).append(i)
+    members = _members(tracks)
     # A track's usual size: its reference, else the median of its views.
     size = {k: refs[k][0] if k in refs else float(np.median([placed[i]["pixels"] for i in idx]))
             for k, idx in members.items()}
     taken: set[int] = set()
     # Tracks with the surest reference first (most clear views), so a leaf's pieces go to it.
-    order = sorted(refs, key=lambda k: -sum(1 for t in tracks if t == k))
+    order = sorted(refs, key=lambda k: -len(members[k]))
     for k in order:
         ref_px, ref_c = refs[k]
-        mine = [i for i, t in enumerate(tracks) if t == k]
+        mine = members[k]
         # A track seen beside this leaf's whole view is another leaf; a piece of it never is
         # (the whole view holds it).
         full_images = {(placed[i]["rig"], placed[i]["trigger"]) for i in mine if placed[i]["pixels"] >= p.full_share * ref_px}
         beside = {tracks[j] for key in full_images for j in by_image[key]
                   if placed[j]["pixels"] >= p.full_share * size[tracks[j]]} - {k}
-        for i in mine:
-            d = placed[i]
-            if i in taken or d["pixels"] >= p.full_share * ref_px or not np.isfinite(d["x_cm"]):
-                continue
+        rig = placed[mine[0]]["rig"]
+        at = {placed[i]["trigger"]: i for i in mine}
+        span = range(min(at) - 1, max(at) + 2)
+        for t in span:
+            here = [j for j in by_image.get((rig, t), []) if j not in taken and np.isfinite(placed[j]["x_cm"])]
+            free = [j for j in here if tracks[j] != k and tracks[j] not in beside]
+            if t in at:  # the track's own view here, when it is a piece
+                i = at[t]
+                if i in taken or placed[i]["pixels"] >= p.piece_most * ref_px or i not in here:
+                    continue
+            else:  # the track has no view here: its pieces all went to other tracks
+                near = [j for j in free if placed[j]["pixels"] < p.piece_most * ref_px]
+                if not near:
+                    continue
+                i = min(near, key=lambda j: float(np.linalg.norm((_centre(placed[j]) - ref_c) * zw)))
             group = [i]
-            free = [j for j in by_image[(d["rig"], d["trigger"])]
-                    if j != i and j not in taken and tracks[j] != k and np.isfinite(placed[j]["x_cm"])
-                    and tracks[j] not in beside]
-            while len(group) < p.piece_max:
-                now = composite([placed[g] for g in group])
-                if now["pixels"] >= p.full_share * ref_px:
-                    break  # the leaf is tiled
+            px, moment, area = _tally([placed[i]])
+            while len(group) < p.piece_max and px < p.full_share * ref_px:  # until the leaf is tiled
                 best = None
                 for j in free:
-                    if j in group or min(box_gap(placed[g], placed[j]) for g in group) > p.piece_gap_px:
+                    v = placed[j]
+                    if j in group or px + v["pixels"] > p.piece_over * ref_px:
                         continue
-                    c = composite([placed[g] for g in group] + [placed[j]])
-                    if c["pixels"] > p.piece_over * ref_px:
+                    if min(box_gap(placed[g], v) for g in group) > p.piece_gap_px:
                         continue
-                    dist = float(np.linalg.norm((_centre(c) - ref_c) * zw))
+                    a = max(v["area_cm2"], 1e-6)
+                    dist = float(np.linalg.norm(((moment + a * _centre(v)) / (area + a) - ref_c) * zw))
                     if best is None or dist < best[0]:
                         best = (dist, j)
                 if best is None:
                     break
                 group.append(best[1])
-            whole = composite([placed[g] for g in group])
-            if (len(group) > 1 and whole["pixels"] >= p.full_share * ref_px
-                    and np.linalg.norm((_centre(whole) - ref_c) * zw) <= p.link_cm):
+                px, moment, area = _tally([placed[g] for g in group])
+            if (len(group) > 1 and px >= p.full_share * ref_px
+                    and np.linalg.norm((moment / area - ref_c) * zw) <= p.link_cm):
                 for j in group:
                     out[j] = k
                     taken.add(j)
     return out
+
+
+def join_continued(placed: list[dict], tracks: list[int], params: Params | None = None) -> list[int]:
+    """Tracks of one rig that are one leaf whose views the linking dealt out between two tracks
+    (it took a piece for the leaf and the leaf went on in another track): never in the same
+    image (once the pieces have joined their leaf), median centroids within ``link_cm``,
+    reference sizes (:func:`reference`) within ``full_share`` of each other. Joined nearest
+    first; ids not renumbered."""
+    p = params or Params()
+    out = list(tracks)
+    zw = np.array([1.0, 1.0, p.link_z_weight])
+    members = _members(out)
+    refs = references(placed, out, p)
+    images = {k: {placed[i]["trigger"] for i in members[k]} for k in refs}
+    rig = {k: placed[members[k][0]]["rig"] for k in refs}
+    while True:
+        best = None
+        keys = sorted(refs)
+        for n, a in enumerate(keys):
+            for b in keys[n + 1:]:
+                (pa, ca), (pb, cb) = refs[a], refs[b]
+                if rig[a] != rig[b] or min(pa, pb) < p.full_share * max(pa, pb) or images[a] & images[b]:
+                    continue
+                dist = float(np.linalg.norm((ca - cb) * zw))
+                if dist <= p.link_cm and (best is None or dist < best[0]):
+                    best = (dist, a, b)
+        if best is None:
+            return out
+        _, a, b = best
+        for i in members.pop(b):
+            out[i] = a
+            members[a].append(i)
+        images[a] |= images.pop(b)
+        refs.pop(b)
+        refs[a] = reference([placed[i] for i in members[a]], p)
