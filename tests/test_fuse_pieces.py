@@ -68,16 +68,16 @@ def test_a_leaf_in_pieces_before_its_first_whole_view_is_still_one_leaf():
 
 
 def test_two_neighbouring_leaves_are_not_merged_while_a_split_one_is_joined():
-    # Leaf A (100 cm², 12 x 10 cm box) at x = 30 cm, split in triggers 3 and 4; leaf B (40 cm², 6 x 10 cm)
-    # right beside it (boxes touching) in every trigger. In trigger 5 A is partly hidden (60 cm²): A's
-    # smaller view plus B would tile A's size, but B is seen beside A's whole views: another leaf.
+    # Leaf A (100 cm², box 24..36 cm along the row) split in triggers 3 and 4; leaf B (40 cm², box
+    # 31.2..37.2 cm, over A's right edge) beside it in every trigger. In trigger 5 B hides A's right
+    # 40 %: A's visible part (60 cm², centroid 27.6 cm) and B touch, and together they have A's size
+    # and nearly A's centroid - but B is seen beside A's whole views: another leaf, not a piece of A.
     dets = _leaf_in_pieces(30.0, 0.0, 100.0, {3: 2, 4: 2}, range(8))
-    b = [_det(t, 39.0, 0.0, 6, 10, 40.0, leaf=9) for t in range(8)]
+    b = [_det(t, 34.2, 0.0, 6, 10, 40.0, leaf=9) for t in range(8)]
     a5 = next(d for d in dets if d["trigger"] == 5)
-    a5.update(area_cm2=60.0, pixels=2400, x1=a5["x1"] - 48, cx_cm=a5["cx_cm"] - 2.4, occluded=0.3)
-    a5["x1"] = a5["x0"] + 72
+    a5.update(area_cm2=60.0, pixels=2400, cx_cm=a5["cx_cm"] - 2.4, occluded=0.4, x1=a5["x0"] + 72)
     phys, tracks = physical_leaves(dets + b, POS, Params())
-    a, bb = _leaves_of(phys, 30.0), _leaves_of(phys, 39.0)
+    a, bb = _leaves_of(phys, 29.0), _leaves_of(phys, 34.2, tol=1.0)
     assert len(a) == 1 and len(bb) == 1 and len(phys) == 2
     assert bb[0]["n_views"] == 8 and bb[0]["area_cm2"] == pytest.approx(40.0)
     assert {tracks[len(dets) + i] for i in range(8)} == {bb[0]["leaf_id"]}  # every view of B is B's
