@@ -163,8 +163,6 @@ class Params(BaseModel):
                             "other starts, median centroids this close, are one leaf hidden for a while", ge=0)
     link_z_weight: float = _p(0.3, "", "", "", "weight of the depth difference in the linking distances "
                               "(stereo depth is the centroid's least sure coordinate)", ge=0, le=1)
-    link_area_cost: float = _p(0.0, "", "cm", "", "linking: a detection's distance to a track plus this times "
-                               "|ln| of their area ratio decides which pairs link first", ge=0)
     link_area_ratio: float = _p(3.0, "", "", "", "largest area ratio of two detections of one leaf", ge=1)
     facing_min: float = _p(0.5, "", "cos", "", "a view counts as camera-facing when |n_z| of the leaf's "
                            "plane is at least this", ge=0, le=1)
@@ -177,10 +175,10 @@ class Params(BaseModel):
     fuse_pieces: bool = _p(True, "", "", "", "pieces of one image that together tile a leaf whose track shows "
                            "it whole elsewhere join that track as one composite view (processing.fuse.pieces)")
     piece_share: float = _p(0.5, "", "share", "", "a whole view with under this share of the surface pixels the "
-                            "fullest whole view of its track shows is a piece or another object: not fused while a "
-                            "fuller view exists (hidden or not)", ge=0, le=1)
-    piece_min_views: int = _p(2, "", "views", "", "clear whole views at full size a track needs before its size "
-                              "is the reference pieces are measured against", ge=1)
+                            "fullest view of its track shows (cut by the frame or not) is a piece or another object: "
+                            "never fused (a track with no other whole view is a partial leaf)", ge=0, le=1)
+    piece_min_views: int = _p(2, "", "views", "", "clear whole views a track needs before its size (the median "
+                              "pixels of their upper half) is the reference pieces are measured against", ge=1)
     piece_most: float = _p(0.7, "", "share", "", "a track's view with under this share of its reference pixels "
                            "is a piece: the image's touching detections may complete it", ge=0, le=1)
     piece_gap_px: float = _p(4.0, "", "px", "", "pieces of one leaf: their boxes touch within this many pixels",

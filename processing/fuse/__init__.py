@@ -12,8 +12,13 @@ computed elsewhere are merged:
    the two areas differ x the leaf's size: a partly hidden view's centroid is off the whole
    leaf's) with an area within ``link_area_ratio``
    (at most one detection per track per image), else starts a new track.
-3. :func:`fuse` — one area per track: the median over its *preferred* views
-   (:func:`preferred_views`: whole — not cut by the frame —, not hidden behind a nearer leaf,
+   Then (``fuse_pieces``, :mod:`processing.fuse.pieces`) the pieces of one image that together
+   tile a track's leaf join that track, and two tracks of one leaf the linking dealt its views
+   out to are joined.
+3. :func:`fuse` — one area per track, its detections of one image as one view (a composite of
+   pieces): the median over its *preferred* views
+   (views under ``piece_share`` of the track's fullest are left out: pieces, or another object;
+   :func:`preferred_views`: whole — not cut by the frame —, not hidden behind a nearer leaf,
    showing the leaf at its fullest, camera-facing), else the largest partial view (flagged
    ``whole = False``); with the number of views and their spread (relative std of those used),
    and the leaf's long-axis ends along the row (:mod:`processing.fuse.ends`, medians over the
@@ -80,9 +85,7 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     # by up to about the hidden share times the leaf's size.
                     reach = p.link_cm + p.link_hidden * (1 - 1 / ratio) * np.sqrt(max(ai, ak))
                     if dist <= reach and ok_area:
-                        # Nearest first, a change of size counting as distance: a piece, or another
-                        # leaf, passing near a track's leaf does not take the track from it.
-                        pairs.append((dist + p.link_area_cost * abs(np.log(ratio)), i, k))
+                        pairs.append((dist, i, k))
             used_i, used_k = set(), set()
             for dist, i, k in sorted(pairs):
                 if i in used_i or k in used_k:

@@ -6,14 +6,20 @@ image, so without this step the leaf's track holds one piece in those images and
 pieces start tracks of their own: the leaf is counted several times and its track is mostly
 pieces.
 
-:func:`absorb_pieces` works on linked tracks. A track whose clear whole views agree on a
-size (its *reference*: at least ``piece_min_views`` such views, their median pixel count)
-holds, in some image, a view well under that size (a piece). The image's other detections
-whose boxes touch it (within ``piece_gap_px``) are added, nearest first, while the
-composite's pixels stay within ``piece_over`` of the reference and its centroid comes
-nearer the track's; when the composite then shows at least ``full_share`` of the reference
-the pieces join the track. A detection that is itself a whole view of a leaf of its own
-(its track's reference, at full size) is never taken: two neighbouring leaves stay two.
+:func:`absorb_pieces` works on linked tracks. A track with at least ``piece_min_views`` clear
+whole views has a *reference* size (the median pixels of their upper half). In each image of
+its span where its view is under ``piece_most`` of that (a piece), or where it has no view,
+the image's other detections whose boxes touch the group (within ``piece_gap_px``) are added,
+the one that brings the group's centroid nearest the track's first, while the group stays
+within ``piece_over`` of the reference; when it shows at least ``full_share`` of it and its
+centroid is within ``link_cm`` of the track's, the pieces join the track. A detection of a
+track that is seen, at its own full size, in an image where this track's leaf is whole is
+never taken: a neighbour is seen beside the whole leaf, a piece never is (the whole view
+holds it), so two neighbouring leaves stay two.
+
+:func:`join_continued` then joins two tracks of one rig that are one leaf the linking dealt
+out (it took a piece for the leaf and the leaf went on in a new track): never in one image,
+same place (``link_cm``), same reference size (``full_share``).
 
 :func:`composite` is the one view a track's detections of one image make (areas and
 pixels summed, centroid area-weighted, the highest top and lowest bottom end kept);
@@ -63,8 +69,9 @@ def composite(views: list[dict]) -> dict:
             out[key] = mean(key, w)
     if "depth_share" in main:
         out["depth_share"] = mean("depth_share", px, 1.0)
-    out.update(x0=min(v["x0"] for v in views), y0=min(v["y0"] for v in views),
-               x1=max(v["x1"] for v in views), y1=max(v["y1"] for v in views))
+    if all(k in v for v in views for k in ("x0", "y0", "x1", "y1")):
+        out.update(x0=min(v["x0"] for v in views), y0=min(v["y0"] for v in views),
+                   x1=max(v["x1"] for v in views), y1=max(v["y1"] for v in views))
     ends = [v for v in views if np.isfinite(v.get("top_y_cm", np.nan)) and np.isfinite(v.get("bottom_y_cm", np.nan))]
     if ends:  # image y grows downwards: the higher end has the smaller y
         top = min(ends, key=lambda v: v["top_y_cm"])
