@@ -4,7 +4,8 @@ import pytest
 
 from rigd.plants import PlantTracker
 from rigd.daemon.labels import Reading
-from rigd.qr import decode_report, pot_band
+from rigd.qr import pot_band
+from tests.qr_unloaded import decode_report
 
 sim_render = pytest.importorskip("rigd.sim.render")
 sim_scene = pytest.importorskip("rigd.sim.scene")

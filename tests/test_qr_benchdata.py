@@ -9,8 +9,9 @@ from pathlib import Path
 import cv2
 import pytest
 
-from rigd.qr import decode, decode_plain
+from rigd.qr import decode_plain
 from rigd.qr.benchdata import find_root, load_cases
+from tests.qr_unloaded import decode
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = find_root(ROOT)

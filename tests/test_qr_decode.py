@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rigd.qr import decode, decode_plain, decode_report, order_corners, pot_band
+from rigd.qr import decode_plain, order_corners, pot_band
+from tests.qr_unloaded import decode, decode_report
 from rigd.qr.synth import LabelScene, qr_modules, random_pair, render, render_many
 from rigd.qr.text import bytes_to_text
 
@@ -125,6 +126,15 @@ def test_no_label_means_no_codes_and_no_unread():
 def test_budget_zero_runs_only_the_plain_pass():
     frame, _ = render(LabelScene(text="R12-P0001", distance_cm=118.0, glare=200.0, defocus_px=1.0, seed=2))
     rep = decode_report(frame, budget_ms=0)
+    assert rep.attempts == 1 and rep.out_of_time
+
+
+def test_the_wall_clock_cap_stops_a_large_cpu_budget():
+    """On a loaded trolley PC the wall cap ends the search even when CPU budget is left."""
+    from rigd.qr import decode_report as capped
+
+    frame, _ = render(LabelScene(text="R12-P0001", distance_cm=118.0, glare=200.0, defocus_px=1.0, seed=2))
+    rep = capped(frame, budget_ms=10_000, max_wall_ms=0)
     assert rep.attempts == 1 and rep.out_of_time
 
 

@@ -280,9 +280,10 @@ def decode(
     image: np.ndarray,
     roi: tuple[int, int, int, int] | None = None,
     budget_ms: float = DEFAULT_BUDGET_MS,
+    max_wall_ms: float | None = None,
 ) -> list[Code]:
     """The decoded symbols of ``image`` (see :func:`decode_report` for the unread candidates too)."""
-    return decode_report(image, roi=roi, budget_ms=budget_ms).codes
+    return decode_report(image, roi=roi, budget_ms=budget_ms, max_wall_ms=max_wall_ms).codes
 
 
 def decode_plain(image: np.ndarray) -> list[Code]:
