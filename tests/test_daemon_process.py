@@ -112,7 +112,7 @@ import sys, signal
 from pathlib import Path
 import daemon_trolley as T
 tmp = Path(sys.argv[1])
-tr = T.build(tmp, interval_s=0.1, frame_deadline_s=1.5)
+tr = T.build(tmp, interval_s=float(sys.argv[2]), frame_deadline_s=1.5)
 d = tr.daemon()
 signal.signal(signal.SIGTERM, lambda *a: d.request_stop())
 sys.exit(d.run())
@@ -126,10 +126,10 @@ def _reap(p: subprocess.Popen) -> None:
         p.communicate(timeout=10)
 
 
-def _spawn_trolley_daemon(tmp: Path):
+def _spawn_trolley_daemon(tmp: Path, interval_s: float = 0.1):
     script = tmp / "daemon_proc.py"
     script.write_text(DAEMON_SCRIPT)
-    p = subprocess.Popen([sys.executable, str(script), str(tmp)], cwd=ROOT, env=_env(),
+    p = subprocess.Popen([sys.executable, str(script), str(tmp), str(interval_s)], cwd=ROOT, env=_env(),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     c = Client(tmp / "rigd.sock", timeout_s=30)
 
@@ -202,7 +202,9 @@ def test_sigkill_leaves_readable_session(tmp_path):
 
 
 def test_sigterm_mid_scan_finishes_the_trigger_and_closes_the_session(tmp_path, cli):
-    p, c = _spawn_trolley_daemon(tmp_path)
+    # 0.3 s between triggers: eight fake devices and the daemon on a busy 2-core machine keep up
+    # (at 0.1 s they fell behind by more than the 3 s hard deadline at load 5, frames went missing).
+    p, c = _spawn_trolley_daemon(tmp_path, interval_s=0.3)
     try:
         partial = c.call("scan.start", row="R21")["session"]
         wait_until(lambda: c.call("status")["writer"]["committed"] >= 4, 30, "4 committed triggers")
@@ -219,7 +221,9 @@ def test_sigterm_mid_scan_finishes_the_trigger_and_closes_the_session(tmp_path, 
         assert n >= 4 and s.info.stopped_utc  # closed with its stop time
         for r_ in range(4):
             st = s.rig(f"rig{r_}").status_names
-            assert st.count("ok") == n, (r_, st)  # the trigger in flight was finished, not cut off
+            # The trigger in flight was finished, not cut off: every frame is there. "late" (after the
+            # soft deadline, kept) is how a busy machine shows, not a lost frame.
+            assert len(st) == n and set(st) <= {"ok", "late"}, (r_, " ".join(st))
 
 
 class _StubDevice:
