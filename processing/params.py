@@ -112,6 +112,9 @@ class Params(BaseModel):
     merge_gloss: float = _p(1.15, "", "", "5", "watershed: ... and it is at least this much brighter", ge=1)
     merge_concave: float = _p(0.05, "", "", "5", "watershed: ... and the union's solidity (pixels / convex hull) "
                               "is at most this below the less solid part's (two leaves crossing leave notches)", ge=0)
+    grow_ridge: bool = _p(True, "", "", "5", "watershed: a segment grows back over its edge pixels only up to "
+                          "the colour edge's ridge (a watershed of M(I) against the pixels beyond grow_px), not "
+                          "grow_px everywhere (green background beside a leaf)")
     neck_ratio: float = _p(0.85, "", "", "5", "watershed: two interior peaks stay apart only across a neck whose "
                            "depth (distance to the interior's edge) is below this share of the lower peak's", gt=0, le=1)
     narrow_r: int = _p(4, "", "px", "5", "watershed: interiors the opening by open_r removed whole are opened by this "

@@ -149,3 +149,43 @@ def test_highlight_stays_on_its_leaf_and_narrow_leaf_is_found():
     no_gloss = detected(segment(rgb, disp, params=Params(merge_gloss=100), d_far=D_FAR)[0], truth)
     no_narrow = detected(segment(rgb, disp, params=Params(narrow_r=0), d_far=D_FAR)[0], truth)
     assert no_gloss[0] < 0.85 and no_narrow[1] < 0.5, (no_gloss, no_narrow)
+
+
+def green_background_scene(seed: int = 0):
+    """One leaf before a textured green background that passes the plant mask and whose disparity
+    says near (the next row at ~120 cm, as on the greenhouse preset): blotches too fine to be
+    interior of their own, so nothing but the growth's stopping rule keeps them off the leaf."""
+    rng = np.random.default_rng(seed)
+    blot = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 1.5)
+    blot /= blot.std()
+    rgb = np.stack([14 + 5 * blot, 34 + 12 * blot, 10 + 4 * blot], -1)
+    disp = np.full((H, W), 45.0, np.float32)
+    truth = np.zeros((H, W), np.int32)
+    m = np.zeros((H, W), np.uint8)
+    cv2.ellipse(m, (320, 180), (150, 70), 15, 0, 360, 1, -1)
+    m = m.astype(bool)
+    rgb[m] = (30, 90, 22)
+    disp[m] = 66.0
+    truth[m] = 1
+    rgb = cv2.GaussianBlur(rgb, (0, 0), 1.0)  # the lens: a blurred outline, as rendered
+    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
+    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
+    disp[rng.random((H, W)) < 0.4] = np.nan
+    return rgb, disp, truth
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_growth_stops_at_the_outline_on_a_green_background(seed):
+    """Grown to the colour edge's ridge the leaf keeps its outline; grown grow_px over every plant
+    pixel it takes a ring of the green background (its area too large)."""
+    rgb, disp, truth = green_background_scene(seed)
+    leaf = truth == 1
+
+    def bleed_and_cover(grow_ridge: bool) -> tuple[float, float]:
+        labels, _ = segment(rgb, disp, params=Params(grow_ridge=grow_ridge), d_far=D_FAR)
+        det = labels == np.bincount(labels[leaf]).argmax()
+        return 1 - (det & leaf).sum() / det.sum(), (det & leaf).sum() / leaf.sum()
+
+    bleed, cover = bleed_and_cover(True)
+    assert bleed < 0.015 and cover > 0.98, (bleed, cover)
+    assert bleed_and_cover(False)[0] > 0.025

@@ -313,9 +313,31 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
     small[0] = True
     seeds[small[seeds]] = 0
-    labels = merge_segments(grow_into(seeds, plant, p.grow_px), disp, rgb, edges, p)
+    labels = grow_to_ridge(seeds, plant, edges, p.grow_px) if p.grow_ridge else grow_into(seeds, plant, p.grow_px)
+    labels = merge_segments(labels, disp, rgb, edges, p)
     labels = drop_textured(labels, core, rgb, p.max_texture)
     return drop_far(labels, disp, d_far) if d_far is not None else labels
+
+
+def grow_to_ridge(seeds: np.ndarray, plant: np.ndarray, edges: np.ndarray, grow_px: int) -> np.ndarray:
+    """Seeds grown over the plant pixels within ``grow_px`` of them, each up to the ridge of the
+    colour edge between it and what lies beyond: a watershed of M(I) flooded from the seeds and
+    from the pixels just beyond ``grow_px``. On a dark background the plant mask stops the growth
+    at the leaf's outline anyway; on a green one (the next row, the wall) growing ``grow_px``
+    everywhere takes a ring of background with every leaf."""
+    if not (seeds > 0).any():
+        return seeds.copy()
+    inside = seeds > 0
+    dist = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 5)
+    band = dist <= grow_px + 1.5
+    # Flood only the ring: the seeds' own outer pixels stand for them (a far smaller queue).
+    rim = inside & ~(cv2.erode(inside.astype(np.uint8), None) > 0)
+    outside = int(seeds.max()) + 1
+    markers = np.where(rim, seeds, 0).astype(np.int32)
+    markers[band & (dist > grow_px)] = outside
+    grown = watershed(edges, markers, mask=band & ~(inside & ~rim))
+    grown = np.where(inside, seeds, grown)
+    return np.where((grown == outside) | ~band | ~(plant | inside), 0, grown).astype(np.int32)
 
 
 def add_narrow(seeds: np.ndarray, interior: np.ndarray, p: Params) -> np.ndarray:
