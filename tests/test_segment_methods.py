@@ -189,3 +189,37 @@ def test_growth_stops_at_the_outline_on_a_green_background(seed):
     bleed, cover = bleed_and_cover(True)
     assert bleed < 0.015 and cover > 0.98, (bleed, cover)
     assert bleed_and_cover(False)[0] > 0.025
+
+
+def two_lights_scene(seed: int = 0):
+    """A leaf whose two halves are lit differently (a sharp light boundary across it, as a sunlit
+    patch's): white added on the left (diffuse light), the body colour scaled up on the right (the
+    flash), so the right half is both brighter and more saturated. Their (r, g) chromaticities
+    differ by ~0.13, far beyond merge_chroma; their body colour C - min(R, G, B) is the same."""
+    rng = np.random.default_rng(seed)
+    rgb = np.full((H, W, 3), 3.0, np.float32)
+    disp = np.full((H, W), 8.0, np.float32)
+    truth = np.zeros((H, W), np.int32)
+    m = np.zeros((H, W), np.uint8)
+    cv2.ellipse(m, (320, 180), (170, 80), 0, 0, 360, 1, -1)
+    leaf = m.astype(bool)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    body = np.array((30, 90, 20), np.float32)
+    rgb[leaf & (xx < 320)] = 0.8 * body + 25
+    rgb[leaf & (xx >= 320)] = 1.3 * body + 5
+    disp[leaf] = 66.0 + 0.01 * (yy[leaf] - 180)
+    truth[leaf] = 1
+    rgb = cv2.GaussianBlur(rgb, (0, 0), 1.0)
+    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
+    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
+    disp[rng.random((H, W)) < 0.4] = np.nan
+    return rgb, disp, truth
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_halves_lit_differently_are_one_leaf_by_body_colour(seed):
+    """The halves join because their body colours agree, whichever is brighter or more saturated
+    (the first highlight rule asked the brighter half to be the less saturated: it kept these apart)."""
+    rgb, disp, truth = two_lights_scene(seed)
+    assert detected(segment(rgb, disp, params=Params(), d_far=D_FAR)[0], truth)[0] >= 0.9
+    assert detected(segment(rgb, disp, params=Params(merge_gloss=100), d_far=D_FAR)[0], truth)[0] < 0.6

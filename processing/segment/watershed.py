@@ -195,31 +195,32 @@ def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
     sums = [np.bincount(flat, rgb[:, k], n) for k in range(3)]
     tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
     ma, mb = sums[0] / tot, sums[1] / tot
-    # A specular highlight adds white: it moves (r, g) towards grey but leaves the chromaticity of
-    # C - min(R, G, B) (the dichromatic model's body colour); a brighter, less saturated segment
-    # with the same body colour is a highlight on the same leaf, not another leaf.
+    # A specular highlight or diffuse light adds white: it moves (r, g) towards grey but leaves the
+    # chromaticity of C - min(R, G, B) (the dichromatic model's body colour); the flash scales the
+    # body colour. Two segments with the same body colour are one leaf's material whichever is the
+    # brighter or the more saturated (asking the brighter to be the less saturated, a highlight
+    # only, kept the pieces of greenhouse leaves lit by both apart).
     q = rgb - rgb.min(axis=1, keepdims=True)
     qs = [np.bincount(flat, q[:, k], n) for k in range(3)]
     qt = np.maximum(qs[0] + qs[1] + qs[2], 1e-6)
     ha, hb = qs[0] / qt, qs[2] / qt
     grey = tot / np.maximum(np.bincount(flat, minlength=n), 1)
-    sat = qt / tot
 
     def same_colour(a: int, b: int) -> bool:
         if abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) <= p.merge_chroma:
             return True
         hi, lo = (a, b) if grey[a] >= grey[b] else (b, a)
-        return bool(grey[hi] >= p.merge_gloss * grey[lo] and sat[hi] < sat[lo]
-                    and abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) <= p.merge_hue)
+        return bool(grey[hi] >= p.merge_gloss * grey[lo] and abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) <= p.merge_hue)
 
     return same_colour
 
 
 def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
-    """Union of touching segments that are one surface (see the module docstring, step 5)."""
+    """Union of touching segments that are one surface (see the module docstring, step 6): the
+    root label of each label 0..max."""
     n = int(labels.max()) + 1
     if n <= 2:
-        return labels
+        return np.arange(n, dtype=np.int32)
     same_colour = colour_test(labels, rgb, p)
     groups = _pixels_by_label(labels, disp)
     rng = np.random.default_rng(0)
@@ -253,7 +254,8 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
     """Join the pairs in order, each only while the union stays about as convex as its parts:
     solidity (pixels / convex hull) no more than ``slack`` below the less solid part's. Pieces of
     one leaf (split by a highlight, a vein, a stem across it) fill their joint hull; two leaves
-    overlapping at an angle, or a leaf and a patch of background, leave notches in it."""
+    overlapping at an angle, or a leaf and a patch of background, leave notches in it. Returns the
+    root label of each label."""
     n = int(labels.max()) + 1
     boxes = ndimage.find_objects(labels)
     area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
@@ -293,7 +295,7 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
         if not (step != np.arange(n)).any():
             break
         pending = refused
-    return root[labels]
+    return root
 
 
 def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
@@ -313,8 +315,8 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
     small[0] = True
     seeds[small[seeds]] = 0
-    labels = grow_to_ridge(seeds, plant, edges, p.grow_px) if p.grow_ridge else grow_into(seeds, plant, p.grow_px)
-    labels = merge_segments(labels, disp, rgb, edges, p)
+    grown = grow_to_ridge(seeds, plant, edges, p.grow_px) if p.grow_ridge else grow_into(seeds, plant, p.grow_px)
+    labels = merge_segments(grown, disp, rgb, edges, p)[grown]
     labels = drop_textured(labels, core, rgb, p.max_texture)
     return drop_far(labels, disp, d_far) if d_far is not None else labels
 
