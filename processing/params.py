@@ -106,15 +106,16 @@ class Params(BaseModel):
                           "through both holds half of each one's inliers within this share (at least 1 px)", gt=0)
     merge_chroma: float = _p(0.015, "", "", "5", "watershed: ... and their mean chromaticities (r, g) = "
                              "(R, G) / (R + G + B) differ by less than this (L1)", gt=0)
-    merge_hue: float = _p(0.02, "", "", "5", "watershed: ... or their body colours (the dichromatic model's "
-                          "specular-free chromaticities (R - m, B - m) / sum(C - m), m = min(R, G, B)) differ by less "
-                          "than this (L1): one leaf lit by white added (a highlight, diffuse light) or by more of its own "
-                          "colour (the flash) in different parts", gt=0)
-    merge_gloss: float = _p(1.0, "", "", "5", "watershed: ... the body-colour test only when the brighter segment "
-                            "is at least this much brighter (1 = any; a large value turns the test off)", ge=1)
+    merge_hue: float = _p(0.02, "", "", "5", "watershed: ... or, when the brighter segment is the less saturated one "
+                          "(a specular highlight: white added), their specular-free chromaticities (R - m, B - m) / "
+                          "sum(C - m), m = min(R, G, B), differ by less than this (L1)", gt=0)
+    merge_gloss: float = _p(1.15, "", "", "5", "watershed: ... and it is at least this much brighter", ge=1)
+    merge_body_any: bool = _p(False, "", "", "5", "watershed: the specular-free test alone decides, whichever "
+                              "segment is the brighter or the more saturated (one leaf lit by white added in one part, "
+                              "by more of the flash in another; off: highlights only, as above)")
     merge_concave: float = _p(0.05, "", "", "5", "watershed: ... and the union's solidity (pixels / convex hull) "
                               "is at most this below the less solid part's (two leaves crossing leave notches)", ge=0)
-    grow_ridge: bool = _p(True, "", "", "5", "watershed: a segment grows back over its edge pixels only up to "
+    grow_ridge: bool = _p(False, "", "", "5", "watershed: a segment grows back over its edge pixels only up to "
                           "the colour edge's ridge (a watershed of M(I) against the pixels beyond grow_px), not "
                           "grow_px everywhere (green background beside a leaf)")
     neck_ratio: float = _p(0.85, "", "", "5", "watershed: two interior peaks stay apart only across a neck whose "

@@ -182,7 +182,7 @@ def test_growth_stops_at_the_outline_on_a_green_background(seed):
     leaf = truth == 1
 
     def bleed_and_cover(grow_ridge: bool) -> tuple[float, float]:
-        labels, _ = segment(rgb, disp, params=Params(grow_ridge=grow_ridge), d_far=D_FAR)
+        labels, _ = segment(rgb, disp, params=Params(grow_ridge=grow_ridge, merge_body_any=True), d_far=D_FAR)
         det = labels == np.bincount(labels[leaf]).argmax()
         return 1 - (det & leaf).sum() / det.sum(), (det & leaf).sum() / leaf.sum()
 
@@ -218,8 +218,11 @@ def two_lights_scene(seed: int = 0):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_halves_lit_differently_are_one_leaf_by_body_colour(seed):
-    """The halves join because their body colours agree, whichever is brighter or more saturated
-    (the first highlight rule asked the brighter half to be the less saturated: it kept these apart)."""
+    """With ``merge_body_any`` the halves join because their body colours agree, whichever is
+    brighter or more saturated; the highlight rule (the brighter half the less saturated) keeps
+    them apart."""
     rgb, disp, truth = two_lights_scene(seed)
-    assert detected(segment(rgb, disp, params=Params(), d_far=D_FAR)[0], truth)[0] >= 0.9
-    assert detected(segment(rgb, disp, params=Params(merge_gloss=100), d_far=D_FAR)[0], truth)[0] < 0.6
+    on = Params(grow_ridge=True, merge_body_any=True)
+    assert detected(segment(rgb, disp, params=on, d_far=D_FAR)[0], truth)[0] >= 0.9
+    off = on.model_copy(update=dict(merge_body_any=False))
+    assert detected(segment(rgb, disp, params=off, d_far=D_FAR)[0], truth)[0] < 0.6

@@ -21,18 +21,24 @@ region's many pixels can outvote the noise:
    their colours agree (a big leaf's ragged interior has several peaks).
 4. Narrow leaves: the interior opened by the smaller ``narrow_r``, away from every marker,
    components of ``min_px`` that taper (a blade is widest in its middle, a stem is an even strip).
-5. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
+5. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``); with ``grow_ridge``
+   each segment only up to the ridge of the colour edge between it and what lies beyond
+   ``grow_px`` (``grow_to_ridge``): on the greenhouse's green background the fixed ring takes
+   background with every leaf (masks of well-found leaves ~10 % too large). Off by default: the
+   area stage reads low by about as much with right-sized masks (docs/processing.md).
 6. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
    merge when the mean colour edge on their boundary is below ``merge_edge``, their colours
    agree — mean chromaticities (r, g) within ``merge_chroma`` (L1; shading and the flash's
    fall-off leave them, unlike CIELAB's a, b), or the brighter one is a specular highlight of the
    other (less saturated, ``merge_gloss`` brighter, the same body colour C - min(R, G, B) within
-   ``merge_hue``) — and one robust quadric (``measure.quadric``, seeds 001/002) through both
-   segments' disparities holds at least half of each one's own quadric inliers within
-   ``merge_tol`` of it. A segment with too few disparities never merges. Merges run weakest
-   boundary first and each keeps the union about as convex as its parts (``merge_concave``):
-   two leaves crossing, or a leaf and a patch of background, leave notches in the joint hull
-   (a refused pair is asked again once the others have joined).
+   ``merge_hue``; with ``merge_body_any`` the body colour alone: diffuse light adds white, the
+   flash scales the body colour, either part may be the brighter or the more saturated) — and one
+   robust quadric (``measure.quadric``, seeds 001/002) through both segments' disparities holds
+   at least half of each one's own quadric inliers within ``merge_tol`` of it. A segment with
+   too few disparities never merges. Merges run weakest boundary first and each keeps the union
+   about as convex as its parts (``merge_concave``): two leaves crossing, or a leaf and a patch
+   of background, leave notches in the joint hull (a refused pair is asked again once the others
+   have joined).
 7. Drop the blotchy segments: mean ``|grad log grey|`` 2 px inside the interior above
    ``max_texture`` (the out-of-focus rows behind, whose stereo disparity is often the leaves'
    beside them).
@@ -195,22 +201,25 @@ def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
     sums = [np.bincount(flat, rgb[:, k], n) for k in range(3)]
     tot = np.maximum(sums[0] + sums[1] + sums[2], 1e-6)
     ma, mb = sums[0] / tot, sums[1] / tot
-    # A specular highlight or diffuse light adds white: it moves (r, g) towards grey but leaves the
-    # chromaticity of C - min(R, G, B) (the dichromatic model's body colour); the flash scales the
-    # body colour. Two segments with the same body colour are one leaf's material whichever is the
-    # brighter or the more saturated (asking the brighter to be the less saturated, a highlight
-    # only, kept the pieces of greenhouse leaves lit by both apart).
+    # A specular highlight adds white: it moves (r, g) towards grey but leaves the chromaticity of
+    # C - min(R, G, B) (the dichromatic model's body colour); a brighter, less saturated segment
+    # with the same body colour is a highlight on the same leaf, not another leaf. Diffuse light
+    # adds white too and the flash scales the body colour, so a leaf lit by both in different
+    # parts has pieces with one body colour in any brightness order (``merge_body_any``).
     q = rgb - rgb.min(axis=1, keepdims=True)
     qs = [np.bincount(flat, q[:, k], n) for k in range(3)]
     qt = np.maximum(qs[0] + qs[1] + qs[2], 1e-6)
     ha, hb = qs[0] / qt, qs[2] / qt
     grey = tot / np.maximum(np.bincount(flat, minlength=n), 1)
+    sat = qt / tot
 
     def same_colour(a: int, b: int) -> bool:
         if abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) <= p.merge_chroma:
             return True
+        if abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) > p.merge_hue:
+            return False
         hi, lo = (a, b) if grey[a] >= grey[b] else (b, a)
-        return bool(grey[hi] >= p.merge_gloss * grey[lo] and abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) <= p.merge_hue)
+        return bool(p.merge_body_any or (grey[hi] >= p.merge_gloss * grey[lo] and sat[hi] < sat[lo]))
 
     return same_colour
 
