@@ -21,18 +21,24 @@ region's many pixels can outvote the noise:
    their colours agree (a big leaf's ragged interior has several peaks).
 4. Narrow leaves: the interior opened by the smaller ``narrow_r``, away from every marker,
    components of ``min_px`` that taper (a blade is widest in its middle, a stem is an even strip).
-5. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``).
+5. Grow back over the plant pixels within ``grow_px`` (``leaves.grow_into``); with ``grow_ridge``
+   each segment only up to the ridge of the colour edge between it and what lies beyond
+   ``grow_px`` (``grow_to_ridge``): on the greenhouse's green background the fixed ring takes
+   background with every leaf (masks of well-found leaves ~10 % too large). Off by default: the
+   area stage reads low by about as much with right-sized masks (docs/processing.md).
 6. Merge: two segments touching (or 3 px apart, across a vein or a stem crossing the leaf)
    merge when the mean colour edge on their boundary is below ``merge_edge``, their colours
    agree — mean chromaticities (r, g) within ``merge_chroma`` (L1; shading and the flash's
    fall-off leave them, unlike CIELAB's a, b), or the brighter one is a specular highlight of the
    other (less saturated, ``merge_gloss`` brighter, the same body colour C - min(R, G, B) within
-   ``merge_hue``) — and one robust quadric (``measure.quadric``, seeds 001/002) through both
-   segments' disparities holds at least half of each one's own quadric inliers within
-   ``merge_tol`` of it. A segment with too few disparities never merges. Merges run weakest
-   boundary first and each keeps the union about as convex as its parts (``merge_concave``):
-   two leaves crossing, or a leaf and a patch of background, leave notches in the joint hull
-   (a refused pair is asked again once the others have joined).
+   ``merge_hue``; with ``merge_body_any`` the body colour alone: diffuse light adds white, the
+   flash scales the body colour, either part may be the brighter or the more saturated) — and one
+   robust quadric (``measure.quadric``, seeds 001/002) through both segments' disparities holds
+   at least half of each one's own quadric inliers within ``merge_tol`` of it. A segment with
+   too few disparities never merges. Merges run weakest boundary first and each keeps the union
+   about as convex as its parts (``merge_concave``): two leaves crossing, or a leaf and a patch
+   of background, leave notches in the joint hull (a refused pair is asked again once the others
+   have joined).
 7. Drop the blotchy segments: mean ``|grad log grey|`` 2 px inside the interior above
    ``max_texture`` (the out-of-focus rows behind, whose stereo disparity is often the leaves'
    beside them).
@@ -197,7 +203,9 @@ def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
     ma, mb = sums[0] / tot, sums[1] / tot
     # A specular highlight adds white: it moves (r, g) towards grey but leaves the chromaticity of
     # C - min(R, G, B) (the dichromatic model's body colour); a brighter, less saturated segment
-    # with the same body colour is a highlight on the same leaf, not another leaf.
+    # with the same body colour is a highlight on the same leaf, not another leaf. Diffuse light
+    # adds white too and the flash scales the body colour, so a leaf lit by both in different
+    # parts has pieces with one body colour in any brightness order (``merge_body_any``).
     q = rgb - rgb.min(axis=1, keepdims=True)
     qs = [np.bincount(flat, q[:, k], n) for k in range(3)]
     qt = np.maximum(qs[0] + qs[1] + qs[2], 1e-6)
@@ -208,18 +216,20 @@ def colour_test(labels: np.ndarray, rgb: np.ndarray, p: Params):
     def same_colour(a: int, b: int) -> bool:
         if abs(ma[a] - ma[b]) + abs(mb[a] - mb[b]) <= p.merge_chroma:
             return True
+        if abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) > p.merge_hue:
+            return False
         hi, lo = (a, b) if grey[a] >= grey[b] else (b, a)
-        return bool(grey[hi] >= p.merge_gloss * grey[lo] and sat[hi] < sat[lo]
-                    and abs(ha[a] - ha[b]) + abs(hb[a] - hb[b]) <= p.merge_hue)
+        return bool(p.merge_body_any or (grey[hi] >= p.merge_gloss * grey[lo] and sat[hi] < sat[lo]))
 
     return same_colour
 
 
 def merge_segments(labels: np.ndarray, disp: np.ndarray, rgb: np.ndarray, edges: np.ndarray, p: Params) -> np.ndarray:
-    """Union of touching segments that are one surface (see the module docstring, step 5)."""
+    """Union of touching segments that are one surface (see the module docstring, step 6): the
+    root label of each label 0..max."""
     n = int(labels.max()) + 1
     if n <= 2:
-        return labels
+        return np.arange(n, dtype=np.int32)
     same_colour = colour_test(labels, rgb, p)
     groups = _pixels_by_label(labels, disp)
     rng = np.random.default_rng(0)
@@ -253,7 +263,8 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
     """Join the pairs in order, each only while the union stays about as convex as its parts:
     solidity (pixels / convex hull) no more than ``slack`` below the less solid part's. Pieces of
     one leaf (split by a highlight, a vein, a stem across it) fill their joint hull; two leaves
-    overlapping at an angle, or a leaf and a patch of background, leave notches in it."""
+    overlapping at an angle, or a leaf and a patch of background, leave notches in it. Returns the
+    root label of each label."""
     n = int(labels.max()) + 1
     boxes = ndimage.find_objects(labels)
     area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
@@ -293,7 +304,7 @@ def merge_convex(labels: np.ndarray, pairs, slack: float) -> np.ndarray:
         if not (step != np.arange(n)).any():
             break
         pending = refused
-    return root[labels]
+    return root
 
 
 def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float | None) -> np.ndarray:
@@ -313,9 +324,31 @@ def segment_watershed(rgb: np.ndarray, disp: np.ndarray, p: Params, d_far: float
     small = counts < p.min_px // 3  # a part of a leaf may be small; the merged leaf is checked later
     small[0] = True
     seeds[small[seeds]] = 0
-    labels = merge_segments(grow_into(seeds, plant, p.grow_px), disp, rgb, edges, p)
+    grown = grow_to_ridge(seeds, plant, edges, p.grow_px) if p.grow_ridge else grow_into(seeds, plant, p.grow_px)
+    labels = merge_segments(grown, disp, rgb, edges, p)[grown]
     labels = drop_textured(labels, core, rgb, p.max_texture)
     return drop_far(labels, disp, d_far) if d_far is not None else labels
+
+
+def grow_to_ridge(seeds: np.ndarray, plant: np.ndarray, edges: np.ndarray, grow_px: int) -> np.ndarray:
+    """Seeds grown over the plant pixels within ``grow_px`` of them, each up to the ridge of the
+    colour edge between it and what lies beyond: a watershed of M(I) flooded from the seeds and
+    from the pixels just beyond ``grow_px``. On a dark background the plant mask stops the growth
+    at the leaf's outline anyway; on a green one (the next row, the wall) growing ``grow_px``
+    everywhere takes a ring of background with every leaf."""
+    if not (seeds > 0).any():
+        return seeds.copy()
+    inside = seeds > 0
+    dist = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 5)
+    band = dist <= grow_px + 1.5
+    # Flood only the ring: the seeds' own outer pixels stand for them (a far smaller queue).
+    rim = inside & ~(cv2.erode(inside.astype(np.uint8), None) > 0)
+    outside = int(seeds.max()) + 1
+    markers = np.where(rim, seeds, 0).astype(np.int32)
+    markers[band & (dist > grow_px)] = outside
+    grown = watershed(edges, markers, mask=band & ~(inside & ~rim))
+    grown = np.where(inside, seeds, grown)
+    return np.where((grown == outside) | ~band | ~(plant | inside), 0, grown).astype(np.int32)
 
 
 def add_narrow(seeds: np.ndarray, interior: np.ndarray, p: Params) -> np.ndarray:
