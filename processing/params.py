@@ -159,6 +159,11 @@ class Params(BaseModel):
                         "can be one leaf", gt=0)
     link_hidden: float = _p(1.5, "", "", "", "reach added per share of area two views of a leaf differ by, "
                             "times the leaf's size (sqrt area): a partly hidden view's centroid moves", ge=0)
+    link_anchor: bool = _p(False, "", "", "", "a detection may also join a track within reach of the track's "
+                           "fullest clear whole views (median centroid and area of those at full_share of its largest), "
+                           "not only of its last view (off by the pieces or partly hidden views it last held); off: it "
+                           "splits fewer leaves and lowers the fused RMSE, but more tracks hold mostly pieces, which "
+                           "lowers the plant totals (docs/processing.md, fusion)")
     link_gap_cm: float = _p(8.0, "", "cm", "", "two tracks of one rig, one ending a trigger or more before the "
                             "other starts, median centroids this close, are one leaf hidden for a while", ge=0)
     link_z_weight: float = _p(0.3, "", "", "", "weight of the depth difference in the linking distances "

@@ -8,7 +8,8 @@ computed elsewhere are merged:
    encoder travel (``/triggers`` position_mm) along the row; rigs keep their own vertical
    frame (the calibration does not hold the rigs' heights), so leaves are linked within a rig.
 2. :func:`link` — detections of one rig are taken trigger by trigger; each joins the track
-   whose last centroid is nearest within ``link_cm`` (plus ``link_hidden`` x the share by which
+   whose last centroid (or, ``link_anchor``, :func:`track_anchor`) is nearest within ``link_cm``
+   (plus ``link_hidden`` x the share by which
    the two areas differ x the leaf's size: a partly hidden view's centroid is off the whole
    leaf's) with an area within ``link_area_ratio``
    (at most one detection per track per image), else starts a new track.
@@ -57,35 +58,57 @@ def link_weights(p: Params) -> np.ndarray:
     return np.array([1.0, 1.0, p.link_z_weight])
 
 
+def link_distance(c: np.ndarray, area: float, whole: bool, ref_c: np.ndarray, ref_area: float,
+                  p: Params) -> float | None:
+    """Weighted distance of a detection (centroid ``c``, ``area``, not cut by the frame: ``whole``)
+    to a track's reference view, or None when it is out of reach or of another size."""
+    dist = float(np.linalg.norm((c - ref_c) * link_weights(p)))
+    ai = max(area, 1e-6)
+    ratio = max(ai, ref_area) / max(min(ai, ref_area), 1e-6)
+    # A partial view (cut by the frame) may be much smaller than the whole leaf.
+    ok_area = ratio <= p.link_area_ratio or not whole
+    # Part of a leaf hidden (or coming back into view) moves its visible centroid,
+    # by up to about the hidden share times the leaf's size.
+    reach = p.link_cm + p.link_hidden * (1 - 1 / ratio) * np.sqrt(max(ai, ref_area))
+    return dist if dist <= reach and ok_area else None
+
+
+def track_anchor(views: list[tuple], p: Params) -> tuple[np.ndarray, float]:
+    """(median centroid, median area) of a track's clear whole views ``(x, y, z, area)`` showing at
+    least ``full_share`` of the largest area: where the whole leaf is (a leaf does not move on the
+    trolley's frame; its pieces and partly hidden views do)."""
+    v = np.asarray(views, float)
+    top = v[v[:, 3] >= p.full_share * v[:, 3].max()]
+    return np.median(top[:, :3], 0), float(np.median(top[:, 3]))
+
+
 def link(placed: list[dict], params: Params | None = None) -> list[int]:
     """Track id (0..) of every detection, in input order."""
     p = params or Params()
     track = [-1] * len(placed)
     n_tracks = 0
-    zw = link_weights(p)
     by_rig: dict[str, list[int]] = {}
     for i, d in enumerate(placed):
         by_rig.setdefault(d["rig"], []).append(i)
     for rig, idx in by_rig.items():
         last: dict[int, tuple] = {}  # track -> (centroid, reference area, trigger, has a whole view)
+        full: dict[int, list] = {}  # track -> (x, y, z, area) of its clear whole views
         for t in sorted({placed[i]["trigger"] for i in idx}):
             here = [i for i in idx if placed[i]["trigger"] == t and np.isfinite(placed[i]["x_cm"])]
             pairs = []
             for i in here:
-                c = np.array([placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]])
+                d = placed[i]
+                c = np.array([d["x_cm"], d["y_cm"], d["z_cm"]])
                 for k, (ck, ak, tk, _) in last.items():
                     if tk == t:
                         continue
-                    dist = float(np.linalg.norm((c - ck) * zw))
-                    ai = max(placed[i]["area_cm2"], 1e-6)
-                    ratio = max(ai, ak) / max(min(ai, ak), 1e-6)
-                    # A partial view (cut by the frame) may be much smaller than the whole leaf.
-                    ok_area = ratio <= p.link_area_ratio or not placed[i]["whole"]
-                    # Part of a leaf hidden (or coming back into view) moves its visible centroid,
-                    # by up to about the hidden share times the leaf's size.
-                    reach = p.link_cm + p.link_hidden * (1 - 1 / ratio) * np.sqrt(max(ai, ak))
-                    if dist <= reach and ok_area:
-                        pairs.append((dist, i, k))
+                    # From the track's last view, or (``link_anchor``) from its fullest clear views:
+                    # after a few pieces or partly hidden views the last one is off the leaf.
+                    refs = [(ck, ak)] + ([track_anchor(full[k], p)] if p.link_anchor and full.get(k) else [])
+                    dists = [link_distance(c, d["area_cm2"], d["whole"], cr, ar, p) for cr, ar in refs]
+                    dists = [x for x in dists if x is not None]
+                    if dists:
+                        pairs.append((min(dists), i, k))
             used_i, used_k = set(), set()
             for dist, i, k in sorted(pairs):
                 if i in used_i or k in used_k:
@@ -106,6 +129,8 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                 else:
                     area, seen_whole = (prev[1], True) if prev[3] else (max(prev[1], d["area_cm2"]), False)
                 last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t, seen_whole)
+                if d["whole"] and d.get("occluded", 0.0) <= p.occluded_max:
+                    full.setdefault(track[i], []).append((d["x_cm"], d["y_cm"], d["z_cm"], d["area_cm2"]))
             for i in idx:
                 if placed[i]["trigger"] == t and track[i] < 0:  # no position: a track of its own
                     track[i] = n_tracks
