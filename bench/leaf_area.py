@@ -292,18 +292,24 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
     # (IoU < 0.5) has majority truth 0, so its area is left out of the plant sums above even when its
     # matched views (IoU >= 0.5) are all of one complete leaf. Here each physical leaf with a matched
     # view is that leaf's: every physical leaf a leaf is split over counts (as /plants counts it).
+    def diagnostic(title: str, truth_of: dict) -> tuple[str, tuple]:
+        """(log line, (r, RMSE, RMSE %, per-plant mean |error| %, complete leaves over several physical
+        leaves)) with each physical leaf judged the leaf ``truth_of`` gives it."""
+        m_, t_ = [], []
+        for pl in phys:
+            lid = truth_of[pl["leaf_id"]]
+            if lid in targets and lid in found_in_complete and pl["whole"]:
+                m_.append(pl["area_cm2"])
+                t_.append(true_area[lid])
+        err = [100 * abs(meas / tru - 1) for _, _, meas, tru in plant_sums(truth_of) if tru > 0]
+        n_split = sum(1 for c in Counter(v for v in truth_of.values() if v in targets).values() if c > 1)
+        pe_ = float(np.mean(err)) if err else float("nan")
+        return (f"diagnostic, {title}: " + fmt("fused", m_, t_).strip() + f"; complete leaves over several physical "
+                f"leaves {n_split}; per-plant total mean |error| {pe_:.1f} %"), (*rstats(m_, t_), pe_, n_split)
+
     any_truth = {k: next((lid for lid, _ in c.most_common() if lid), 0) for k, c in votes.items()}
-    am, at = [], []
-    for pl in phys:
-        lid = any_truth[pl["leaf_id"]]
-        if lid in targets and lid in found_in_complete and pl["whole"]:
-            am.append(pl["area_cm2"])
-            at.append(true_area[lid])
-    a_err = [100 * abs(meas / tru - 1) for _, _, meas, tru in plant_sums(any_truth) if tru > 0]
-    n_split = sum(1 for c in Counter(v for v in any_truth.values() if v in targets).values() if c > 1)
-    log(f"diagnostic, each physical leaf given the leaf its matched views matched most: " + fmt("fused", am, at).strip()
-        + f"; complete leaves over several physical leaves {n_split}; per-plant total mean |error| "
-        f"{np.mean(a_err) if a_err else float('nan'):.1f} %")
+    line, any_vote = diagnostic("each physical leaf given the leaf its matched views matched most", any_truth)
+    log(line)
     # Diagnostic: the row step may fuse one image's pieces into one view of a leaf; here each physical
     # leaf's detections of one image count as one view, matched when their union has IoU >= 0.5 with a
     # truth leaf (pieces are disjoint), and the physical leaf is the leaf most of its views matched.
@@ -320,20 +326,10 @@ def run(preset: str, seed: int, plants: int, sunlight: float, triggers: str | No
         best = max(ious, key=ious.get) if ious else 0
         view_votes.setdefault(key[0], Counter())[best if best and ious[best] >= 0.5 else 0] += 1
     view_truth_of = {k: c.most_common(1)[0][0] for k, c in view_votes.items()}
-    vm_, vt_ = [], []
-    for pl in phys:
-        lid = view_truth_of[pl["leaf_id"]]
-        if lid in targets and lid in found_in_complete and pl["whole"]:
-            vm_.append(pl["area_cm2"])
-            vt_.append(true_area[lid])
-    v_err = [100 * abs(meas / tru - 1) for _, _, meas, tru in plant_sums(view_truth_of) if tru > 0]
-    v_split = sum(1 for c in Counter(v for v in view_truth_of.values() if v in targets).values() if c > 1)
-    log(f"diagnostic, each image's detections of a physical leaf as one view (their union's IoU): "
-        + fmt("fused", vm_, vt_).strip() + f"; complete leaves over several physical leaves {v_split}; per-plant total "
-        f"mean |error| {np.mean(v_err) if v_err else float('nan'):.1f} %")
+    log(diagnostic("each image's detections of a physical leaf as one view (their union's IoU)", view_truth_of)[0])
     return dict(detected=detected, r=r, rmse_pct=pct, plant_err_pct=pe, s_per_image=s_img,
                 view=rstats(vm, vt), view_raw=rstats(vr, vt), fused_raw=rstats(fr, ft), n_targets=len(targets),
-                any_vote=(*rstats(am, at), float(np.mean(a_err)) if a_err else float("nan"), n_split),
+                any_vote=any_vote,
                 # For diagnostics (scripts that call run()): the row step's tables and their truth.
                 details=dict(placed=placed, physical=phys, phys_truth=phys_truth, truth_of_det=truth_of_det, view_truth=view_truth,
                              true_area=true_area, targets=targets, found=found_in_complete, plant_of=plant_of))
