@@ -113,6 +113,15 @@ def test_params_choose_the_method_and_reject_unknown():
         make_params({"segment_method": "grabcut"})
 
 
+def as_seen(rgb, disp, truth, rng):
+    """A drawn scene as the pipeline gets it: 2 grey levels of sensor noise on the colour, 1 px of
+    noise on the disparity and the left-right check's holes on 40 % of it."""
+    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
+    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
+    disp[rng.random((H, W)) < 0.4] = np.nan
+    return rgb, disp, truth
+
+
 def highlight_and_narrow_scene(seed: int = 0):
     """A broad leaf with a specular highlight (white added over a third of it: the chromaticity
     moves towards grey, the body colour stays), and a narrow tapering leaf (18 px at its widest:
@@ -134,10 +143,7 @@ def highlight_and_narrow_scene(seed: int = 0):
     # Highlight: a patch on the upper part of leaf 1 (edge blurred by 1.5 px), white added: +100 grey levels.
     spot = cv2.GaussianBlur(((((xx - 190) / 70) ** 2 + ((yy - 140) / 35) ** 2) < 1).astype(np.float32), (0, 0), 1.5)
     rgb[truth == 1] += 100 * spot[truth == 1, None]
-    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
-    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
-    disp[rng.random((H, W)) < 0.4] = np.nan
-    return rgb, disp, truth
+    return as_seen(rgb, disp, truth, rng)
 
 
 def test_highlight_stays_on_its_leaf_and_narrow_leaf_is_found():
@@ -167,11 +173,7 @@ def green_background_scene(seed: int = 0):
     rgb[m] = (30, 90, 22)
     disp[m] = 66.0
     truth[m] = 1
-    rgb = cv2.GaussianBlur(rgb, (0, 0), 1.0)  # the lens: a blurred outline, as rendered
-    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
-    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
-    disp[rng.random((H, W)) < 0.4] = np.nan
-    return rgb, disp, truth
+    return as_seen(cv2.GaussianBlur(rgb, (0, 0), 1.0), disp, truth, rng)  # the lens blurs the outline
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -209,11 +211,7 @@ def two_lights_scene(seed: int = 0):
     rgb[leaf & (xx >= 320)] = 1.3 * body + 5
     disp[leaf] = 66.0 + 0.01 * (yy[leaf] - 180)
     truth[leaf] = 1
-    rgb = cv2.GaussianBlur(rgb, (0, 0), 1.0)
-    rgb = np.clip(rgb + rng.normal(0, 2, rgb.shape), 0, 255).astype(np.uint8)
-    disp = disp + rng.normal(0, 1.0, disp.shape).astype(np.float32)
-    disp[rng.random((H, W)) < 0.4] = np.nan
-    return rgb, disp, truth
+    return as_seen(cv2.GaussianBlur(rgb, (0, 0), 1.0), disp, truth, rng)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
