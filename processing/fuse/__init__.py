@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from processing.fuse.pieces import absorb_pieces, composite, join_continued
+from processing.fuse.tracks import centre, is_clear, link_weights, members_of, renumber
 from processing.params import Params
 
 
@@ -51,11 +52,6 @@ def fused_ends(views: list[dict]) -> tuple[float, float]:
     ends = np.array([[v.get("top_row_cm", np.nan), v.get("bottom_row_cm", np.nan)] for v in views], float)
     ok = np.isfinite(ends).all(1)
     return (float(np.median(ends[ok, 0])), float(np.median(ends[ok, 1]))) if ok.any() else (float("nan"),) * 2
-
-
-def link_weights(p: Params) -> np.ndarray:
-    """Weights of (x, y, z) in the linking distances: depth is the centroid's least sure coordinate."""
-    return np.array([1.0, 1.0, p.link_z_weight])
 
 
 def link_distance(c: np.ndarray, area: float, whole: bool, ref_c: np.ndarray, ref_area: float,
@@ -92,19 +88,20 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
         by_rig.setdefault(d["rig"], []).append(i)
     for rig, idx in by_rig.items():
         last: dict[int, tuple] = {}  # track -> (centroid, reference area, trigger, has a whole view)
-        full: dict[int, list] = {}  # track -> (x, y, z, area) of its clear whole views
+        full: dict[int, list] = {}  # ``link_anchor``: track -> (x, y, z, area) of its clear whole views
         for t in sorted({placed[i]["trigger"] for i in idx}):
             here = [i for i in idx if placed[i]["trigger"] == t and np.isfinite(placed[i]["x_cm"])]
+            # From the track's last view, or (``link_anchor``) from its fullest clear views: after a
+            # few pieces or partly hidden views the last one is off the leaf. Fixed for the trigger.
+            anchors = {k: track_anchor(views, p) for k, views in full.items()}
             pairs = []
             for i in here:
                 d = placed[i]
-                c = np.array([d["x_cm"], d["y_cm"], d["z_cm"]])
+                c = centre(d)
                 for k, (ck, ak, tk, _) in last.items():
                     if tk == t:
                         continue
-                    # From the track's last view, or (``link_anchor``) from its fullest clear views:
-                    # after a few pieces or partly hidden views the last one is off the leaf.
-                    refs = [(ck, ak)] + ([track_anchor(full[k], p)] if p.link_anchor and full.get(k) else [])
+                    refs = [(ck, ak)] + ([anchors[k]] if k in anchors else [])
                     dists = [link_distance(c, d["area_cm2"], d["whole"], cr, ar, p) for cr, ar in refs]
                     dists = [x for x in dists if x is not None]
                     if dists:
@@ -128,8 +125,8 @@ def link(placed: list[dict], params: Params | None = None) -> list[int]:
                     area, seen_whole = d["area_cm2"], d["whole"]
                 else:
                     area, seen_whole = (prev[1], True) if prev[3] else (max(prev[1], d["area_cm2"]), False)
-                last[track[i]] = (np.array([d["x_cm"], d["y_cm"], d["z_cm"]]), area, t, seen_whole)
-                if d["whole"] and d.get("occluded", 0.0) <= p.occluded_max:
+                last[track[i]] = (centre(d), area, t, seen_whole)
+                if p.link_anchor and is_clear(d, p):
                     full.setdefault(track[i], []).append((d["x_cm"], d["y_cm"], d["z_cm"], d["area_cm2"]))
             for i in idx:
                 if placed[i]["trigger"] == t and track[i] < 0:  # no position: a track of its own
@@ -145,14 +142,12 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
     ``full_share`` of the other's largest area), whose median
     centroids are within ``link_gap_cm``, are one leaf (nearest first).
     Renumbered 0.. in order of first appearance."""
-    members: dict[int, list[int]] = {}
-    for i, k in enumerate(track):
-        members.setdefault(k, []).append(i)
+    members = members_of(track)
 
     def summary(k):
         idx = members[k]
-        c = np.median([[placed[i]["x_cm"], placed[i]["y_cm"], placed[i]["z_cm"]] for i in idx], 0)
-        clear = any(placed[i]["whole"] and placed[i].get("occluded", 0.0) <= p.occluded_max for i in idx)
+        c = np.median([centre(placed[i]) for i in idx], 0)
+        clear = any(is_clear(placed[i], p) for i in idx)
         top = max(placed[i]["area_cm2"] for i in idx)
         return placed[idx[0]]["rig"], {placed[i]["trigger"] for i in idx}, c, clear, top
 
@@ -182,12 +177,11 @@ def _join_gaps(placed: list[dict], track: list[int], p: Params) -> list[int]:
         members[a] += members.pop(b)
         info.pop(b)
         info[a] = summary(a)
-    new = [-1] * len(track)
-    order = sorted(members, key=lambda k: min(members[k]))
-    for n, k in enumerate(order):
-        for i in members[k]:
-            new[i] = n
-    return new
+    joined = [-1] * len(track)
+    for k, idx in members.items():
+        for i in idx:
+            joined[i] = k
+    return renumber(joined)
 
 
 def depth_share(view: dict) -> float:
@@ -290,12 +284,6 @@ def image_views(views: list[dict]) -> list[dict]:
     for v in views:
         by_image.setdefault((v["rig"], v["trigger"]), []).append(v)
     return [composite(by_image[key]) for key in sorted(by_image, key=lambda key: (key[1], key[0]))]
-
-
-def renumber(tracks: list[int]) -> list[int]:
-    """Track ids 0.. in order of first appearance."""
-    new: dict[int, int] = {}
-    return [new.setdefault(k, len(new)) for k in tracks]
 
 
 def physical_leaves(detections: list[dict], position_cm: np.ndarray,

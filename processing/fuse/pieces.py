@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from processing.fuse.tracks import centre, is_clear, link_weights, members_of
 from processing.params import Params
 
 SUMMED = ("area_cm2", "area_raw_cm2", "pixels")
@@ -84,18 +85,14 @@ def composite(views: list[dict]) -> dict:
 
 
 def _clear(v: dict, p: Params) -> bool:
-    return bool(v["whole"]) and v.get("occluded", 0.0) <= p.occluded_max and np.isfinite(v["x_cm"])
-
-
-def _centre(v: dict) -> np.ndarray:
-    return np.array([v["x_cm"], v["y_cm"], v["z_cm"]], float)
+    return is_clear(v, p) and bool(np.isfinite(v["x_cm"]))
 
 
 def _tally(views: list[dict]) -> tuple[float, np.ndarray, float]:
     """(pixels, area-weighted sum of centroids, area) of a group of pieces (the composite's
     centroid is the second over the third, as :func:`composite` weighs it)."""
     a = np.array([max(v["area_cm2"], 1e-6) for v in views])
-    return (float(sum(v["pixels"] for v in views)), (a[:, None] * np.array([_centre(v) for v in views])).sum(0),
+    return (float(sum(v["pixels"] for v in views)), (a[:, None] * np.array([centre(v) for v in views])).sum(0),
             float(a.sum()))
 
 
@@ -106,20 +103,13 @@ def reference(views: list[dict], p: Params) -> tuple[float, np.ndarray] | None:
     clear = np.sort([v["pixels"] for v in views if _clear(v, p)])
     if len(clear) < p.piece_min_views:
         return None
-    c = np.median([_centre(v) for v in views if np.isfinite(v["x_cm"])], 0)
+    c = np.median([centre(v) for v in views if np.isfinite(v["x_cm"])], 0)
     return float(np.median(clear[len(clear) // 2:])), c
-
-
-def _members(tracks: list[int]) -> dict[int, list[int]]:
-    out: dict[int, list[int]] = {}
-    for i, k in enumerate(tracks):
-        out.setdefault(k, []).append(i)
-    return out
 
 
 def references(placed: list[dict], tracks: list[int], p: Params) -> dict[int, tuple[float, np.ndarray]]:
     """Track -> :func:`reference`, for the tracks that have one: the leaf's size when whole."""
-    refs = {k: reference([placed[i] for i in idx], p) for k, idx in _members(tracks).items()}
+    refs = {k: reference([placed[i] for i in idx], p) for k, idx in members_of(tracks).items()}
     return {k: r for k, r in refs.items() if r is not None}
 
 
@@ -131,12 +121,12 @@ def absorb_pieces(placed: list[dict], tracks: list[int], params: Params | None =
     refs = references(placed, tracks, p)
     if not refs:
         return out
-    zw = np.array([1.0, 1.0, p.link_z_weight])
+    zw = link_weights(p)
     by_image: dict[tuple, list[int]] = {}
     for i, d in enumerate(placed):
         by_image.setdefault((d["rig"], d["trigger"]), []).append(i)
 
-    members = _members(tracks)
+    members = members_of(tracks)
     # A track's usual size: its reference, else the median of its views.
     size = {k: refs[k][0] if k in refs else float(np.median([placed[i]["pixels"] for i in idx]))
             for k, idx in members.items()}
@@ -165,7 +155,7 @@ def absorb_pieces(placed: list[dict], tracks: list[int], params: Params | None =
                 near = [j for j in free if placed[j]["pixels"] < p.piece_most * ref_px]
                 if not near:
                     continue
-                i = min(near, key=lambda j: float(np.linalg.norm((_centre(placed[j]) - ref_c) * zw)))
+                i = min(near, key=lambda j: float(np.linalg.norm((centre(placed[j]) - ref_c) * zw)))
             group = [i]
             px, moment, area = _tally([placed[i]])
             while len(group) < p.piece_max and px < p.full_share * ref_px:  # until the leaf is tiled
@@ -177,7 +167,7 @@ def absorb_pieces(placed: list[dict], tracks: list[int], params: Params | None =
                     if min(box_gap(placed[g], v) for g in group) > p.piece_gap_px:
                         continue
                     a = max(v["area_cm2"], 1e-6)
-                    dist = float(np.linalg.norm(((moment + a * _centre(v)) / (area + a) - ref_c) * zw))
+                    dist = float(np.linalg.norm(((moment + a * centre(v)) / (area + a) - ref_c) * zw))
                     if best is None or dist < best[0]:
                         best = (dist, j)
                 if best is None:
@@ -200,8 +190,8 @@ def join_continued(placed: list[dict], tracks: list[int], params: Params | None 
     first; ids not renumbered."""
     p = params or Params()
     out = list(tracks)
-    zw = np.array([1.0, 1.0, p.link_z_weight])
-    members = _members(out)
+    zw = link_weights(p)
+    members = members_of(out)
     refs = references(placed, out, p)
     images = {k: {placed[i]["trigger"] for i in members[k]} for k in refs}
     rig = {k: placed[members[k][0]]["rig"] for k in refs}
